@@ -24,17 +24,17 @@ bench: $(STAMP)
 # A reproducible tarball of the regenerated firmware/ with SHA256SUMS, into dist/.
 .PHONY: dist
 dist: firmware
-	$(BIN)/python -m gen.dist firmware dist
+	$(BIN)/python -m gen.checks.dist firmware dist
 
 # The generated C under hostile input (README, "Robustness"): the long libFuzzer pass under
 # ASan + UBSan (at least 10^6 controller steps), its corpus through the integer twin with the
 # declared ranges checked, and source coverage; then the Frama-C Eva proof from any state.
 .PHONY: fuzz prove
 fuzz: $(STAMP)
-	$(BIN)/python -m gen.robust fuzz --fw firmware --out build/fuzz --time 120 --min-steps 1000000
+	$(BIN)/python -m gen.checks.robust fuzz --fw firmware --out build/fuzz --time 120 --min-steps 1000000
 
 prove: $(STAMP)
-	$(BIN)/python -m gen.robust prove --fw firmware --out build/prove
+	$(BIN)/python -m gen.checks.robust prove --fw firmware --out build/prove
 
 lint: $(STAMP)
 	$(BIN)/ruff check gen tests

@@ -59,7 +59,7 @@ def verdict(label: str, seconds: float, target_s: float | None = None) -> str:
 
 def _timed_sweep(veh: Vehicle, rebuild: bool = False) -> tuple[float, list[float], list[float]]:
     """One sweep: (wall [s], Clarabel solve time per point [s], wall per point [s])."""
-    from gen.tables import sweep
+    from gen.offline.tables import sweep
 
     stamps: list[float] = []
     start = time.perf_counter()
@@ -143,9 +143,9 @@ def _firmware() -> list[str]:
 
 @section("clutch_ctrl_step instructions per phase (valgrind callgrind, host build)")
 def _step_instructions() -> list[str]:
-    from gen import ecu
+    from gen.checks import ecu
+    from gen.codegen.firmware import generate
     from gen.config import load_vehicle
-    from gen.firmware import generate
     from gen.output import write_tree_atomic
 
     missing = [t for t in ("gcc", "valgrind") if shutil.which(t) is None]
@@ -169,11 +169,11 @@ TARGET_MONTECARLO_S = 60.0
 
 @section("simulator: host-in-the-loop launches with the generated C (issue 4)")
 def _simulator() -> list[str]:
-    from gen import montecarlo
     from gen.config import load_vehicle
-    from gen.hil import controller_for
-    from gen.report import build_report, run_matrix
-    from gen.simulate import SCENARIOS, run_scenario
+    from gen.sim import montecarlo
+    from gen.sim.hil import controller_for
+    from gen.sim.report import build_report, run_matrix
+    from gen.sim.simulate import SCENARIOS, run_scenario
 
     veh = load_vehicle(None)
     start = time.perf_counter()

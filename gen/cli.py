@@ -16,7 +16,7 @@ from typing import Any
 from gen.errors import SolveError, UserError
 
 EXIT_USER_ERROR = 2
-#: Default simulated time of a Monte Carlo launch [s] (gen.montecarlo.DURATION, kept here so that
+#: Default simulated time of a Monte Carlo launch [s] (gen.sim.montecarlo.DURATION, kept here so that
 #: building the parser imports nothing heavy).
 DURATION_S = 6.0
 
@@ -61,8 +61,8 @@ def cmd_tables(args: argparse.Namespace) -> int:
     if args.plot is not None:
         _check_destination(Path(args.plot), "--plot", folder=True)
 
+    from gen.offline.tables import plot_families, sweep, to_npz_bytes
     from gen.output import write_file_atomic, write_tree_atomic
-    from gen.tables import plot_families, sweep, to_npz_bytes
 
     points = veh.grid.gamma_e0.samples * veh.grid.dgamma_c.samples
     with _progress(points, "QP sweep", args.quiet) as bar:
@@ -87,7 +87,7 @@ def cmd_tables(args: argparse.Namespace) -> int:
 
 def cmd_firmware(args: argparse.Namespace) -> int:
     """Generate the firmware package into --out, all or nothing."""
-    from gen.firmware import apply_options, generate, summary
+    from gen.codegen.firmware import apply_options, generate, summary
     from gen.output import write_tree_atomic
 
     veh = apply_options(_vehicle(args), args.word_length, args.table_layout)
@@ -120,8 +120,8 @@ def _write_tree(path: Path, files: dict[str, bytes]) -> None:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     """One standing start: print its metrics (table or JSON); --plot writes the paper's figures."""
-    from gen.report import CONTROLLERS, STRATEGIES
-    from gen.simulate import SCENARIOS
+    from gen.sim.report import CONTROLLERS, STRATEGIES
+    from gen.sim.simulate import SCENARIOS
 
     _choice(args.scenario, list(SCENARIOS), "simulate", "--scenario")
     _choice(args.strategy, STRATEGIES, "simulate", "--strategy")
@@ -130,7 +130,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.plot is not None:
         _check_destination(Path(args.plot), "--plot", folder=True)
 
-    from gen.report import metrics_json, metrics_text, simulate_one
+    from gen.sim.report import metrics_json, metrics_text, simulate_one
 
     run = simulate_one(veh, args.scenario, args.strategy, args.controller, plot=args.plot is not None)
     if args.plot is not None:
@@ -143,7 +143,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
     """Launch --n cars drawn from the dispersion with every strategy; print the yields and percentiles."""
-    from gen.report import CONTROLLERS
+    from gen.sim.report import CONTROLLERS
 
     _choice(args.controller, CONTROLLERS, "montecarlo", "--controller")
     if args.n < 1:
@@ -156,7 +156,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     if args.out is not None:
         _check_destination(Path(args.out), "--out", folder=True)
 
-    from gen.montecarlo import output_files, run, summary_table
+    from gen.sim.montecarlo import output_files, run, summary_table
 
     with _progress(3, f"{args.n} cars", args.quiet, unit="strategy") as bar:
         mc = run(veh, args.n, args.seed, controller=args.controller, duration=args.duration,
@@ -174,15 +174,15 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 def cmd_report(args: argparse.Namespace) -> int:
     """The whole scenario matrix for the three strategies: report.md and the figures, all or nothing."""
-    from gen.report import CONTROLLERS
+    from gen.sim.report import CONTROLLERS
 
     _choice(args.controller, CONTROLLERS, "report", "--controller")
     veh = _vehicle(args)
     out = Path(args.out)
     _check_destination(out, "--out", folder=True)
 
-    from gen.report import STRATEGIES, build_report, run_matrix
-    from gen.simulate import SCENARIOS
+    from gen.sim.report import STRATEGIES, build_report, run_matrix
+    from gen.sim.simulate import SCENARIOS
 
     with _progress(len(STRATEGIES) + len(SCENARIOS), "report", args.quiet, unit="step") as bar:
         run = run_matrix(veh, controller=args.controller, progress=_updater(bar))

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from fwfixtures import Built, build_firmware
+from helpers.fwfixtures import Built, build_firmware
 
 
 @pytest.fixture(scope="session")

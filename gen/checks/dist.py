@@ -1,0 +1,112 @@
+"""``make dist``: the firmware folder as a reproducible tarball with a SHA-256 manifest.
+
+The archive holds one top folder, ``clutch-firmware-<vehicle>-<version>/``
+(read from the folder's manifest.json), with every file of the firmware
+folder and ``SHA256SUMS`` (``sha256sum`` format, so ``sha256sum -c SHA256SUMS``
+checks an unpacked copy). It depends only on the files' names and contents:
+entries sorted by name, ustar format, mtime 0, uid and gid 0, no user or group
+names, mode 0644 (0755 for the folder), gzip with mtime 0 and no file name.
+Two runs on two copies of the same folder give the same bytes.
+"""
+
+from __future__ import annotations
+
+import gzip
+import hashlib
+import io
+import json
+import sys
+import tarfile
+from collections.abc import Sequence
+from pathlib import Path
+
+from gen.errors import UserError
+from gen.output import write_file_atomic
+
+#: Name of the checksum file added to the archive.
+SUMS = "SHA256SUMS"
+
+
+def package_name(fw_dir: Path) -> str:
+    """clutch-firmware-<vehicle>-<generator version>, from the folder's manifest.json."""
+    try:
+        doc = json.loads((Path(fw_dir) / "manifest.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise UserError(str(fw_dir), "manifest.json", f"expected a generated firmware folder ({exc})") from exc
+    return f"clutch-firmware-{doc['vehicle']['name']}-{doc['generator']['version']}"
+
+
+def firmware_files(fw_dir: Path) -> dict[str, bytes]:
+    """{relative path: bytes} of every regular file below fw_dir (symbolic links refused)."""
+    fw_dir = Path(fw_dir)
+    out: dict[str, bytes] = {}
+    for p in sorted(fw_dir.rglob("*")):
+        rel = p.relative_to(fw_dir).as_posix()
+        if p.is_symlink():
+            raise UserError(str(p), "", "expected regular files only, found a symbolic link")
+        if p.is_file():
+            if rel == SUMS:
+                raise UserError(str(p), "", f"expected no {SUMS} in the firmware folder")
+            out[rel] = p.read_bytes()
+    if not out:
+        raise UserError(str(fw_dir), "", "expected a non-empty firmware folder")
+    return out
+
+
+def sha256sums(files: dict[str, bytes]) -> bytes:
+    """The SHA256SUMS text: '<hex>  <name>' per file, sorted by name."""
+    return "".join(f"{hashlib.sha256(data).hexdigest()}  {name}\n" for name, data in sorted(files.items())).encode()
+
+
+def _info(name: str, size: int, directory: bool = False) -> tarfile.TarInfo:
+    info = tarfile.TarInfo(name)
+    info.type = tarfile.DIRTYPE if directory else tarfile.REGTYPE
+    info.size = 0 if directory else size
+    info.mode = 0o755 if directory else 0o644
+    info.mtime = 0
+    info.uid = info.gid = 0
+    info.uname = info.gname = ""
+    return info
+
+
+def tarball(files: dict[str, bytes], top: str) -> bytes:
+    """The .tar.gz bytes of files (plus SHA256SUMS) under the folder ``top``."""
+    entries = {**files, SUMS: sha256sums(files)}
+    raw = io.BytesIO()
+    with tarfile.open(fileobj=raw, mode="w", format=tarfile.USTAR_FORMAT) as tar:
+        tar.addfile(_info(top, 0, directory=True))
+        for name in sorted(entries):
+            tar.addfile(_info(f"{top}/{name}", len(entries[name])), io.BytesIO(entries[name]))
+    out = io.BytesIO()
+    with gzip.GzipFile(filename="", mode="wb", fileobj=out, compresslevel=9, mtime=0) as gz:
+        gz.write(raw.getvalue())
+    return out.getvalue()
+
+
+def make_dist(fw_dir: Path, out_dir: Path) -> Path:
+    """Write <out_dir>/<package>.tar.gz of fw_dir atomically; returns its path."""
+    top = package_name(fw_dir)
+    data = tarball(firmware_files(fw_dir), top)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / f"{top}.tar.gz"
+    write_file_atomic(path, data)
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """python -m gen.checks.dist [FIRMWARE_DIR [OUT_DIR]] (defaults: firmware, dist)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    fw_dir = Path(args[0]) if args else Path("firmware")
+    out_dir = Path(args[1]) if len(args) > 1 else Path("dist")
+    try:
+        path = make_dist(fw_dir, out_dir)
+    except UserError as exc:
+        print(exc.line(), file=sys.stderr)
+        return 2
+    print(f"{path}  sha256 {hashlib.sha256(path.read_bytes()).hexdigest()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,137 @@
+"""Stage 7: render the C sources and their companions from the one description.
+
+jinja2 is set up as CVXPYgen does (StrictUndefined, trim_blocks,
+lstrip_blocks, keep_trailing_newline); every template in ``templates/`` is
+named after its output (``clutch_interp.c.j2`` renders ``clutch_interp.c``).
+Nothing here writes to disk: :func:`render_firmware` returns {file name: bytes}.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import jinja2
+
+from gen.codegen.fixedpoint import CTYPES
+
+#: The templates: package data ``gen.templates`` (the repository's top-level ``templates/``).
+TEMPLATE_DIR = Path(str(resources.files("gen.templates")))
+#: C sources and headers, in build order.
+C_TEMPLATES = (
+    "clutch_fixed.h", "clutch_tables.h", "clutch_tables.c", "clutch_interp.h", "clutch_interp.c",
+    "clutch_observer.h", "clutch_observer.c", "clutch_predictor.h", "clutch_predictor.c",
+    "clutch_stab.h", "clutch_stab.c", "clutch_ctrl.h", "clutch_ctrl.c",
+)
+
+
+def environment() -> jinja2.Environment:
+    """The jinja2 environment of every template."""
+    env = jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(TEMPLATE_DIR)),
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        keep_trailing_newline=True,
+        autoescape=False,
+    )
+    return env
+
+
+class _Fmt(dict):
+    """A format dict whose ``comment`` reads like 'int32_t Q18 [rad/s]' in templates."""
+
+    @property
+    def comment(self) -> str:
+        return f"{self['ctype']} Q{self['frac']} [{self['unit']}]"
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return self[name]
+        except KeyError as exc:
+            raise AttributeError(name) from exc
+
+
+def _cdef(consts: dict[str, dict[str, Any]]) -> Any:
+    def cdef(name: str) -> str:
+        c = consts[name]
+        if c["ctype"] == "uint32_t":
+            value = f"({c['value']}U)"
+        else:
+            value = f"(({c['ctype']}){c['value']})"
+        return f"#define {name} {value}  /* {c['doc']} */"
+
+    return cdef
+
+
+def context(spec: dict[str, Any]) -> dict[str, Any]:
+    """Template variables: the spec itself, with formats and a constant helper."""
+    ctx = dict(spec)
+    ctx["gen"] = spec["generator"]
+    ctx["fmt"] = {k: _Fmt(v) for k, v in spec["fmt"].items()}
+    ctx["cdef"] = _cdef(spec["consts"])
+    ctx["t_step_cells"] = spec["design"]["t_step_cells"]
+    return ctx
+
+
+def render_c(spec: dict[str, Any]) -> dict[str, bytes]:
+    """Every C source and header."""
+    env = environment()
+    ctx = context(spec)
+    return {name: env.get_template(f"c/{name}.j2").render(ctx).encode() for name in C_TEMPLATES}
+
+
+#: The C functions whose intermediates each block of the range table lists.
+RANGE_BLOCKS = {
+    "interp": "clutch_interp.c: clutch_interp_cell, clutch_interp_y10, clutch_interp_traj",
+    "observer": "clutch_observer.c: clutch_observer_step",
+    "predictor": "clutch_predictor.c: clutch_predict",
+    "stab": "clutch_stab.c: clutch_stab",
+    "ctrl": "clutch_ctrl.c: clutch_ctrl_step and its phases",
+}
+
+
+def _headroom(row: dict[str, Any]) -> str:
+    """Bits between the largest magnitude of a row and its limit: the type's, or 2^62 for a
+    product (the domain of cf_shr_rnd)."""
+    limit = 2**62 if row["name"].endswith("_product") else CTYPES[row["ctype"]][1] + 1
+    big = max(abs(row["min_raw"]), abs(row["max_raw"]), 1)
+    return str(max(0, (limit // big).bit_length() - 1))
+
+
+def ranges_markdown(spec: dict[str, Any]) -> str:
+    """The value range of every intermediate, one table per block."""
+    lines = ["# Value ranges of the fixed-point intermediates", "",
+             "Computed by the generator from the formats; every C expression stays inside its row.",
+             "physical = raw * 2^-Q. Headroom: whole bits between the largest magnitude and the limit",
+             "(the type's; 2^62 for a product, the domain of the rounding shift cf_shr_rnd).",
+             "The tests replay the fuzzer's corpus through the integer twin and fail if any value leaves",
+             "its row; Frama-C Eva proves the C free of overflow from any state (`make prove`).", ""]
+    blocks: dict[str, list[dict[str, Any]]] = {}
+    for row in spec["ranges"]:
+        blocks.setdefault(row["block"], []).append(row)
+    for block, rows in blocks.items():
+        lines += [f"## {block}", ""]
+        if block in RANGE_BLOCKS:
+            lines += [f"In {RANGE_BLOCKS[block]}.", ""]
+        lines += ["| name | type | Q | raw min | raw max | min | max | unit | headroom | meaning |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            lines.append(f"| {r['name']} | {r['ctype']} | {r['frac']} | {r['min_raw']} | {r['max_raw']} | "
+                         f"{r['min']:.6g} | {r['max']:.6g} | {r['unit']} | {_headroom(r)} | {r['doc']} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def manifest(files: dict[str, bytes], spec: dict[str, Any]) -> str:
+    """SHA-256 of every generated file, the vehicle file's and the generator version."""
+    doc = {
+        "generator": spec["generator"],
+        "vehicle": spec["vehicle"],
+        "tables": spec["tables_meta"],
+        "files": {name: hashlib.sha256(data).hexdigest() for name, data in sorted(files.items())},
+    }
+    return json.dumps(doc, indent=2) + "\n"

@@ -1,0 +1,252 @@
+"""The offline finite-horizon problem of section 2.2 and 3.2, solved with cvxpy + Clarabel.
+
+Problem, exactly as in the comment of ``reference.toml``::
+
+    minimise   sum_{k=0}^{N-1} dt ((x_k - x_eq)' diag(q) (x_k - x_eq) + r u_k^2)
+    over       y10, u_0 .. u_{N-1}
+    subject to x_{k+1} = Ad x_k + Bd u_k            (exact ZOH of (2))
+               x_0 = x0(y10, Gamma_e0, Gamma_c0)    (section 3.2)
+               x_N = x_eq(Gamma_e0)                 (equation (3))
+               y1_k >= 0 for k = 0..N,  u_k <= 0   (and u_k >= -u_max if configured)
+
+Formulation choices (see README, "The offline problem"):
+
+* Sparse: the states x_1..x_N are variables and the dynamics are equality
+  constraints, so the KKT matrix stays banded and the solve time grows
+  linearly with N (a condensed formulation has a dense N x N Hessian).
+* Gamma_e is constant (its rows of A and B are zero), so it is not a
+  variable: it enters the dynamics as the parameter Gamma_e0. Its terminal
+  equality is therefore implied and not posed a second time, which would make
+  the KKT system singular.
+* Scaled: each variable is expressed in a unit of its typical size
+  (:class:`Scaling`), so that Clarabel's equilibration starts from entries of
+  order one.
+* DPP: Gamma_e0 and Gamma_c0 are cvxpy Parameters; the problem is
+  canonicalised once and re-solved for every grid point.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+
+from gen.offline.model import (
+    GAMMA_C,
+    GAMMA_E,
+    THETA,
+    Y1,
+    Y2,
+    DrivelineParams,
+    discretise_zoh,
+    equilibrium,
+    initial_state,
+    state_space,
+)
+
+#: Components of x kept as QP variables (Gamma_e is the constant parameter).
+KEPT = (Y1, Y2, THETA, GAMMA_C)
+#: Absolute tolerance of the independent verification, in scaled units.
+VERIFY_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class ProblemSpec:
+    """Everything the QP needs: model, horizon [s], step dt [s], weights, optional u_max [N m/s]."""
+
+    driveline: DrivelineParams
+    horizon: float
+    dt: float
+    q: tuple[float, ...]
+    r: float
+    u_max: float | None
+    gamma_scale: float  # typical torque [N m], sets the scaling
+
+    @property
+    def N(self) -> int:
+        """Number of steps horizon / dt."""
+        return round(self.horizon / self.dt)
+
+
+@dataclass(frozen=True)
+class Scaling:
+    """Typical magnitudes: y1, y2 [rad/s], theta [rad], Gamma_c [N m], u [N m/s]."""
+
+    x: np.ndarray  # (4,) for KEPT components
+    u: float
+
+
+@dataclass(frozen=True)
+class Solution:
+    """One solved grid point in SI units; x has all five components of (2)."""
+
+    gamma_e0: float
+    gamma_c0: float
+    x: np.ndarray  # (N + 1, 5) states x_0 .. x_N
+    u: np.ndarray  # (N,) clutch torque rate u_k [N m/s]
+    cost: float
+    status: str
+    solve_time: float  # Clarabel's own solve time [s]
+
+    @property
+    def y10(self) -> float:
+        """Activation slip y1(t_0) [rad/s]."""
+        return float(self.x[0, Y1])
+
+
+def scaling(spec: ProblemSpec) -> Scaling:
+    """Units of the QP variables from the physics, so the scaled entries are of order one.
+
+    A torque offset of ``gamma_scale`` decays over the horizon, so u is of order
+    gamma_scale / horizon; it moves the engine against the gearbox-plus-vehicle at
+    about gamma_scale / J_e, so the slip is of order gamma_scale horizon / J_e; the
+    shaft twist and speed follow from the stiffness and the slipping mode.
+    """
+    p = spec.driveline
+    g = spec.gamma_scale
+    theta = g / p.k
+    omega_slip = np.sqrt(p.k / p.J_t2)  # slipping mode [rad/s]
+    return Scaling(
+        x=np.array([g * spec.horizon / p.J_e / 4.0, theta * omega_slip / 4.0, theta, g]),
+        u=g / spec.horizon,
+    )
+
+
+def reduced_dynamics(spec: ProblemSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact ZOH of (2) split as x+ = Ad x + Bd u + Ed Gamma_e0 over the KEPT components."""
+    A, B = state_space(spec.driveline)
+    Ad, Bd = discretise_zoh(A, B, spec.dt)
+    idx = np.array(KEPT)
+    return Ad[np.ix_(idx, idx)], Bd[idx, 0], Ad[idx, GAMMA_E]
+
+
+class EngagementQP:
+    """The problem canonicalised once (DPP); :meth:`solve` re-solves it for one grid point."""
+
+    def __init__(self, spec: ProblemSpec) -> None:
+        self.spec = spec
+        self.scale = scaling(spec)
+        self.Ad, self.Bd, self.Ed = reduced_dynamics(spec)
+        self.gamma_e0 = cp.Parameter(name="gamma_e0")
+        self.gamma_c0 = cp.Parameter(name="gamma_c0")
+        self.problem, self.xs, self.us = self._build()
+        assert self.problem.is_dpp()
+
+    def _build(self) -> tuple[cp.Problem, cp.Variable, cp.Variable]:
+        spec, sc = self.spec, self.scale
+        N = spec.N
+        Sx = sc.x
+        # Scaled variables: x = Sx * xs, u = su * us.
+        xs = cp.Variable((N + 1, 4), name="x_scaled")
+        us = cp.Variable(N, name="u_scaled")
+        # Dynamics in scaled units: xs+ = (Sx^-1 Ad Sx) xs + (Sx^-1 Bd su) us + (Sx^-1 Ed) Gamma_e0.
+        Ads = (self.Ad * Sx[None, :]) / Sx[:, None]
+        Bds = self.Bd * sc.u / Sx
+        Eds = self.Ed / Sx
+        x_eq = self._eq_scaled()
+        x0 = self._x0_scaled()
+        cons = [
+            xs[1:, :] == xs[:-1, :] @ Ads.T + cp.reshape(us, (N, 1), order="C") @ Bds[None, :]
+            + np.ones((N, 1)) @ (Eds[None, :] * self.gamma_e0),
+            xs[0, 1:] == x0,  # y2, theta, Gamma_c at t0; y1 (= y10) is free
+            xs[N, :] == x_eq,  # all but Gamma_e, which is constant by construction
+            xs[:, 0] >= 0.0,  # y1_k >= 0, k = 0..N
+            us <= 0.0,
+        ]
+        if spec.u_max is not None:
+            cons.append(us >= -spec.u_max / sc.u)
+        wq = np.array([spec.q[i] for i in KEPT]) * Sx**2  # weights in scaled units
+        dev = xs[:N, :] - np.ones((N, 1)) @ cp.reshape(x_eq, (1, 4), order="C")
+        norm = 1.0 / (spec.horizon * float(np.sum(wq) + spec.r * sc.u**2))
+        data = (Ads, Bds, Eds, wq, np.array([norm, sc.u, spec.r * sc.u**2 * norm]))
+        if not all(np.all(np.isfinite(d)) for d in data):
+            raise ValueError("the scaled QP data are not all finite numbers")
+        cost = spec.dt * norm * (
+            cp.sum(cp.multiply(np.ones((N, 1)) @ wq[None, :], cp.square(dev)))
+            + spec.r * sc.u**2 * cp.sum_squares(us)
+        )
+        return cp.Problem(cp.Minimize(cost), cons), xs, us
+
+    def _eq_scaled(self) -> cp.Expression:
+        """x_eq(Gamma_e0) over KEPT, scaled: linear in the parameter."""
+        e = equilibrium(self.spec.driveline, 1.0)[np.array(KEPT)] / self.scale.x
+        return e * self.gamma_e0
+
+    def _x0_scaled(self) -> cp.Expression:
+        """[y2, theta, Gamma_c] of x0(., Gamma_e0, Gamma_c0), scaled: linear in Gamma_c0."""
+        unit = initial_state(self.spec.driveline, 0.0, 0.0, 1.0)[np.array(KEPT)] / self.scale.x
+        return unit[1:] * self.gamma_c0
+
+    def solve(self, gamma_e0: float, gamma_c0: float) -> Solution:
+        """Solve the QP for one (Gamma_e0, Gamma_c0) [N m]; the status is not checked here."""
+        self.gamma_e0.value = gamma_e0
+        self.gamma_c0.value = gamma_c0
+        try:
+            with warnings.catch_warnings():
+                # cvxpy warns (on stderr, several lines) about badly scaled data; a failing point is
+                # reported on one line by the caller instead, and a good one needs no warning.
+                warnings.simplefilter("ignore")
+                self.problem.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10,
+                                   tol_feas=1e-10, max_iter=200)
+        except (cp.error.SolverError, ValueError) as exc:
+            return self._failed(gamma_e0, gamma_c0, f"solver error: {exc}")
+        if self.xs.value is None or self.us.value is None:
+            return self._failed(gamma_e0, gamma_c0, str(self.problem.status))
+        x = np.zeros((self.spec.N + 1, 5))
+        x[:, list(KEPT)] = self.xs.value * self.scale.x[None, :]
+        x[:, GAMMA_E] = gamma_e0
+        stats = self.problem.solver_stats
+        return Solution(
+            gamma_e0=gamma_e0,
+            gamma_c0=gamma_c0,
+            x=x,
+            u=np.asarray(self.us.value) * self.scale.u,
+            cost=float(self.problem.value),
+            status=str(self.problem.status),
+            solve_time=float(stats.solve_time or 0.0),
+        )
+
+    def _failed(self, gamma_e0: float, gamma_c0: float, status: str) -> Solution:
+        n = self.spec.N
+        return Solution(gamma_e0, gamma_c0, np.full((n + 1, 5), np.nan), np.full(n, np.nan),
+                        float("nan"), status, 0.0)
+
+
+def verify(spec: ProblemSpec, sol: Solution) -> str | None:
+    """Check a solution independently of the solver; None when it holds, else the reason.
+
+    Re-simulates the full five-state ZOH model of (2) from x_0 with the returned u,
+    then checks x_0 against x0(y10), x_N against x_eq, y1 >= -tol and u <= tol
+    (and u >= -u_max - tol), all in the QP's scaled units.
+    """
+    if sol.status.startswith("solver error"):
+        return sol.status
+    if sol.status != cp.OPTIMAL:
+        return f"solver status {sol.status!r}, expected 'optimal'"
+    p = spec.driveline
+    sc = scaling(spec)
+    full_scale = np.array([sc.x[0], sc.x[1], sc.x[2], sc.x[3], sc.x[3]])
+    A, B = state_space(p)
+    Ad, Bd = discretise_zoh(A, B, spec.dt)
+    x0 = initial_state(p, sol.y10, sol.gamma_e0, sol.gamma_c0)
+    if np.max(np.abs(sol.x[0] - x0) / full_scale) > VERIFY_TOL:
+        return "initial state differs from x0(y10) of section 3.2"
+    sim = np.empty_like(sol.x)
+    sim[0] = x0
+    for k in range(spec.N):
+        sim[k + 1] = Ad @ sim[k] + Bd[:, 0] * sol.u[k]
+    dyn = float(np.max(np.abs(sim - sol.x) / full_scale[None, :]))
+    if dyn > VERIFY_TOL * spec.N:
+        return f"dynamics residual {dyn:.2e} (scaled), expected <= {VERIFY_TOL * spec.N:.1e}"
+    term = float(np.max(np.abs(sim[-1] - equilibrium(p, sol.gamma_e0)) / full_scale))
+    if term > VERIFY_TOL * spec.N:
+        return f"terminal residual {term:.2e} (scaled), expected <= {VERIFY_TOL * spec.N:.1e}"
+    if np.min(sol.x[:, Y1]) / sc.x[0] < -VERIFY_TOL:
+        return f"slip y1 = {np.min(sol.x[:, Y1]):.3g} rad/s < 0"
+    if np.max(sol.u) / sc.u > VERIFY_TOL:
+        return f"clutch torque rate u = {np.max(sol.u):.3g} N m/s > 0"
+    if spec.u_max is not None and np.min(sol.u) / sc.u < -spec.u_max / sc.u - VERIFY_TOL:
+        return f"clutch torque rate u = {np.min(sol.u):.3g} N m/s < -u_max"
+    return None

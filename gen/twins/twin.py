@@ -1,0 +1,362 @@
+"""The bit-exact integer twin of the generated C, in Python.
+
+Every function mirrors one C function of the templates, operation for
+operation, with the constants of the same spec dict (:mod:`gen.codegen.spec`). The
+tests drive the C (through cffi) and this twin with the same inputs and
+demand identical integers; the twin is in turn compared with the float
+reference (:mod:`gen.twins.reference`) within bounds derived from the formats.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from gen.codegen.fixedpoint import sat, shr_rnd
+
+INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
+W_ONE = 1 << 15
+
+
+def cf_sat32(x: int, lo: int, hi: int) -> int:
+    """Twin of cf_sat32."""
+    return sat(x, lo, hi)
+
+
+def cf_gain(x: int, c: int, s: int) -> int:
+    """Twin of cf_gain: round(x c / 2^s)."""
+    return shr_rnd(x * c, s)
+
+
+def cf_lerp(a: int, b: int, w: int) -> int:
+    """Twin of cf_lerp: a + round((b - a) w / 2^15), saturated to int32."""
+    return sat(a + shr_rnd((b - a) * w, 15), INT32_MIN, INT32_MAX)
+
+
+@dataclass
+class Cell:
+    """Twin of clutch_cell_t."""
+
+    ie: int = 0
+    ic: int = 0
+    we: int = 0
+    wc: int = 0
+    dg: int = 0
+    gcf: int = 0
+
+
+@dataclass
+class Observer:
+    """Twin of clutch_observer_t."""
+
+    omega_hat: int = 0
+    gamma_c_hat: int = 0
+
+
+@dataclass
+class Delay:
+    """Twin of clutch_delay_t."""
+
+    line: list[int] = field(default_factory=list)
+    head: int = 0
+
+
+@dataclass
+class Ctrl:
+    """Twin of clutch_ctrl_t."""
+
+    obs: Observer = field(default_factory=Observer)
+    delay: Delay = field(default_factory=Delay)
+    cell: Cell = field(default_factory=Cell)
+    clutch_cmd: int = 0
+    engine_cmd: int = 0
+    gamma_e0: int = 0
+    k_corr: int = 0
+    slip_ref: int = 0
+    k: int = 0
+    phase: int = 0
+
+
+class Twin:
+    """All blocks of one generated firmware, as integer Python functions."""
+
+    def __init__(self, spec: dict[str, Any]) -> None:
+        self.spec = spec
+        self.c = {name: item["value"] for name, item in spec["consts"].items()}
+        self.tables = spec["tables"]
+        self.layout = spec["layout"]
+        self.ne = spec["axes"]["gamma_e0"]["samples"]
+        self.nc = spec["axes"]["dgamma_c"]["samples"]
+        self.nt = spec["axes"]["t"]["samples"]
+        self.delay_steps = spec["design"]["delay_steps"]
+        self.sig = {s["name"]: s for s in spec["inputs"] + spec["outputs"]}
+        self.launch = spec["launch"]
+        self.phases = spec["phases"]
+
+    # ------------------------------------------------------------------ interp
+    @staticmethod
+    def _axis_pos(pos: int, last_cell: int) -> tuple[int, int]:
+        up = pos & 0xFFFFFFFF
+        i = up >> 15
+        if i > last_cell:
+            return last_cell, W_ONE
+        return i, up & 0x7FFF
+
+    def _sample(self, name: str, *idx: int) -> int:
+        t = self.tables[name]
+        v = t["raw"]
+        for i in idx:
+            v = v[i]
+        return v * (1 << t["up"]) if t["up"] >= 0 else shr_rnd(v, -t["up"])
+
+    def interp_cell(self, gamma_e0: int, dgamma_c: int) -> Cell:
+        """Twin of clutch_interp_cell."""
+        c = self.c
+        ge = sat(gamma_e0, c["GE_MIN"], c["GE_MAX"])
+        dg = sat(dgamma_c, c["DG_MIN"], c["DG_MAX"])
+        ie, we = self._axis_pos(cf_gain(ge - c["GE_MIN"], c["GE_INV"], c["GE_INV_SHIFT"]), self.ne - 2)
+        ic, wc = self._axis_pos(cf_gain(dg - c["DG_MIN"], c["DG_INV"], c["DG_INV_SHIFT"]), self.nc - 2)
+        return Cell(ie, ic, we, wc, dg, cf_gain(ge, c["CF_RATIO"], c["CF_RATIO_SHIFT"]))
+
+    def _safe_cell(self, cell: Cell) -> tuple[int, int, int, int]:
+        return (min(cell.ie, self.ne - 2), min(cell.ic, self.nc - 2),
+                sat(cell.we, 0, W_ONE), sat(cell.wc, 0, W_ONE))
+
+    def _time_pos(self, k: int) -> tuple[int, int]:
+        c = self.c
+        kk = min(k, c["HORIZON_STEPS"])
+        return self._axis_pos(cf_gain(kk, c["T_STEP"], c["T_STEP_SHIFT"]), self.nt - 2)
+
+    def interp_y10(self, cell: Cell) -> int:
+        """Twin of clutch_interp_y10."""
+        if self.layout == "separable":
+            dg = sat(cell.dg, self.c["DG_MIN"], self.c["DG_MAX"])
+            return shr_rnd(self.tables["s_y10"]["raw"][0] * dg, self.c["S_Y10_SHIFT"])
+        ie, ic, we, wc = self._safe_cell(cell)
+        s = self._sample
+        lo = cf_lerp(s("y10", ie, ic), s("y10", ie, ic + 1), wc)
+        hi = cf_lerp(s("y10", ie + 1, ic), s("y10", ie + 1, ic + 1), wc)
+        return cf_lerp(lo, hi, we)
+
+    def _tri(self, name: str, ie: int, ic: int, we: int, wc: int, it: int, wt: int) -> int:
+        s = self._sample
+        c00 = cf_lerp(s(name, ie, ic, it), s(name, ie, ic, it + 1), wt)
+        c01 = cf_lerp(s(name, ie, ic + 1, it), s(name, ie, ic + 1, it + 1), wt)
+        c10 = cf_lerp(s(name, ie + 1, ic, it), s(name, ie + 1, ic, it + 1), wt)
+        c11 = cf_lerp(s(name, ie + 1, ic + 1, it), s(name, ie + 1, ic + 1, it + 1), wt)
+        return cf_lerp(cf_lerp(c00, c01, wc), cf_lerp(c10, c11, wc), we)
+
+    def interp_traj(self, cell: Cell, k: int) -> tuple[int, int]:
+        """Twin of clutch_interp_traj: (Gamma_c*, y1*)."""
+        it, wt = self._time_pos(k)
+        if self.layout == "separable":
+            c = self.c
+            dg = sat(cell.dg, c["DG_MIN"], c["DG_MAX"])
+            gcf = sat(cell.gcf, c["GCF_MIN"], c["GCF_MAX"])
+            sc, sy = self.tables["s_c"]["raw"], self.tables["s_y1"]["raw"]
+            s_c = cf_lerp(sc[it], sc[it + 1], wt)
+            s_y1 = cf_lerp(sy[it], sy[it + 1], wt)
+            return gcf + shr_rnd(s_c * dg, c["S_C_SHIFT"]), shr_rnd(s_y1 * dg, c["S_Y1_SHIFT"])
+        ie, ic, we, wc = self._safe_cell(cell)
+        return (self._tri("gamma_c_opt", ie, ic, we, wc, it, wt),
+                self._tri("y1_opt", ie, ic, we, wc, it, wt))
+
+    # ---------------------------------------------------------------- observer
+    def observer_step(self, o: Observer, omega_bar: int, gamma_e_bar: int) -> None:
+        """Twin of clutch_observer_step (updates o in place)."""
+        c = self.c
+        w = sat(o.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        g = sat(o.gamma_c_hat, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
+        e_w = sat(omega_bar, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) - w
+        e_g = sat(gamma_e_bar, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"]) - g
+        dw = cf_gain(e_w, c["OBS_M11"], c["OBS_M11_SHIFT"]) + cf_gain(e_g, c["OBS_M12"], c["OBS_M12_SHIFT"])
+        dgc = cf_gain(e_w, c["OBS_M21"], c["OBS_M21_SHIFT"]) + cf_gain(e_g, c["OBS_M22"], c["OBS_M22_SHIFT"])
+        o.omega_hat = sat(w + dw, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        o.gamma_c_hat = sat(g + dgc, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
+
+    # --------------------------------------------------------------- predictor
+    def delay_init(self) -> Delay:
+        """Twin of clutch_delay_init."""
+        return Delay([0] * max(self.delay_steps, 1), 0)
+
+    def delay_push(self, d: Delay, raw: int) -> int:
+        """Twin of clutch_delay_push."""
+        n = max(self.delay_steps, 1)
+        if self.delay_steps == 0:
+            d.head = 0
+            d.line[0] = raw
+            return raw
+        h = d.head if d.head < n else 0
+        oldest = d.line[h]
+        d.line[h] = raw
+        h += 1
+        d.head = h if h < n else 0
+        return oldest
+
+    def predict(self, o: Observer, gamma_e_bar_delayed: int) -> int:
+        """Twin of clutch_predict."""
+        c = self.c
+        w = sat(o.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        g = sat(o.gamma_c_hat, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
+        e = sat(gamma_e_bar_delayed, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"]) - g
+        return sat(w + cf_gain(e, c["PRED_GAIN"], c["PRED_GAIN_SHIFT"]), c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+
+    # -------------------------------------------------------------- stabiliser
+    def stab(self, y1: int, y1_ref: int) -> int:
+        """Twin of clutch_stab."""
+        c = self.c
+        e = sat(y1, c["SLIP_MIN"], c["SLIP_MAX"]) - sat(y1_ref, c["SLIP_MIN"], c["SLIP_MAX"])
+        return sat(cf_gain(e, c["STAB_KP"], c["STAB_KP_SHIFT"]), -c["STAB_LIMIT"], c["STAB_LIMIT"])
+
+    # -------------------------------------------------------------- supervisor
+    def ctrl_init(self) -> Ctrl:
+        """Twin of clutch_ctrl_init."""
+        return Ctrl(obs=Observer(), delay=self.delay_init(), cell=Cell(), k_corr=self.c["KCORR_ONE"],
+                    phase=self.phases["idle"])
+
+    def launch_lookup(self, pedal: int, key: str) -> int:
+        """Twin of launch_lookup over the 'engine' or 'clutch' table."""
+        p, y, slope = self.launch["pedal"], self.launch[key], self.launch[f"{key}_slope"]
+        n = len(p)
+        v = y[0]
+        for i in range(n):
+            if pedal >= p[i]:
+                v = y[i] + cf_gain(pedal - p[i], slope[i], self.c["LAUNCH_SLOPE_SHIFT"]) if i + 1 < n else y[i]
+        return v
+
+    @staticmethod
+    def toward(x: int, target: int, step: int) -> int:
+        """Twin of toward (rate limit)."""
+        if x < target:
+            return x + step if target - x > step else target
+        return x - step if x - target > step else target
+
+    def k_corr_of(self, cmd: int, est: int) -> int:
+        """Twin of k_corr_of."""
+        c = self.c
+        if est <= 0:
+            return c["KCORR_MAX"]
+        k = 0
+        for bit in range(16):
+            cand = k | (0x8000 >> bit)
+            if cand * est <= cmd * 16384:
+                k = cand
+        return sat(k, c["KCORR_MIN"], c["KCORR_MAX"])
+
+    def _locked(self, s: Ctrl, pedal: int) -> None:
+        c = self.c
+        s.phase = self.phases["locked"]
+        s.clutch_cmd = self.toward(s.clutch_cmd, c["CLAMP_TORQUE"], c["CLOSE_STEP"])
+        request = self.launch_lookup(pedal, "engine") if pedal >= c["PEDAL_ON"] else 0
+        s.engine_cmd = self.toward(s.engine_cmd, request, c["CLUTCH_STEP"])
+
+    def _fallback(self, s: Ctrl, pedal: int, y1: int, omega_pred: int) -> None:
+        c = self.c
+        gamma_e = self.launch_lookup(pedal, "engine")
+        s.phase = self.phases["fallback"]
+        s.engine_cmd = gamma_e
+        if omega_pred < c["STALL_GUARD"]:
+            target = cf_gain(gamma_e, c["FALLBACK_RATIO"], c["FALLBACK_RATIO_SHIFT"])
+            s.clutch_cmd = self.toward(s.clutch_cmd, target, c["CLUTCH_STEP"])
+        elif omega_pred > c["STALL_RESUME"]:
+            s.clutch_cmd = self.toward(s.clutch_cmd, c["CLAMP_TORQUE"], c["FALLBACK_STEP"])
+        if y1 <= c["LOCK_SLIP"]:
+            self._locked(s, pedal)
+
+    def _open_loop(self, s: Ctrl, pedal: int, y1: int, omega_pred: int) -> None:
+        c = self.c
+        gamma_e = self.launch_lookup(pedal, "engine")
+        target = self.launch_lookup(pedal, "clutch")
+        gamma_c_hat = sat(s.obs.gamma_c_hat, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
+        dg = gamma_c_hat - cf_gain(gamma_e, c["CF_RATIO"], c["CF_RATIO_SHIFT"])
+        s.phase = self.phases["open_loop"]
+        s.engine_cmd = gamma_e
+        s.clutch_cmd = self.toward(s.clutch_cmd, target, c["CLUTCH_STEP"])
+        s.k = min(s.k + 1, 0xFFFF)
+        if y1 <= c["LOCK_SLIP"]:
+            self._locked(s, pedal)
+        elif omega_pred < c["STALL_GUARD"] or s.k > c["OPEN_LOOP_TIMEOUT"]:
+            self._fallback(s, pedal, y1, omega_pred)
+        elif dg >= c["ACT_DG_MIN"]:
+            cell = self.interp_cell(gamma_e, dg)
+            if y1 <= self.interp_y10(cell):
+                s.cell = cell
+                s.gamma_e0 = gamma_e
+                s.k_corr = self.k_corr_of(s.clutch_cmd, gamma_c_hat)
+                s.k = 0
+                s.phase = self.phases["optimal"]
+
+    def _optimal(self, s: Ctrl, pedal: int, y1: int, omega_pred: int) -> None:
+        c = self.c
+        if s.k >= c["HORIZON_STEPS"]:
+            self._locked(s, pedal)
+            return
+        if omega_pred < c["STALL_GUARD"]:
+            self._fallback(s, pedal, y1, omega_pred)
+            return
+        gamma_c_ref, y1_ref = self.interp_traj(s.cell, s.k)
+        k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])
+        cmd = shr_rnd(k_corr * gamma_c_ref, 14) + self.stab(y1, y1_ref)
+        s.clutch_cmd = sat(cmd, 0, c["CLAMP_TORQUE"])
+        s.engine_cmd = sat(s.gamma_e0, 0, c["ENGINE_CMD_MAX"])
+        s.slip_ref = y1_ref
+        s.k = (s.k + 1) & 0xFFFF
+
+    def _idle(self, s: Ctrl, pedal: int, y1: int, omega_pred: int) -> None:
+        c = self.c
+        if pedal >= c["PEDAL_ON"]:
+            s.k = 0
+            self._open_loop(s, pedal, y1, omega_pred)
+        else:
+            s.phase = self.phases["idle"]
+            s.engine_cmd = 0
+            s.clutch_cmd = self.toward(s.clutch_cmd, 0, c["CLUTCH_STEP"])
+
+    def _input(self, name: str, raw: int) -> int:
+        sg = self.sig[name]
+        return sat(raw, sg["raw_min"], sg["raw_max"])
+
+    def _output(self, name: str, x: int, shift: int) -> int:
+        sg = self.sig[name]
+        return sat(shr_rnd(x, shift), sg["raw_min"], sg["raw_max"])
+
+    def ctrl_step(self, s: Ctrl, inp: dict[str, int]) -> dict[str, int]:
+        """Twin of clutch_ctrl_step: raw inputs to raw outputs, updating s."""
+        c = self.c
+        pedal = self._input("pedal", inp["pedal"])
+        omega_bar = self._input("engine_speed_can", inp["engine_speed_can"]) * c["IN_SPEED_SCALE"]
+        gamma_e_raw = self._input("engine_torque_can", inp["engine_torque_can"])
+        omega_g = self._input("gearbox_speed", inp["gearbox_speed"]) * c["IN_SPEED_SCALE"]
+        gamma_e_bar = self.delay_push(s.delay, gamma_e_raw) * c["IN_TORQUE_SCALE"]
+        if s.phase == self.phases["idle"] and s.clutch_cmd == 0:
+            s.obs.omega_hat, s.obs.gamma_c_hat = omega_bar, 0
+        self.observer_step(s.obs, omega_bar, gamma_e_bar)
+        omega_pred = self.predict(s.obs, gamma_e_bar)
+        y1 = omega_pred - omega_g
+        s.clutch_cmd = sat(s.clutch_cmd, 0, c["CLAMP_TORQUE"])
+        s.engine_cmd = sat(s.engine_cmd, 0, c["ENGINE_CMD_MAX"])
+        s.slip_ref = 0
+        ph = self.phases
+        released = pedal < c["PEDAL_ON"]
+        if s.phase == ph["open_loop"]:
+            (self._idle if released else self._open_loop)(s, pedal, y1, omega_pred)
+        elif s.phase == ph["optimal"]:
+            self._optimal(s, pedal, y1, omega_pred)
+        elif s.phase == ph["locked"]:
+            self._locked(s, pedal)
+        elif s.phase == ph["fallback"]:
+            if released:
+                self._idle(s, pedal, y1, omega_pred)
+            else:
+                self._fallback(s, pedal, y1, omega_pred)
+        else:
+            self._idle(s, pedal, y1, omega_pred)
+        ts, ss = c["OUT_TORQUE_SHIFT"], c["OUT_SPEED_SHIFT"]
+        return {
+            "clutch_torque_cmd": self._output("clutch_torque_cmd", s.clutch_cmd, ts),
+            "engine_torque_cmd": self._output("engine_torque_cmd", s.engine_cmd, ts),
+            "engine_speed_pred": self._output("engine_speed_pred", omega_pred, ss),
+            "clutch_torque_est": self._output("clutch_torque_est", s.obs.gamma_c_hat, ts),
+            "slip_ref": self._output("slip_ref", s.slip_ref, ss),
+            "phase": s.phase,
+        }

@@ -1,0 +1,161 @@
+"""Target build: the generated C cross-compiled for Cortex-M4 and Cortex-M0, and what the objects say.
+
+Every fact is read back from the objects with binutils (sections, symbols,
+instructions), from gcc's own -fstack-usage and -fcallgraph-info output, or
+from probes the target compiler evaluates (sizeof, offsetof); the README and
+interface.json are then checked against those facts.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+from helpers.ecu_tools import markdown_table, need, numbers
+from helpers.fwfixtures import Built
+
+from gen.checks import ecu
+
+TARGETS = sorted(ecu.TARGETS)
+
+
+@pytest.fixture(scope="module")
+def builds(fw_default: Built, tmp_path_factory: pytest.TempPathFactory) -> dict[str, ecu.TargetBuild]:
+    need("arm-none-eabi-gcc")
+    root = tmp_path_factory.mktemp("ecu-target")
+    return {t: ecu.cross_compile(fw_default.path, root / t, t) for t in TARGETS}
+
+
+def test_flags_are_the_host_strict_set_without_o2() -> None:
+    from gen.codegen.toolchain import STRICT_FLAGS
+
+    for target in TARGETS:
+        flags = ecu.strict_target_flags(target)
+        assert [f for f in flags if f in STRICT_FLAGS] == [f for f in STRICT_FLAGS if f != "-O2"]
+        assert "-Werror" in flags and "-O2" not in flags
+        assert {f"-mcpu={target}", "-mthumb", "-mfloat-abi=soft", "-Os", "-ffunction-sections"} <= set(flags)
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_every_source_cross_compiles_warning_free(builds: dict[str, ecu.TargetBuild], fw_default: Built,
+                                                  target: str) -> None:
+    b = builds[target]
+    assert sorted(b.objects) == sorted(p.name for p in fw_default.path.glob("*.c"))
+    noisy = {name: o.diagnostics for name, o in b.objects.items() if o.diagnostics.strip()}
+    assert not noisy, f"{target}: compiler output under {' '.join(b.flags)}: {noisy}"
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_no_float_division_heap_or_stdio_symbol(builds: dict[str, ecu.TargetBuild], target: str) -> None:
+    b = builds[target]
+    externals = b.referenced_externals()
+    assert not ecu.forbidden(externals), f"{target} references {ecu.forbidden(externals)}"
+    every_undefined = {s for o in b.objects.values() for s in o.undefined}
+    assert not [s for s in every_undefined if re.search(r"div|mod", s) and s.startswith("__")]
+    assert not [s for s in every_undefined if s.startswith(("__aeabi_f", "__aeabi_d", "__aeabi_i2", "__aeabi_l2"))]
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_no_division_or_float_instruction(builds: dict[str, ecu.TargetBuild], target: str) -> None:
+    """No hardware divide (the M0 has none; the C promises none) and no VFP instruction anywhere."""
+    b = builds[target]
+    for name in b.objects:
+        obj = b.out_dir / f"{Path(name).stem}.o"
+        text = subprocess.run(["arm-none-eabi-objdump", "-d", str(obj)], capture_output=True, text=True,
+                              check=True).stdout
+        mnemonics = {line.split("\t")[2].split()[0] for line in text.splitlines() if line.count("\t") >= 2}
+        assert not mnemonics & {"sdiv", "udiv"}, f"{target} {name}: hardware division"
+        assert not [m for m in mnemonics if m.startswith("v")], f"{target} {name}: floating-point instruction"
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_library_symbols_are_those_the_readme_lists(builds: dict[str, ecu.TargetBuild], fw_default: Built,
+                                                    target: str) -> None:
+    """Referenced externals are allowed by firmware/README.md, and what it says is referenced is."""
+    table = ecu.allowed_symbol_table(fw_default.fw.files["README.md"].decode())
+    referenced = builds[target].referenced_externals()
+    allowed = {s for s, col in table.items() if col[target] in ("yes", "permitted")}
+    claimed = {s for s, col in table.items() if col[target] == "yes"}
+    assert referenced <= allowed, f"{target}: not in the README's table: {sorted(referenced - allowed)}"
+    assert claimed <= referenced, f"{target}: the README says these are referenced, they are not: " \
+                                  f"{sorted(claimed - referenced)}"
+    assert not ecu.forbidden(allowed), "the README allows a forbidden symbol"
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_sizes_and_no_static_ram(builds: dict[str, ecu.TargetBuild], fw_default: Built, target: str) -> None:
+    b = builds[target]
+    doc = json.loads(fw_default.fw.files["interface.json"])
+    assert all(o.ram == 0 for o in b.objects.values()), {n: o.ram for n, o in b.objects.items()}
+    assert b.objects["clutch_tables.c"].rodata == sum(t["bytes"] for t in doc["tables"].values())
+    assert b.objects["clutch_tables.c"].text == 0
+    for name, o in b.objects.items():
+        if name != "clutch_tables.c":
+            assert o.text > 0, name
+    assert b.flash == sum(o.text + o.rodata for o in b.objects.values())
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_struct_sizes_and_offsets_match_the_readme(builds: dict[str, ecu.TargetBuild], fw_default: Built,
+                                                   target: str) -> None:
+    b = builds[target]
+    readme = fw_default.fw.files["README.md"].decode()
+    m = re.search(r"one `clutch_ctrl_t` per controlled clutch \((\d+) bytes", readme)
+    assert m is not None and int(m.group(1)) == b.sizeof["clutch_ctrl_t"]
+    mem = {r["what"]: r["bytes"] for r in markdown_table(readme, "## Memory")}
+    assert int(mem["`clutch_ctrl_t` per instance".replace("`", "")]) == b.sizeof["clutch_ctrl_t"]
+    assert numbers(mem["clutch_ctrl_in_t, clutch_ctrl_out_t"]) == [b.sizeof["clutch_ctrl_in_t"],
+                                                                   b.sizeof["clutch_ctrl_out_t"]]
+    for heading, struct in (("### Inputs (clutch_ctrl_in_t)", "clutch_ctrl_in_t"),
+                            ("### Outputs (clutch_ctrl_out_t)", "clutch_ctrl_out_t")):
+        rows = markdown_table(readme.replace("`", ""), heading)
+        for r in rows:
+            assert int(r["offset in struct"]) == b.probed[f"offsetof({struct}, {r['signal']})"], r["signal"]
+    # and so do the SYMBOL_LINK offsets of clutch.a2l's MEASUREMENTs
+    a2l = fw_default.fw.files["clutch.a2l"].decode()
+    links = re.findall(r"/begin MEASUREMENT (\w+)\.(\w+) .*?SYMBOL_LINK \"(\w+)\" (\d+)", a2l, re.S)
+    assert len(links) == len(b.probed) - len(ecu.PROBED_STRUCTS)
+    for instance, member, symbol, offset in links:
+        assert instance == symbol
+        assert int(offset) == b.probed[f"offsetof({instance}_t, {member})"], member
+    # the host build (cffi) agrees with the target
+    assert fw_default.lib.clutch_sizeof_ctrl() == b.sizeof["clutch_ctrl_t"]
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_every_frame_is_static_and_the_call_graph_has_no_recursion(builds: dict[str, ecu.TargetBuild],
+                                                                    target: str) -> None:
+    b = builds[target]
+    assert b.stack, "no -fstack-usage output"
+    assert {f.qualifier for f in b.stack} == {"static"}, [f for f in b.stack if f.qualifier != "static"]
+    # the .su figures and the call graph's agree, function by function
+    su = {(f.location, f.name): f.bytes for f in b.stack}
+    ci = {(f.location, f.name): f.bytes for f in b.graph.frames.values()}
+    assert su == ci
+    assert ecu.STEP in b.graph.frames and "clutch_ctrl_init" in b.graph.frames
+    # gcc's call graph files and the objects' branch relocations agree on every call gcc lists
+    for node, callees in b.graph.ci_edges.items():
+        assert callees <= b.graph.reloc_edges.get(node, set()), node
+    # every node the step reaches is compiled here or is a library helper of the README's table
+    assert b.graph.external <= b.referenced_externals() | set(b.graph.frames)
+    # library helpers are leaves whose frames the disassembly gives
+    assert all(v is not None for v in b.helper_frames.values()), b.helper_frames
+    path = ecu.worst_stack_path(b)
+    assert path.chain[0][0] == ecu.STEP
+    assert path.bytes == sum(n for _, n in path.chain)
+    # no path is deeper: check every simple path by brute force on this small graph
+    def deepest(node: str, seen: tuple[str, ...]) -> int:
+        own = b.graph.frames[node].bytes if node in b.graph.frames else b.helper_frames[node] or 0
+        return own + max((deepest(c, (*seen, node)) for c in b.graph.callees(node) if c not in seen), default=0)
+    assert deepest(ecu.STEP, ()) == path.bytes
+
+
+def test_cortex_m0_multiplies_64_bit_through_libgcc_only(builds: dict[str, ecu.TargetBuild]) -> None:
+    """ARMv6-M: the 64-bit products go to __aeabi_lmul, whose frame is read from libgcc; the M4 has none."""
+    m0, m4 = builds["cortex-m0"], builds["cortex-m4"]
+    assert "__aeabi_lmul" in m0.referenced_externals()
+    assert "__aeabi_lmul" not in m4.referenced_externals()
+    assert m0.helper_frames["__aeabi_lmul"] is not None and m0.helper_frames["__aeabi_lmul"] > 0

@@ -1,0 +1,38 @@
+"""The code standard, checked with the suite: ruff over the package and the tests (pyproject's rules)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_ruff_is_clean() -> None:
+    res = subprocess.run([sys.executable, "-m", "ruff", "check", "gen", "tests"], cwd=REPO,
+                         capture_output=True, text=True, check=False)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_the_pipeline_layers_hold() -> None:
+    """import-linter's contract in pyproject.toml: no module imports from a layer above its own."""
+    res = subprocess.run([str(Path(sys.executable).parent / "lint-imports"), "--no-cache"], cwd=REPO,
+                         capture_output=True, text=True, check=False)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_a_back_edge_breaks_the_contract(tmp_path: Path) -> None:
+    """The contract is live: a copy of the package with one upward import (config -> sim) fails it."""
+    import shutil
+
+    pkg = tmp_path / "gen"
+    shutil.copytree(REPO / "gen", pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    (pkg / "templates").mkdir(exist_ok=True)
+    (pkg / "templates" / "__init__.py").write_text("")
+    init = pkg / "config" / "__init__.py"
+    init.write_text(init.read_text() + "\nfrom gen.sim import plant  # noqa: E402,F401\n")
+    shutil.copy(REPO / "pyproject.toml", tmp_path / "pyproject.toml")
+    res = subprocess.run([str(Path(sys.executable).parent / "lint-imports"), "--no-cache"], cwd=tmp_path,
+                         capture_output=True, text=True, check=False, env={"PYTHONPATH": str(tmp_path)})
+    assert res.returncode != 0 and "gen.config is not allowed to import gen.sim" in res.stdout, res.stdout

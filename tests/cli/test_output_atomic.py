@@ -1,0 +1,102 @@
+"""All-or-nothing output: an interrupted or failing `clutchgen firmware` leaves the previous folder as it was."""
+
+from __future__ import annotations
+
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from gen.output import write_tree_atomic
+
+REPO = Path(__file__).resolve().parents[2]
+CLUTCHGEN = [sys.executable, "-m", "gen.cli"]
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def previous(tmp_path: Path) -> Path:
+    out = tmp_path / "firmware"
+    out.mkdir()
+    (out / "clutch_ctrl.c").write_text("/* the previous, good firmware */\n")
+    (out / "README.md").write_text("previous\n")
+    return out
+
+
+def leftovers(tmp_path: Path) -> list[str]:
+    return sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("."))
+
+
+def test_failing_write_keeps_previous_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    out = previous(tmp_path)
+    before = snapshot(out)
+    real_open = open
+    count = {"n": 0}
+
+    def failing_open(path: object, mode: str = "r", *args: object, **kwargs: object) -> object:
+        if "w" in mode:
+            count["n"] += 1
+            if count["n"] == 3:
+                raise OSError(28, "No space left on device", str(path))
+        return real_open(path, mode, *args, **kwargs)  # type: ignore[call-overload]
+
+    monkeypatch.setattr("builtins.open", failing_open)
+    with pytest.raises(OSError):
+        write_tree_atomic(out, {f"f{i}.c": b"x" * 10 for i in range(6)})
+    monkeypatch.undo()
+    assert snapshot(out) == before and leftovers(tmp_path) == []
+
+
+def _limit_file_size() -> None:
+    # Files larger than 16 KiB cannot be written (EFBIG; Python ignores SIGXFSZ): the tables source is larger.
+    resource.setrlimit(resource.RLIMIT_FSIZE, (16 * 1024, 16 * 1024))
+
+
+def test_cli_with_a_write_that_fails_changes_nothing(tmp_path: Path) -> None:
+    out = previous(tmp_path)
+    before = snapshot(out)
+    res = subprocess.run([*CLUTCHGEN, "firmware", "--out", str(out)], capture_output=True, text=True, cwd=REPO,
+                         preexec_fn=_limit_file_size, check=False)
+    assert res.returncode == 2, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1 and "cannot write" in res.stderr
+    assert "Traceback" not in res.stderr
+    assert snapshot(out) == before and leftovers(tmp_path) == []
+
+
+def test_cli_interrupted_changes_nothing(tmp_path: Path) -> None:
+    """SIGINT during the sweep of a slow vehicle (dt = 1 ms: N = 600 per QP)."""
+    out = previous(tmp_path)
+    before = snapshot(out)
+    slow = tmp_path / "slow.toml"
+    slow.write_text("[optimal]\ndt = 0.001\n")
+    proc = subprocess.Popen([*CLUTCHGEN, "firmware", "--vehicle", str(slow), "--out", str(out), "--quiet"],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(1.5)
+    assert proc.poll() is None, "the run finished before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err
+    assert snapshot(out) == before and leftovers(tmp_path) == []
+    assert os.listdir(out)
+
+
+def test_outputs_get_the_usual_modes(tmp_path: Path) -> None:
+    """Not the private modes of mkstemp / mkdtemp: what open() and mkdir() give under the umask."""
+    from gen.output import write_file_atomic
+
+    mask = os.umask(0o022)
+    try:
+        write_tree_atomic(tmp_path / "fw", {"a.c": b"x", "sub/b.h": b"y"})
+        write_file_atomic(tmp_path / "t.npz", b"z")
+    finally:
+        os.umask(mask)
+    assert (tmp_path / "fw").stat().st_mode & 0o777 == 0o755
+    assert (tmp_path / "fw" / "a.c").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "t.npz").stat().st_mode & 0o777 == 0o644

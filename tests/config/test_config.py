@@ -1,0 +1,191 @@
+"""Vehicle files: the reference is accepted as is, defaults are documented, bad input is one clear line.
+
+Every malformed vehicle in ``tests/config/bad_vehicles/`` starts with two comment lines
+naming what the error must say::
+
+    # key: <key path, or - for a file-level error>
+    # expect: <text the expectation must contain>
+
+and is run through the real console script, as a user would.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import subprocess
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from gen.config import SCHEMA, default_vehicle_path, load_vehicle, schema_markdown, with_overrides
+from gen.errors import UserError
+
+REPO = Path(__file__).resolve().parents[2]
+SHARED_REFERENCE = REPO.parent / "shared" / "vehicles" / "reference.toml"
+BAD = Path(__file__).resolve().parent / "bad_vehicles"
+CLUTCHGEN = REPO / ".venv" / "bin" / "clutchgen"
+BAD_FILES = sorted(BAD.glob("*.toml"))
+
+
+def run_tables(vehicle: Path, out: Path) -> subprocess.CompletedProcess[str]:
+    """``clutchgen tables --vehicle F --out OUT`` as a user runs it."""
+    return subprocess.run(
+        [str(CLUTCHGEN), "tables", "--vehicle", str(vehicle), "--out", str(out)],
+        capture_output=True, text=True, timeout=120, check=False,
+    )
+
+
+def expectation(path: Path) -> tuple[str, str]:
+    """(key path, expected text) from the two header comment lines of a bad vehicle file."""
+    head = path.read_bytes().decode("utf-8", errors="replace").splitlines()[:2]
+    key = re.fullmatch(r"# key: (.+)", head[0])
+    expect = re.fullmatch(r"# expect: (.+)", head[1])
+    assert key and expect, f"{path.name} lacks its '# key:' / '# expect:' header"
+    return key.group(1).strip(), expect.group(1).strip()
+
+
+def assert_user_error(proc: subprocess.CompletedProcess[str], vehicle: Path, out: Path, key: str, expect: str) -> None:
+    """Exit 2, one stderr line naming file, key path and expectation, no traceback, nothing written."""
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, proc.stderr
+    line = lines[0]
+    assert line.startswith("clutchgen: error: "), line
+    assert str(vehicle) in line, line
+    if key != "-":
+        assert f"{vehicle}: {key}: " in line, line
+    assert expect in line, line
+    assert "expected" in line, line
+    assert not out.exists()
+
+
+def test_there_are_enough_bad_vehicles() -> None:
+    assert len(BAD_FILES) >= 22
+
+
+@pytest.mark.parametrize("vehicle", BAD_FILES, ids=[p.stem for p in BAD_FILES])
+def test_bad_vehicle_is_one_line_exit_2_and_writes_nothing(vehicle: Path, tmp_path: Path) -> None:
+    key, expect = expectation(vehicle)
+    out = tmp_path / "tables.npz"
+    assert_user_error(run_tables(vehicle, out), vehicle, out, key, expect)
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    vehicle, out = tmp_path / "no_such_car.toml", tmp_path / "tables.npz"
+    assert_user_error(run_tables(vehicle, out), vehicle, out, "-", "expected a readable vehicle file")
+
+
+def test_unreadable_file_a_directory(tmp_path: Path) -> None:
+    # Tests run as root in CI, where mode 000 does not stop a read; a directory always does.
+    vehicle, out = tmp_path / "car.toml", tmp_path / "tables.npz"
+    vehicle.mkdir()
+    assert_user_error(run_tables(vehicle, out), vehicle, out, "-", "expected a readable vehicle file")
+
+
+def test_bad_file_leaves_an_existing_output_untouched(tmp_path: Path) -> None:
+    out = tmp_path / "tables.npz"
+    out.write_bytes(b"previous tables")
+    proc = run_tables(BAD / "nan.toml", out)
+    assert proc.returncode == 2
+    assert out.read_bytes() == b"previous tables"
+
+
+# --------------------------------------------------------------------------- the reference and defaults
+
+
+def test_packaged_reference_is_byte_identical_to_shared() -> None:
+    assert SHARED_REFERENCE.is_file(), f"shared/ must be a sibling of the repository: {SHARED_REFERENCE}"
+    assert default_vehicle_path().read_bytes() == SHARED_REFERENCE.read_bytes()
+    assert (REPO / "gen" / "config" / "reference.toml").read_bytes() == SHARED_REFERENCE.read_bytes()
+
+
+def test_reference_accepted_exactly_as_is() -> None:
+    doc = tomllib.loads(SHARED_REFERENCE.read_text(encoding="utf-8"))
+    veh = load_vehicle(SHARED_REFERENCE)
+    assert veh.name == doc["vehicle"]["name"] == "reference"
+    assert veh.sha256 == hashlib.sha256(SHARED_REFERENCE.read_bytes()).hexdigest()
+    # Every value the file gives is the value loaded, unchanged.
+    for section, keys in doc.items():
+        for key, value in keys.items():
+            assert veh.raw[section][key] == value, f"{section}.{key}"
+    assert veh.optimal.N == 60
+    assert veh.grid.gamma_e0.samples * veh.grid.dgamma_c.samples * veh.optimal.N == 4320  # Table 1 of the paper
+
+
+def test_default_vehicle_is_the_reference() -> None:
+    assert load_vehicle(None).raw == load_vehicle(SHARED_REFERENCE).raw
+
+
+def test_empty_file_yields_the_documented_defaults(tmp_path: Path) -> None:
+    empty = tmp_path / "bare_car.toml"
+    empty.write_bytes(b"")
+    veh = load_vehicle(empty)
+    assert veh.name == "bare_car"  # the file name without extension
+    for section, keys in SCHEMA.items():
+        for key, spec in keys.items():
+            if section == "vehicle" and key == "name":
+                continue
+            assert veh.raw[section][key] == spec.default, f"{section}.{key}"
+    assert veh.optimal.u_max is None  # no rate limit unless asked for
+    # The reference file sets a subset of the keys, all at their documented defaults.
+    ref = tomllib.loads(SHARED_REFERENCE.read_text(encoding="utf-8"))
+    for section, keys in ref.items():
+        for key, value in keys.items():
+            if (section, key) != ("vehicle", "name"):
+                assert SCHEMA[section][key].default == value, f"{section}.{key}"
+
+
+def test_every_default_is_valid_on_its_own() -> None:
+    for section, keys in SCHEMA.items():
+        for key, spec in keys.items():
+            if spec.kind in ("float", "float?") and spec.default is not None:
+                assert math.isfinite(spec.default), f"{section}.{key}"
+
+
+def test_integers_are_accepted_where_numbers_are_expected(tmp_path: Path) -> None:
+    f = tmp_path / "ints.toml"
+    f.write_text("[driveline]\nk = 60\n[optimal]\nr = 1\n", encoding="utf-8")
+    veh = load_vehicle(f)
+    assert veh.driveline.k == 60.0 and isinstance(veh.driveline.k, float)
+
+
+def test_overrides_round_trip_an_absent_optional_key() -> None:
+    veh = load_vehicle(None)
+    again = with_overrides(veh, "optimal", dt=0.005)
+    assert again.optimal.u_max is None and again.optimal.N == 120
+    limited = with_overrides(veh, "optimal", u_max=100.0)
+    assert limited.optimal.u_max == 100.0
+
+
+def test_overrides_are_validated() -> None:
+    with pytest.raises(UserError, match=r"optimal\.dt"):
+        with_overrides(load_vehicle(None), "optimal", dt=-1.0)
+
+
+def test_error_line_format() -> None:
+    err = UserError("car.toml", "driveline.k", "expected a positive number, got -1")
+    assert err.line() == "clutchgen: error: car.toml: driveline.k: expected a positive number, got -1"
+
+
+# --------------------------------------------------------------------------- README key table
+
+
+def readme_key_table() -> str:
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    m = re.search(r"<!-- config-table:begin -->\n(.*?)<!-- config-table:end -->", text, re.S)
+    assert m, "README.md lacks the config-table markers"
+    return m.group(1)
+
+
+def test_readme_key_table_is_the_schema() -> None:
+    assert readme_key_table() == schema_markdown()
+
+
+def test_schema_table_lists_every_key() -> None:
+    rows = [r for r in schema_markdown().splitlines()[2:] if r.startswith("| ")]
+    listed = {tuple(c.strip(" |`[]") for c in r.split(" | ")[:2]) for r in rows}
+    assert listed == {(s, k) for s, keys in SCHEMA.items() for k in keys}

@@ -1,0 +1,1 @@
+"""Shared test helpers: firmware fixtures, tool lookup, the paper's figures, a pseudo-terminal runner."""

@@ -1,0 +1,117 @@
+"""Faults in closed loop (robustness issue): the generated C on the simulated car never loses a launch.
+
+Each fault runs on the plant of gen/sim/plant.py with the CAN view of gen/sim/can.py and
+the C controller through cffi. A launch must lock up without stall, or fall
+back to the documented conventional strategy (phase 4 of interface.json) and
+then lock up; the clutch command must never run away or keep oscillating.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import pytest
+from helpers.fwfixtures import Built
+
+from gen.config import load_vehicle
+from gen.sim.hil import CController
+from gen.sim.simulate import SCENARIOS, fleet_of, simulate
+
+VEH = load_vehicle()
+BASE = SCENARIOS["nominal_p40"]
+FAULTS = {
+    # Broadcasts in [0.50, 0.70) s lost: the gearbox unit's engine speed is frozen for 200 ms,
+    # inside the optimal phase (which starts at about 0.45 s in this scenario; checked below).
+    "speed_frozen_200ms_phase2": replace(BASE, name="speed_frozen_200ms_phase2", frames_lost=(0.50, 0.70)),
+    "torque_estimate_plus20": replace(BASE, name="torque_estimate_plus20", torque_bias=0.20),
+    "torque_estimate_minus20": replace(BASE, name="torque_estimate_minus20", torque_bias=-0.20),
+    "friction_minus30": replace(BASE, name="friction_minus30", friction_factor=0.70),
+    "ballast_400kg_slope_10pct": replace(BASE, name="ballast_400kg_slope_10pct", extra_mass=400.0, slope=0.10),
+}
+
+
+@pytest.fixture(scope="module")
+def runs(fw_default: Built) -> tuple[Any, list[str]]:
+    """One vectorised run: a car per fault, traces recorded."""
+    names = list(FAULTS)
+    ctrl = CController(fw_default.path, fw_default.spec, build_dir=fw_default.path.parent / "build")
+    res = simulate(ctrl, VEH, fleet_of(VEH, [FAULTS[n] for n in names]), duration=8.0, record=True)
+    return res, names
+
+
+def _car(runs: tuple[Any, list[str]], name: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    res, names = runs
+    i = names.index(name)
+    return res.metrics.car(i), res.trace.car(i)
+
+
+@pytest.mark.parametrize("name", list(FAULTS))
+def test_fault_never_loses_the_launch(runs: tuple[Any, list[str]], name: str) -> None:
+    m, tr = _car(runs, name)
+    assert not m["stalled"] and m["locked"], m
+    phases = tr["phase"].astype(int)
+    assert phases[-1] == 3, "the launch ends locked"
+    # Phases only move forward (0, 1, then 2 or 4, then 3): no re-entry, no oscillation between phases.
+    seen = [int(p) for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
+    assert seen in ([0, 1, 2, 3], [0, 1, 4, 3], [0, 1, 2, 4, 3], [0, 1, 3]), seen
+    assert m["min_engine_speed"] > VEH.plant.stall_speed
+
+
+@pytest.mark.parametrize("name", list(FAULTS))
+def test_clutch_command_never_runs_away_nor_keeps_oscillating(runs: tuple[Any, list[str]], name: str) -> None:
+    _, tr = _car(runs, name)
+    cmd, phase = tr["clutch_cmd"], tr["phase"].astype(int)
+    T = VEH.controller.period
+    lsb = 2.0**-7  # the interface's clutch torque lsb
+    assert cmd.min() >= 0.0 and cmd.max() <= VEH.controller.clamp_torque
+    per_task = np.diff(cmd[:: round(T / VEH.plant.step)])
+    ph_task = phase[:: round(T / VEH.plant.step)][1:]
+    # Open loop and fallback move the clutch at the launch rate at most; phase 3 closes monotonically
+    # at the close rate: a runaway command would break one of these.
+    for ph, rate in ((1, VEH.launch.clutch_rate), (4, VEH.launch.clutch_rate)):
+        if np.any(ph_task == ph):
+            assert np.max(np.abs(per_task[ph_task == ph])) <= rate * T + lsb
+    locked = per_task[ph_task == 3]
+    assert np.all(locked >= -lsb) and np.max(locked) <= VEH.controller.close_rate * T + lsb
+    # Once the optimal phase is over nothing oscillates: the locked phase is monotone (above), and the
+    # last 0.5 s of the run hold a constant command.
+    tail = cmd[-round(0.5 / VEH.plant.step):]
+    assert np.ptp(tail) <= lsb or np.all(np.diff(tail) >= -1e-9)
+
+
+def swings(x: np.ndarray, h: float) -> int:
+    """Reversals of x by more than h (hysteresis): each up-then-down or down-then-up counts once."""
+    n, ref, d = 0, float(x[0]), 0
+    for v in x[1:]:
+        if d >= 0 and v < ref - h:
+            n, d, ref = n + (d > 0), -1, float(v)
+        elif d <= 0 and v > ref + h:
+            n, d, ref = n + (d < 0), 1, float(v)
+        elif (d > 0 and v > ref) or (d < 0 and v < ref):
+            ref = float(v)
+    return n
+
+
+@pytest.mark.parametrize("name", list(FAULTS))
+def test_no_oscillation_of_the_clutch_command_in_the_optimal_phase(runs: tuple[Any, list[str]], name: str) -> None:
+    """The optimal trajectory is monotone (u <= 0) and the stabiliser a first-order loop with T_cl = 0.1 s,
+    whose closed loop cannot follow much above 1 / (2 pi T_cl) = 1.6 Hz: in the 0.6 s phase a genuine
+    correction reverses the command a couple of times. An oscillation at a driveline mode (3.4 or 8.9 Hz)
+    would reverse it 4 to 10 times. Fewer than 5 reversals of more than a quarter of the stabiliser's
+    authority (5 N m) rules that out."""
+    _, tr = _car(runs, name)
+    cmd, phase = tr["clutch_cmd"], tr["phase"].astype(int)
+    if np.any(phase == 2):
+        assert swings(cmd[phase == 2], VEH.stabiliser.limit / 4) < 5
+
+
+def test_frozen_speed_window_falls_in_the_optimal_phase(runs: tuple[Any, list[str]]) -> None:
+    """The 200 ms freeze must hit phase 2, else the scenario would not test what it claims."""
+    _, tr = _car(runs, "speed_frozen_200ms_phase2")
+    t = np.arange(len(tr["phase"])) * VEH.plant.step
+    frozen = (t >= 0.50 + VEH.can.delay) & (t < 0.70 + VEH.can.delay)
+    assert np.mean(tr["phase"][frozen] == 2) > 0.5
+    # The CAN engine speed is indeed constant there (no frame reaches the gearbox unit).
+    assert np.ptp(tr["engine_speed_can"][frozen]) == 0.0
