@@ -1,0 +1,169 @@
+"""The fixed-point primitives against exact rational arithmetic.
+
+clutch_fixed.h (through a cffi shim) and the integer twin's copies are both
+compared with :class:`fractions.Fraction` and the rounding rule the firmware's
+documents state: divide exactly, then round half away from zero; saturate at
+the bounds. The C and the twin agreeing with each other is not enough: a
+rounding bug made the same way in both (truncation for round-to-nearest, say)
+passes every C-against-twin test and fails here.
+"""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import cffi
+import pytest
+from helpers.fwfixtures import Built
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gen.codegen.fixedpoint import SHR_MAX, sat, shr_rnd
+from gen.codegen.toolchain import STRICT_FLAGS
+from gen.twins import twin
+
+I32_MIN, I32_MAX = -(2**31), 2**31 - 1
+#: Q15 weight of one (the interpolators' weights run 0..2^15).
+W_ONE = 2**15
+
+
+def round_half_away(x: Fraction) -> int:
+    """The documented rounding rule, on an exact rational: nearest integer, ties away from zero."""
+    m = math.floor(abs(x) + Fraction(1, 2))
+    return m if x >= 0 else -m
+
+
+def oracle_shr_rnd(x: int, s: int) -> int:
+    return round_half_away(Fraction(x, 2**s))
+
+
+def oracle_sat(x: int, lo: int, hi: int) -> int:
+    return max(lo, min(hi, x))
+
+
+def oracle_lerp(a: int, b: int, w: int) -> int:
+    """a + (b - a) w / 2^15 with the increment rounded, saturated to int32."""
+    return oracle_sat(a + round_half_away(Fraction((b - a) * w, W_ONE)), I32_MIN, I32_MAX)
+
+
+def oracle_gain(x: int, c: int, s: int) -> int:
+    return round_half_away(Fraction(x * c, 2**s))
+
+
+@pytest.fixture(scope="module")
+def prim(fw_default: Built, tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """clutch_fixed.h of the default firmware, compiled with the strict flags behind the shim."""
+    out: Path = tmp_path_factory.mktemp("fixed_shim")
+    ffi = cffi.FFI()
+    ffi.cdef("""
+        int64_t shim_shr_rnd(int64_t x, uint32_t s);
+        int32_t shim_sat32(int64_t x, int32_t lo, int32_t hi);
+        int64_t shim_mul(int32_t a, int32_t b);
+        int64_t shim_gain(int32_t x, int32_t c, uint32_t s);
+        int32_t shim_lerp(int32_t a, int32_t b, int32_t w);
+    """)
+    shim = (resources.files("gen.templates") / "harness" / "fixed_shim.c").read_text(encoding="utf-8")
+    ffi.set_source("_clutch_fixed_shim", shim, include_dirs=[str(fw_default.path)],
+                   extra_compile_args=[f for f in STRICT_FLAGS if f != "-Wpedantic"])
+    lib_path = ffi.compile(tmpdir=str(out), verbose=False)
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("_clutch_fixed_shim", lib_path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.lib
+
+
+SHIFTS = st.integers(1, 62)
+SHR_ARGS = st.integers(-SHR_MAX, SHR_MAX)
+I32 = st.integers(I32_MIN, I32_MAX)
+I64 = st.integers(-(2**63), 2**63 - 1)
+
+
+def _ties(s: int) -> list[int]:
+    """Arguments on and next to the rounding ties of a shift by s, both signs, and the domain edges."""
+    half = 1 << (s - 1)
+    base = [0, 1, -1, half, -half, half - 1, -(half - 1), half + 1, -(half + 1), 3 * half, -3 * half,
+            (1 << s) - 1, -((1 << s) - 1), SHR_MAX, -SHR_MAX, SHR_MAX - half, -(SHR_MAX - half)]
+    return [x for x in base if abs(x) <= SHR_MAX]
+
+
+@pytest.mark.parametrize("s", [1, 2, 7, 14, 15, 16, 31, 32, 61, 62])
+def test_shr_rnd_on_ties_and_edges(prim: Any, s: int) -> None:
+    for x in _ties(s):
+        want = oracle_shr_rnd(x, s)
+        assert prim.shim_shr_rnd(x, s) == want, (x, s)
+        assert shr_rnd(x, s) == want, (x, s)
+
+
+@settings(max_examples=2000, deadline=None)
+@given(SHR_ARGS, SHIFTS)
+def test_shr_rnd_exact(prim: Any, x: int, s: int) -> None:
+    want = oracle_shr_rnd(x, s)
+    assert prim.shim_shr_rnd(x, s) == want
+    assert shr_rnd(x, s) == want
+
+
+def test_shr_rnd_is_odd_and_ties_go_away_from_zero(prim: Any) -> None:
+    """Symmetry about zero is the stated reason for rounding the magnitude: -x gives -(x), ties to +-(n+1)."""
+    for s in (1, 5, 15):
+        for n in range(0, 9):
+            tie = (2 * n + 1) << (s - 1)  # exactly (n + 1/2) 2^s
+            assert prim.shim_shr_rnd(tie, s) == n + 1
+            assert prim.shim_shr_rnd(-tie, s) == -(n + 1)
+
+
+@settings(max_examples=1000, deadline=None)
+@given(I64, I32, I32)
+def test_sat32_exact(prim: Any, x: int, a: int, b: int) -> None:
+    lo, hi = min(a, b), max(a, b)
+    want = oracle_sat(x, lo, hi)
+    assert prim.shim_sat32(x, lo, hi) == want
+    assert sat(x, lo, hi) == want
+    assert twin.cf_sat32(x, lo, hi) == want
+
+
+@settings(max_examples=1000, deadline=None)
+@given(I32, I32)
+def test_mul_exact(prim: Any, a: int, b: int) -> None:
+    assert prim.shim_mul(a, b) == a * b
+
+
+@settings(max_examples=2000, deadline=None)
+@given(st.integers(-(2**30), 2**30), st.integers(-(2**31) + 1, 2**31 - 1), SHIFTS)
+def test_gain_exact(prim: Any, x: int, c: int, s: int) -> None:
+    """round(x c / 2^s) for |x c| <= 2^61 (the range the spec's analysis allows a gain product)."""
+    if abs(x * c) > SHR_MAX:
+        return
+    want = oracle_gain(x, c, s)
+    assert prim.shim_gain(x, c, s) == want
+    assert twin.cf_gain(x, c, s) == want
+
+
+W = st.integers(0, W_ONE)
+
+
+@settings(max_examples=3000, deadline=None)
+@given(I32, I32, W)
+def test_lerp_exact(prim: Any, a: int, b: int, w: int) -> None:
+    want = oracle_lerp(a, b, w)
+    assert prim.shim_lerp(a, b, w) == want
+    assert twin.cf_lerp(a, b, w) == want
+
+
+def test_lerp_on_nodes_ties_and_edges(prim: Any) -> None:
+    """w = 0 and w = 2^15 give the nodes exactly; half-lsb increments round away from zero; int32 extremes."""
+    cases = [(I32_MIN, I32_MAX, 0), (I32_MIN, I32_MAX, W_ONE), (I32_MAX, I32_MIN, W_ONE), (0, 1, W_ONE // 2),
+             (0, -1, W_ONE // 2), (0, 3, W_ONE // 2), (0, -3, W_ONE // 2), (10, 11, W_ONE // 2 - 1),
+             (I32_MIN, I32_MAX, W_ONE // 2), (I32_MAX, I32_MIN, W_ONE - 1), (-7, 7, 1), (7, -7, W_ONE - 1)]
+    for a, b, w in cases:
+        want = oracle_lerp(a, b, w)
+        assert prim.shim_lerp(a, b, w) == want, (a, b, w)
+        assert twin.cf_lerp(a, b, w) == want, (a, b, w)
+    assert prim.shim_lerp(0, 1, W_ONE // 2) == 1  # exactly half an lsb: away from zero
+    assert prim.shim_lerp(0, -1, W_ONE // 2) == -1
