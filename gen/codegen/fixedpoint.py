@@ -47,9 +47,11 @@ def sat(x: int, lo: int, hi: int) -> int:
 
 def q(value: float, frac: int) -> int:
     """round(value * 2^frac), half away from zero."""
-    y = value * math.ldexp(1.0, frac)
-    r = math.floor(abs(y) + 0.5)
-    return int(r if y >= 0 else -r)
+    y = abs(value * math.ldexp(1.0, frac))  # exact: a power-of-two scaling
+    r = math.floor(y)
+    if y - r >= 0.5:  # y - floor(y) is exact in binary floating point; y + 0.5 is not past 2^52
+        r += 1
+    return int(r if value >= 0 else -r)
 
 
 def frac_bits(max_abs: float, ctype: str, headroom: float = 1.0) -> int:

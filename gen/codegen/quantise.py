@@ -83,7 +83,9 @@ def quantise_array(name: str, values: np.ndarray, word_length: int, unit: str,
     scaled = values * 2.0**f
     raw = (np.sign(scaled) * np.floor(np.abs(scaled) + 0.5)).astype(np.int64)
     lo, hi = CTYPES[ctype]
-    assert raw.min() >= lo and raw.max() <= hi
+    if not (np.all(np.isfinite(values)) and raw.min() >= lo and raw.max() <= hi):
+        raise UserError("quantisation", f"tables.{name}",
+                        f"finite values whose largest magnitude fits {ctype} at Q{f} (got {raw.min()}..{raw.max()})")
     err = float(np.max(np.abs(raw * 2.0**-f - values)))
     return QTable(name, ctype, f, unit, raw, axes, err, doc)
 

@@ -167,3 +167,51 @@ def test_lerp_on_nodes_ties_and_edges(prim: Any) -> None:
         assert twin.cf_lerp(a, b, w) == want, (a, b, w)
     assert prim.shim_lerp(0, 1, W_ONE // 2) == 1  # exactly half an lsb: away from zero
     assert prim.shim_lerp(0, -1, W_ONE // 2) == -1
+
+
+# --------------------------------------------------------- quantisation of constants and tables
+
+FRACS = st.integers(-8, 40)
+
+
+@settings(max_examples=2000, deadline=None)
+@given(st.floats(-1e6, 1e6, allow_nan=False), FRACS)
+def test_q_rounds_half_away_from_zero(value: float, frac: int) -> None:
+    """q(v, f) = round(v 2^f), ties away from zero, on the exact binary value of the float v."""
+    from gen.codegen.fixedpoint import q
+
+    assert q(value, frac) == round_half_away(Fraction(value) * Fraction(2) ** frac)
+
+
+@pytest.mark.parametrize("ctype", ["int16_t", "int32_t"])
+@settings(max_examples=500, deadline=None)
+@given(st.floats(1e-6, 1e7, allow_nan=False))
+def test_frac_bits_is_the_finest_that_fits(ctype: str, max_abs: float) -> None:
+    """f is the largest binary point with max_abs 2^f within the type: one more bit would overflow."""
+    from gen.codegen.fixedpoint import CTYPES, frac_bits
+
+    f = frac_bits(max_abs, ctype)
+    hi = CTYPES[ctype][1]
+    assert Fraction(max_abs) * Fraction(2) ** f <= hi < Fraction(max_abs) * Fraction(2) ** (f + 1)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-500.0, 500.0, allow_nan=False), min_size=2, max_size=30),
+       st.sampled_from([16, 32]))
+def test_tables_are_quantised_to_nearest_at_the_finest_point(values: list[float], word_length: int) -> None:
+    """Every stored sample is the exact nearest integer of v 2^f (half an lsb at most), f the finest point."""
+    import numpy as np
+
+    from gen.codegen.fixedpoint import CTYPES, frac_bits
+    from gen.codegen.quantise import WORD_CTYPE, quantise_array
+
+    arr = np.asarray(values)
+    if float(np.max(np.abs(arr))) < 1e-3:  # a physical table spans more than a thousandth of its unit
+        return
+    t = quantise_array("x", arr, word_length, "N m", ("t",), "test")
+    ctype = WORD_CTYPE[word_length]
+    assert t.frac == frac_bits(float(np.max(np.abs(arr))), ctype)
+    lo, hi = CTYPES[ctype]
+    for v, r in zip(values, t.raw.tolist(), strict=True):
+        assert r == round_half_away(Fraction(v) * Fraction(2) ** t.frac)
+        assert lo <= r <= hi

@@ -1,0 +1,201 @@
+"""Both sides of the supervisor's comparisons, in the C and the twin, from states built for each.
+
+Each test constructs a controller state and an input that put one compared
+quantity exactly on its threshold (and one raw unit beside it), steps the C
+and the twin from that state, and checks the phase both take against the
+rule the firmware documents: the launch starts at pedal >= pedal_on; the
+optimal phase starts when y1 <= y10(Gamma_e, dGamma_c); the fallback when
+the predicted engine speed is below the stall guard; k_corr = command /
+estimate, limited to [k_corr_min, k_corr_max].
+"""
+
+from __future__ import annotations
+
+import copy
+from fractions import Fraction
+from typing import Any
+
+import pytest
+from helpers.fwfixtures import Built
+from helpers.lockstep import c_ctrl_state
+
+from gen.codegen.fixedpoint import q, sat
+from gen.twins.twin import Ctrl, Twin, cf_gain
+
+IN_KEYS = ("pedal", "engine_speed_can", "engine_torque_can", "gearbox_speed")
+
+
+def _c_state(b: Built, s: Ctrl) -> Any:
+    """A C clutch_ctrl_t holding the twin state s."""
+    c = b.ffi.new("clutch_ctrl_t *")
+    c.obs.omega_hat, c.obs.gamma_c_hat = s.obs.omega_hat, s.obs.gamma_c_hat
+    for i, v in enumerate(s.delay.line):
+        c.delay.line[i] = v
+    c.delay.head = s.delay.head
+    for f in ("ie", "ic", "we", "wc", "dg", "gcf"):
+        setattr(c.cell, f, getattr(s.cell, f))
+    for f in ("clutch_cmd", "engine_cmd", "gamma_e0", "k_corr", "slip_ref", "k", "phase"):
+        setattr(c, f, getattr(s, f))
+    return c
+
+
+def step_both(b: Built, s: Ctrl, inp: dict[str, int]) -> tuple[Ctrl, dict[str, int]]:
+    """One step of C and twin from the same state; they must agree; returns the new state and outputs."""
+    c = _c_state(b, s)
+    i = b.ffi.new("clutch_ctrl_in_t *", {k: inp[k] for k in IN_KEYS})
+    o = b.ffi.new("clutch_ctrl_out_t *")
+    b.lib.clutch_ctrl_step(c, i, o)
+    s2 = copy.deepcopy(s)
+    out = b.twin.ctrl_step(s2, inp)
+    assert c_ctrl_state(c) == s2
+    assert {k: getattr(o, k) for k in out} == out
+    return s2, out
+
+
+def _c(b: Built, name: str) -> int:
+    return int(b.spec["consts"][name]["value"])
+
+
+def _phase(b: Built, name: str) -> int:
+    return int(b.twin.phases[name])
+
+
+def _omega_pred(tw: Twin, s: Ctrl, inp: dict[str, int]) -> int:
+    """The predicted engine speed the step will compute (delay line, observer, predictor on a copy)."""
+    t = copy.deepcopy(s)
+    c = tw.c
+    omega_bar = inp["engine_speed_can"] * c["IN_SPEED_SCALE"]
+    gamma_e_bar = tw.delay_push(t.delay, inp["engine_torque_can"]) * c["IN_TORQUE_SCALE"]
+    tw.observer_step(t.obs, omega_bar, gamma_e_bar)
+    return tw.predict(t.obs, gamma_e_bar)
+
+
+def _launch_state(b: Built, pedal: int, clutch: float, gamma_c_hat: float, w: float) -> tuple[Ctrl, dict[str, int]]:
+    """An open-loop state in the middle of a launch and a steady input: engine at w [rad/s], torques held."""
+    tw = b.twin
+    fs, ft = b.spec["fmt"]["speed"]["frac"], b.spec["fmt"]["torque"]["frac"]
+    s = tw.ctrl_init()
+    s.phase = _phase(b, "open_loop")
+    s.k = 40
+    s.clutch_cmd = q(clutch, ft)
+    s.engine_cmd = tw.launch_lookup(pedal, "engine")
+    g_raw = round(tw.launch_lookup(pedal, "engine") / tw.c["IN_TORQUE_SCALE"])
+    s.delay.line = [g_raw] * len(s.delay.line)
+    s.obs.omega_hat, s.obs.gamma_c_hat = q(w, fs), q(gamma_c_hat, ft)
+    inp = {"pedal": pedal, "engine_speed_can": round(q(w, fs) / tw.c["IN_SPEED_SCALE"]),
+           "engine_torque_can": g_raw, "gearbox_speed": 0}
+    return s, inp
+
+
+def _y10_of_step(b: Built, s: Ctrl, inp: dict[str, int]) -> int:
+    """y10 of the cell the open-loop step will pick (Gamma_e from the table, dGamma_c from the estimate)."""
+    tw = b.twin
+    t = copy.deepcopy(s)
+    c = tw.c
+    omega_bar = inp["engine_speed_can"] * c["IN_SPEED_SCALE"]
+    gamma_e_bar = tw.delay_push(t.delay, inp["engine_torque_can"]) * c["IN_TORQUE_SCALE"]
+    tw.observer_step(t.obs, omega_bar, gamma_e_bar)
+    gamma_e = tw.launch_lookup(inp["pedal"], "engine")
+    g_hat = sat(t.obs.gamma_c_hat, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
+    dg = g_hat - cf_gain(gamma_e, c["CF_RATIO"], c["CF_RATIO_SHIFT"])
+    assert dg >= c["ACT_DG_MIN"]
+    return tw.interp_y10(tw.interp_cell(gamma_e, dg))
+
+
+def _on_grid(b: Built, s: Ctrl, inp: dict[str, int]) -> tuple[Ctrl, int]:
+    """s with omega_hat nudged so that the step's predicted speed minus its y10 is a whole gearbox-speed lsb
+    (then a gearbox speed input puts the slip exactly on y10); returns the state and that y10."""
+    scale = b.twin.c["IN_SPEED_SCALE"]
+    for d in range(0, 64 * scale):
+        t = copy.deepcopy(s)
+        t.obs.omega_hat += d
+        y10 = _y10_of_step(b, t, inp)
+        if (_omega_pred(b.twin, t, inp) - y10) % scale == 0:
+            return t, y10
+    raise AssertionError("no omega_hat offset puts the slip on the raw grid")
+
+
+@pytest.mark.parametrize("offset,started", [(0, True), (-1, False), (1, True)])
+def test_launch_starts_at_pedal_on(fw_default: Built, offset: int, started: bool) -> None:
+    b = fw_default
+    s = b.twin.ctrl_init()
+    pedal = _c(b, "PEDAL_ON") + offset
+    inp = {"pedal": pedal, "engine_speed_can": 2688, "engine_torque_can": 0, "gearbox_speed": 0}
+    _, out = step_both(b, s, inp)
+    assert (out["phase"] != _phase(b, "idle")) == started
+
+
+@pytest.mark.parametrize("delta,switched", [(0, True), (1, False), (-1, True)])
+def test_optimal_phase_starts_at_y1_equal_y10(fw_default: Built, delta: int, switched: bool) -> None:
+    """Section 3.4: the switch happens when the slip has come down to y10 (y1 <= y10), not only below it."""
+    b = fw_default
+    pedal = q(0.6, 15)
+    s, inp = _launch_state(b, pedal, clutch=110.0, gamma_c_hat=100.0, w=180.0)
+    s, y10 = _on_grid(b, s, inp)
+    scale = b.twin.c["IN_SPEED_SCALE"]
+    w_pred = _omega_pred(b.twin, s, inp)
+    inp["gearbox_speed"] = (w_pred - y10) // scale - delta  # slip = y10 + delta raw lsb
+    assert w_pred - inp["gearbox_speed"] * scale == y10 + delta * scale
+    _, out = step_both(b, s, inp)
+    assert (out["phase"] == _phase(b, "optimal")) == switched
+
+
+@pytest.mark.parametrize("ratio", [3.0, 1.3, 0.75, 0.2])
+def test_k_corr_is_the_ratio_limited_to_its_bounds(fw_default: Built, ratio: float) -> None:
+    """At the switch k_corr = clutch command / Gamma_c_hat (Q14, rounded down by the bit search), limited to
+    [k_corr_min, k_corr_max]; a ratio beyond either bound is clamped."""
+    b = fw_default
+    veh = b.fw.vehicle
+    pedal = q(0.6, 15)
+    g_hat = 100.0
+    s, inp = _launch_state(b, pedal, clutch=g_hat * ratio, gamma_c_hat=g_hat, w=180.0)
+    s.clutch_cmd = min(s.clutch_cmd, _c(b, "CLAMP_TORQUE"))
+    s, y10 = _on_grid(b, s, inp)
+    scale = b.twin.c["IN_SPEED_SCALE"]
+    inp["gearbox_speed"] = (_omega_pred(b.twin, s, inp) - y10) // scale
+    # the command the switch period holds (the open loop's rate-limited move towards its target)
+    t = copy.deepcopy(s)
+    t2, out = step_both(b, s, inp)
+    assert out["phase"] == _phase(b, "optimal")
+    est = sat(_obs_after(b, t, inp), _c(b, "TORQUE_STATE_MIN"), _c(b, "TORQUE_STATE_MAX"))
+    exact = min(Fraction(t2.clutch_cmd * 16384, est), Fraction(2**16 - 1))
+    lo, hi = q(veh.stabiliser.k_corr_min, 14), q(veh.stabiliser.k_corr_max, 14)
+    want = min(max(int(exact), lo), hi)
+    assert t2.k_corr == want
+    if ratio > veh.stabiliser.k_corr_max:
+        assert t2.k_corr == hi
+    if ratio * 0.95 < veh.stabiliser.k_corr_min:
+        assert t2.k_corr == lo
+
+
+def _obs_after(b: Built, s: Ctrl, inp: dict[str, int]) -> int:
+    t = copy.deepcopy(s)
+    c = b.twin.c
+    g = b.twin.delay_push(t.delay, inp["engine_torque_can"]) * c["IN_TORQUE_SCALE"]
+    b.twin.observer_step(t.obs, inp["engine_speed_can"] * c["IN_SPEED_SCALE"], g)
+    return t.obs.gamma_c_hat
+
+
+@pytest.mark.parametrize("delta,fallback", [(0, False), (-1, True)])
+def test_fallback_starts_below_the_stall_guard(fw_default: Built, delta: int, fallback: bool) -> None:
+    """Phase 2 leaves for the fallback when the predicted engine speed is under the guard (strictly)."""
+    b = fw_default
+    guard = _c(b, "STALL_GUARD")
+    pedal = q(0.6, 15)
+    fs = b.spec["fmt"]["speed"]["frac"]
+    s, inp = _launch_state(b, pedal, clutch=90.0, gamma_c_hat=90.0, w=guard * 2.0**-fs)
+    s.phase = _phase(b, "optimal")
+    s.k = 10
+    s.cell = b.twin.interp_cell(s.engine_cmd, q(20.0, b.spec["fmt"]["torque"]["frac"]))
+    s.k_corr = _c(b, "KCORR_ONE")
+    target = guard + delta
+    t = copy.deepcopy(s)
+    for _ in range(50):  # omega_pred rises by about 1 - M[0][0] per unit of omega_hat: Newton, then exact
+        err = target - _omega_pred(b.twin, t, inp)
+        if err == 0:
+            break
+        t.obs.omega_hat += err if abs(err) < 4 else int(err / (1.0 - b.fw.design.observer.M[0][0]))
+    assert _omega_pred(b.twin, t, inp) == target
+    inp["gearbox_speed"] = 0
+    _, out = step_both(b, t, inp)
+    assert (out["phase"] == _phase(b, "fallback")) == fallback
