@@ -41,3 +41,12 @@ lint: $(STAMP)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
+
+# The standing mutation check (tests/mutation): the curated mutants against their tests, then mutmut over
+# the model, the design and the quantisation with their fast tests. Prints both scores; build/mutation.json.
+.PHONY: mutate
+mutate: $(STAMP)
+	$(BIN)/python tests/mutation/run.py --json build/mutation.json
+	$(BIN)/mutmut run
+	$(BIN)/mutmut export-cicd-stats
+	$(BIN)/python tests/mutation/mutmut_score.py

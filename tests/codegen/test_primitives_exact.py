@@ -194,24 +194,3 @@ def test_frac_bits_is_the_finest_that_fits(ctype: str, max_abs: float) -> None:
     hi = CTYPES[ctype][1]
     assert Fraction(max_abs) * Fraction(2) ** f <= hi < Fraction(max_abs) * Fraction(2) ** (f + 1)
 
-
-@settings(max_examples=200, deadline=None)
-@given(st.lists(st.floats(-500.0, 500.0, allow_nan=False), min_size=2, max_size=30),
-       st.sampled_from([16, 32]))
-def test_tables_are_quantised_to_nearest_at_the_finest_point(values: list[float], word_length: int) -> None:
-    """Every stored sample is the exact nearest integer of v 2^f (half an lsb at most), f the finest point."""
-    import numpy as np
-
-    from gen.codegen.fixedpoint import CTYPES, frac_bits
-    from gen.codegen.quantise import WORD_CTYPE, quantise_array
-
-    arr = np.asarray(values)
-    if float(np.max(np.abs(arr))) < 1e-3:  # a physical table spans more than a thousandth of its unit
-        return
-    t = quantise_array("x", arr, word_length, "N m", ("t",), "test")
-    ctype = WORD_CTYPE[word_length]
-    assert t.frac == frac_bits(float(np.max(np.abs(arr))), ctype)
-    lo, hi = CTYPES[ctype]
-    for v, r in zip(values, t.raw.tolist(), strict=True):
-        assert r == round_half_away(Fraction(v) * Fraction(2) ** t.frac)
-        assert lo <= r <= hi

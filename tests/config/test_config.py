@@ -12,7 +12,6 @@ and is run through the real console script, as a user would.
 from __future__ import annotations
 
 import hashlib
-import math
 import re
 import subprocess
 import tomllib
@@ -139,11 +138,28 @@ def test_empty_file_yields_the_documented_defaults(tmp_path: Path) -> None:
                 assert SCHEMA[section][key].default == value, f"{section}.{key}"
 
 
-def test_every_default_is_valid_on_its_own() -> None:
-    for section, keys in SCHEMA.items():
-        for key, spec in keys.items():
-            if spec.kind in ("float", "float?") and spec.default is not None:
-                assert math.isfinite(spec.default), f"{section}.{key}"
+#: A value that breaks each declared check, and the check's boundary value that must still pass.
+_BREAKS = {"pos": (0.0, None), "nonneg": (-1e-9, 0.0), "unit": (1.0 + 1e-9, 1.0)}
+
+
+def _scalar_keys() -> list[tuple[str, str, str]]:
+    return [(s, k, spec.check) for s, keys in SCHEMA.items() for k, spec in keys.items()
+            if spec.kind == "float" and spec.check in _BREAKS]
+
+
+@pytest.mark.parametrize("section,key,check", _scalar_keys())
+def test_each_declared_check_refuses_just_past_its_bound(tmp_path: Path, section: str, key: str,
+                                                         check: str) -> None:
+    """Every scalar key with a sign or range check: a value just past the bound is refused naming the key;
+    the default, written out explicitly, loads to the same vehicle as the file that omits it."""
+    bad, _ = _BREAKS[check]
+    f = tmp_path / "v.toml"
+    f.write_text(f"[{section}]\n{key} = {bad!r}\n", encoding="utf-8")
+    with pytest.raises(UserError) as exc:
+        load_vehicle(f)
+    assert f"{section}.{key}" in str(exc.value)
+    f.write_text(f"[{section}]\n{key} = {SCHEMA[section][key].default!r}\n", encoding="utf-8")
+    assert getattr(getattr(load_vehicle(f), section), key) == SCHEMA[section][key].default
 
 
 def test_integers_are_accepted_where_numbers_are_expected(tmp_path: Path) -> None:

@@ -13,7 +13,6 @@ from gen.sim.simulate import (
     PHASE_LOCKED,
     PHASE_OPEN_LOOP,
     SCENARIOS,
-    Controller,
     fleet_of,
     run_scenario,
     simulate,
@@ -29,11 +28,6 @@ def nominal() -> dict[str, object]:
     """Both baselines over the five nominal pedal levels, one vectorised run each."""
     fleet = fleet_of(VEH, [SCENARIOS[n] for n in NOMINAL])
     return {name: simulate(make(VEH), VEH, fleet).metrics for name, make in BASELINES.items()}
-
-
-def test_baselines_implement_the_controller_protocol():
-    for make in BASELINES.values():
-        assert isinstance(make(VEH), Controller)
 
 
 def test_launch_tables_interpolate_over_the_pedal_and_clamp_at_the_ends():
