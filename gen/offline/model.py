@@ -119,11 +119,11 @@ def check_discretisable(v: Vehicle) -> None:
     """The model (2) and its ZOH at dt must be finite numbers (extreme but positive values can overflow)."""
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore")
-        A, B = state_space(v.driveline)
         try:
+            A, B = state_space(v.driveline)
             Ad, Bd = discretise_zoh(A, B, v.optimal.dt)
-        except (ArithmeticError, ValueError, np.linalg.LinAlgError):
-            Ad = Bd = np.full((1, 1), np.nan)
+        except (ArithmeticError, ValueError, np.linalg.LinAlgError):  # a series inertia that underflows to 0
+            A = Ad = Bd = np.full((1, 1), np.nan)
     if not all(np.all(np.isfinite(m)) for m in (A, Ad, Bd)):
         raise UserError(v.source, "driveline", "expected inertias, stiffness and damping for which the model (2) "
                         f"discretised at optimal.dt = {v.optimal.dt:g} s is finite")

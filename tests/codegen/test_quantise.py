@@ -103,3 +103,14 @@ def test_quantised_separable_shapes_are_nearest() -> None:
         t = sep.tables[name]
         for v, r in zip(want.tolist(), t.raw.tolist(), strict=True):
             assert abs(r - v * 2.0**t.frac) <= 0.5 + 1e-9
+
+
+def test_each_table_is_named_typed_and_documented_as_its_key() -> None:
+    """The C names, the A2L and the docs use the table's own name, unit and axes: they must be its key's."""
+    tab = _tables(2.03, S_C, S_Y1, 0.77)
+    units = {"y10": "rad/s", "gamma_c_opt": "N m", "y1_opt": "rad/s", "s_y10": "rad/s per N m", "s_c": "1",
+             "s_y1": "rad/s per N m"}
+    for layout in ("full", "separable"):
+        qt = quantise_tables(tab, 16, layout, 1e-4, "v")
+        for key, t in qt.tables.items():
+            assert t.name == key and t.unit == units[key] and t.doc and t.axes

@@ -199,3 +199,24 @@ def test_zoh_is_not_euler_and_composes(p: DrivelineParams) -> None:
     # Gamma_e stays constant, Gamma_c integrates u exactly.
     np.testing.assert_array_equal(Ad[3], np.eye(5)[3])
     assert Bd[4, 0] == pytest.approx(0.01, rel=1e-14) and Bd[3, 0] == 0.0
+
+
+def test_a_model_that_overflows_is_refused_quietly() -> None:
+    """Inertias and stiffness far apart (each positive) overflow the ZOH at dt: one UserError naming the
+    section and the step, and no floating-point warning escapes to the user's terminal."""
+    import dataclasses
+    import warnings
+
+    from gen.config import DrivelineParams, load_vehicle
+    from gen.errors import UserError
+    from gen.offline.model import check_discretisable
+
+    veh = load_vehicle()
+    check_discretisable(veh)  # the reference vehicle is fine
+    bad = dataclasses.replace(veh, driveline=DrivelineParams(J_e=1e-300, J_g=1e-300, J_v=0.5, k=1e300, beta=1e300))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(UserError) as exc:
+            check_discretisable(bad)
+    text = str(exc.value)
+    assert "driveline" in text and "finite" in text and f"{veh.optimal.dt:g} s" in text
