@@ -828,12 +828,14 @@ def report(fw_dir: Path, work_dir: Path) -> list[str]:
     return lines
 
 
-README_BEGIN = "<!-- ecu-measured:begin (python -m gen.checks.ecu --readme README.md rewrites this block) -->"
+#: The document, relative to the repository, that holds the measured block between the markers below.
+MEASURED_DOC = "docs/firmware-and-formats.md"
+README_BEGIN = f"<!-- ecu-measured:begin (python -m gen.checks.ecu --readme {MEASURED_DOC} rewrites this block) -->"
 README_END = "<!-- ecu-measured:end -->"
 
 
 def readme_block(fw_dir: Path, work_dir: Path, spec: dict[str, Any], veh: Any) -> str:
-    """The measured figures of a firmware folder as the top-level README's markdown block."""
+    """The measured figures of a firmware folder as the markdown block of :data:`MEASURED_DOC`."""
     builds = {t: cross_compile(fw_dir, work_dir / t, t) for t in TARGETS}
     steps = callgrind_steps(fw_dir, work_dir / "callgrind", spec, veh)
     cpp_version, findings = cppcheck_misra(fw_dir)
@@ -842,7 +844,7 @@ def readme_block(fw_dir: Path, work_dir: Path, spec: dict[str, Any], veh: Any) -
     clang_version = _checked(["clang", "--version"]).splitlines()[0].strip()
     m4, m0 = builds["cortex-m4"], builds["cortex-m0"]
     out = [README_BEGIN, "", "### Measured on the ECU build", "",
-           f"Measured on the reference vehicle's firmware by `python -m gen.checks.ecu --readme README.md` "
+           f"Measured on the reference vehicle's firmware by `python -m gen.checks.ecu --readme {MEASURED_DOC}` "
            f"(arm-none-eabi-gcc {m4.gcc_version}, `{' '.join(ARM_COMMON)}` with the strict warning set; "
            f"the tests in `tests/checks/test_ecu_*.py` check the same facts on every run).", "",
            "Flash (.text + .rodata) and RAM (.data + .bss) per object [bytes]:", "",
@@ -910,7 +912,7 @@ def readme_block(fw_dir: Path, work_dir: Path, spec: dict[str, Any], veh: Any) -
 
 
 def update_readme(readme: Path, block: str) -> None:
-    """Replace the measured block of the README (or add it before '## Configuration keys')."""
+    """Replace the measured block of ``readme`` (or append it to the end)."""
     from gen.output import write_file_atomic
 
     text = readme.read_text()
@@ -919,17 +921,15 @@ def update_readme(readme: Path, block: str) -> None:
         tail = rest.split(README_END, 1)[1].lstrip("\n")
         text = head + block + "\n" + tail
     else:
-        anchor = "## Configuration keys"
-        head, tail = text.split(anchor, 1)
-        text = head + block + "\n" + anchor + tail
+        text = text.rstrip("\n") + "\n\n" + block
     write_file_atomic(readme, text.encode())
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """python -m gen.checks.ecu [FIRMWARE_DIR] [--readme README.md]: print the report (default firmware/).
+    """python -m gen.checks.ecu [FIRMWARE_DIR] [--readme DOC]: print the report (default firmware/).
 
     With --readme, the measured figures of the reference vehicle's firmware
-    (regenerated into a temporary folder) replace the README's measured block.
+    (regenerated into a temporary folder) replace the measured block of DOC (:data:`MEASURED_DOC`).
     """
     import tempfile
 

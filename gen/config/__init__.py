@@ -2,9 +2,9 @@
 
 Stage 1 of the pipeline. :data:`SCHEMA` is the single description of every
 section and key (type, default, constraint, unit, meaning); the loader, the
-error messages and the README's key table all read it. A key absent from a
-file takes its default; an unknown key, a wrong type, a non-finite number or
-a value outside its constraint is a :class:`~gen.errors.UserError` naming the
+error messages and the key table of docs/configuration.md all read it. A key
+absent from a file takes its default; an unknown key, a wrong type, a non-finite
+number or a value outside its constraint is a :class:`~gen.errors.UserError` naming the
 file, the key path and what was expected.
 """
 
@@ -357,7 +357,7 @@ def _valid_text(spec: Key) -> str:
 
 
 def schema_markdown() -> str:
-    """The README's configuration-key table, generated from :data:`SCHEMA` (a test keeps them equal)."""
+    """The key table of :data:`KEY_TABLE_DOC`, generated from :data:`SCHEMA` (a test keeps them equal)."""
     rows = ["| section | key | default | unit | valid values | meaning |",
             "| --- | --- | --- | --- | --- | --- |"]
     for section, keys in SCHEMA.items():
@@ -590,6 +590,8 @@ def _one_line(text: str) -> str:
     return " ".join(text.split())
 
 
+#: The document, relative to the repository, that holds the key table between the markers below.
+KEY_TABLE_DOC = "docs/configuration.md"
 README_TABLE_BEGIN = "<!-- config-table:begin -->\n"
 README_TABLE_END = "<!-- config-table:end -->"
 
@@ -603,7 +605,7 @@ def with_schema_table(readme: str) -> str:
     return head + README_TABLE_BEGIN + schema_markdown() + README_TABLE_END + tail
 
 
-if __name__ == "__main__":  # python -m gen.config README.md: regenerate the README's key table
+if __name__ == "__main__":  # python -m gen.config docs/configuration.md: regenerate the key table
     import sys
 
     for name in sys.argv[1:]:

@@ -103,18 +103,35 @@ def test_readme_lists_every_file_and_the_host_sizeof(fw_default: Built) -> None:
         assert call in readme
 
 
-def test_top_readme_has_the_measured_figures() -> None:
-    """The project README's firmware section carries the ECU figures (python -m gen.checks.ecu --readme README.md)."""
-    from gen.checks.ecu import README_BEGIN, README_END
+def test_firmware_doc_has_the_measured_figures() -> None:
+    """docs/firmware-and-formats.md carries the ECU figures in its checks section (gen.checks.ecu --readme)."""
+    from gen.checks.ecu import MEASURED_DOC, README_BEGIN, README_END
 
-    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
-    assert README_BEGIN in text and README_END in text
+    text = (Path(__file__).resolve().parents[2] / MEASURED_DOC).read_text()
+    assert text.count(README_BEGIN) == 1 and text.count(README_END) == 1
     block = text.split(README_BEGIN, 1)[1].split(README_END, 1)[0]
-    firmware = text.split("## Fixed-point C firmware", 1)[1].split("\n## ", 1)[0]
-    assert block in firmware, "the measured block must sit in the firmware section"
+    checked = text.split("## How the C is checked", 1)[1].split("\n## ", 1)[0]
+    assert block in checked, "the measured block must sit in the section on how the C is checked"
     assert "### Measured on the ECU build" in block
     for what in ("Flash (.text + .rodata)", "sizeof", "Worst stack path", "Instructions of one", "MISRA"):
         assert what in block
+
+
+def test_measured_block_writer_replaces_or_appends(tmp_path: Path) -> None:
+    """update_readme swaps the block between the markers and keeps the rest; without markers it appends."""
+    from gen.checks.ecu import README_BEGIN, README_END, update_readme
+
+    block = f"{README_BEGIN}\n\nnew figures\n\n{README_END}\n"
+    doc = tmp_path / "doc.md"
+    doc.write_text(f"# Doc\n\n## How\n\n{README_BEGIN}\nold figures\n{README_END}\n\n## After\n")
+    update_readme(doc, block)
+    assert doc.read_text() == f"# Doc\n\n## How\n\n{block}\n## After\n"
+    update_readme(doc, block)
+    assert doc.read_text() == f"# Doc\n\n## How\n\n{block}\n## After\n", "a second run changes nothing"
+    bare = tmp_path / "bare.md"
+    bare.write_text("# Bare\n\ntext\n")
+    update_readme(bare, block)
+    assert bare.read_text() == f"# Bare\n\ntext\n\n{block}"
 
 
 # --------------------------------------------------------------------------- A2L

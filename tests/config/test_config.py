@@ -20,7 +20,15 @@ from pathlib import Path
 
 import pytest
 
-from gen.config import SCHEMA, default_vehicle_path, load_vehicle, schema_markdown, with_overrides
+from gen.config import (
+    KEY_TABLE_DOC,
+    SCHEMA,
+    default_vehicle_path,
+    load_vehicle,
+    schema_markdown,
+    with_overrides,
+    with_schema_table,
+)
 from gen.errors import UserError
 
 REPO = Path(__file__).resolve().parents[2]
@@ -171,18 +179,30 @@ def test_error_line_format() -> None:
     assert err.line() == "clutchgen: error: car.toml: driveline.k: expected a positive number, got -1"
 
 
-# --------------------------------------------------------------------------- README key table
+# --------------------------------------------------------------------------- key table of docs/configuration.md
 
 
-def readme_key_table() -> str:
-    text = (REPO / "README.md").read_text(encoding="utf-8")
+def doc_key_table() -> str:
+    text = (REPO / KEY_TABLE_DOC).read_text(encoding="utf-8")
     m = re.search(r"<!-- config-table:begin -->\n(.*?)<!-- config-table:end -->", text, re.S)
-    assert m, "README.md lacks the config-table markers"
+    assert m, f"{KEY_TABLE_DOC} lacks the config-table markers"
     return m.group(1)
 
 
-def test_readme_key_table_is_the_schema() -> None:
-    assert readme_key_table() == schema_markdown()
+def test_doc_key_table_is_the_schema() -> None:
+    assert doc_key_table() == schema_markdown()
+
+
+def test_schema_table_writer_touches_only_the_block() -> None:
+    """with_schema_table replaces what lies between the markers and keeps the rest byte for byte."""
+    doc = "# head\n\ntext\n<!-- config-table:begin -->\nstale | row\n<!-- config-table:end -->\n\ntail\n"
+    new = with_schema_table(doc)
+    assert new.startswith("# head\n\ntext\n<!-- config-table:begin -->\n")
+    assert new.endswith("<!-- config-table:end -->\n\ntail\n")
+    assert "stale" not in new and schema_markdown() in new
+    assert with_schema_table(new) == new
+    with pytest.raises(ValueError):
+        with_schema_table("# no markers\n")
 
 
 def test_schema_table_lists_every_key() -> None:
