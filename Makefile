@@ -26,7 +26,7 @@ bench: $(STAMP)
 dist: firmware
 	$(BIN)/python -m gen.checks.dist firmware dist
 
-# The generated C under hostile input (README, "Robustness"): the long libFuzzer pass under
+# The generated C under hostile input (docs/robustness.md): the long libFuzzer pass under
 # ASan + UBSan (at least 10^6 controller steps), its corpus through the integer twin with the
 # declared ranges checked, and source coverage; then the Frama-C Eva proof from any state.
 .PHONY: fuzz prove

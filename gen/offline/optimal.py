@@ -9,7 +9,7 @@ Problem, exactly as in the comment of ``reference.toml``::
                x_N = x_eq(Gamma_e0)                 (equation (3))
                y1_k >= 0 for k = 0..N,  u_k <= 0   (and u_k >= -u_max if configured)
 
-Formulation choices (see README, "The offline problem"):
+Formulation choices (see docs/model-and-problem.md, "The offline problem"):
 
 * Sparse: the states x_1..x_N are variables and the dynamics are equality
   constraints, so the KKT matrix stays banded and the solve time grows

@@ -16,6 +16,8 @@ from helpers.fwfixtures import Built
 
 from gen.checks import ecu
 
+pytestmark = pytest.mark.slow  # callgrind over scripted launches
+
 #: The issue's budget for one step [instructions].
 BUDGET = 1000
 

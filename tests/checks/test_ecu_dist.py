@@ -17,12 +17,15 @@ import sys
 import tarfile
 from pathlib import Path
 
+import pytest
 from helpers.fwfixtures import Built
 
 from gen.checks.dist import SUMS, package_name
 from gen.codegen.firmware import generate
 from gen.config import load_vehicle
 from gen.output import write_tree_atomic
+
+pytestmark = pytest.mark.slow  # two firmware generations and tarballs
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -18,6 +18,8 @@ from helpers.fwfixtures import Built, build_firmware
 
 from gen.checks import ecu
 
+pytestmark = pytest.mark.slow  # cppcheck MISRA and clang --analyze over every variant
+
 VARIANTS = {"full-16": {}, "separable-16": {"table_layout": "separable"}, "full-32": {"word_length": 32}}
 
 

@@ -19,6 +19,8 @@ from helpers.fwfixtures import Built
 
 from gen.checks import ecu
 
+pytestmark = pytest.mark.slow  # cross builds for Cortex-M4 and Cortex-M0
+
 TARGETS = sorted(ecu.TARGETS)
 
 

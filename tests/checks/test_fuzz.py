@@ -42,6 +42,8 @@ from gen.checks.robust import (
     write_seeds,
 )
 
+pytestmark = pytest.mark.slow  # libFuzzer, sanitizer and valgrind builds and runs
+
 REPO = Path(__file__).resolve().parents[2]
 CI = os.environ.get("CI") == "true"
 #: Inputs of the short pass: about 20 s here, tens of millions of controller steps.

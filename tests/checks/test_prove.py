@@ -17,6 +17,8 @@ from helpers.fwfixtures import Built, build_firmware
 
 from gen.checks.robust import EVA_SECTION, Alarm, EvaResult, ToolMissingError, justified_alarms, prove, unjustified
 
+pytestmark = pytest.mark.slow  # Frama-C Eva runs
+
 REPO = Path(__file__).resolve().parents[2]
 CI = os.environ.get("CI") == "true"
 #: Every kind of run-time error Eva must have checked (and proved) in the generated C.

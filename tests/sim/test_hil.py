@@ -25,6 +25,8 @@ from gen.sim.hil import INPUTS, CController
 from gen.sim.simulate import NOMINAL_PEDALS, PRESS_END, PRESS_START, SCENARIOS, SimResult, fleet_of, simulate
 from gen.twins.reference import PHASE_IDLE, PHASE_LOCKED, PHASE_OPEN_LOOP, PHASE_OPTIMAL, ReferenceController
 
+pytestmark = pytest.mark.slow  # the scenario matrix with every strategy, shared by the module
+
 VEH = load_vehicle()
 NAMES = list(SCENARIOS)
 NOMINAL = [f"nominal_p{round(100 * lv)}" for lv in NOMINAL_PEDALS]
