@@ -59,6 +59,7 @@ def _limit_file_size() -> None:
     resource.setrlimit(resource.RLIMIT_FSIZE, (16 * 1024, 16 * 1024))
 
 
+@pytest.mark.slow
 def test_cli_with_a_write_that_fails_changes_nothing(tmp_path: Path) -> None:
     out = previous(tmp_path)
     before = snapshot(out)

@@ -30,6 +30,7 @@ CASES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(CASES))
 def test_firmware_refuses_values_it_cannot_honour(tmp_path: Path, name: str) -> None:
     text, key = CASES[name]

@@ -146,6 +146,7 @@ def a2l(variants: dict[str, Built], tmp_path_factory: pytest.TempPathFactory) ->
     return sessions
 
 
+@pytest.mark.slow
 def test_a2l_parses_without_error(variants: dict[str, Built], capfd: pytest.CaptureFixture[str]) -> None:
     """pya2ldb logs (it does not raise) syntax errors: its C++ parser writes them to the console."""
     pya2l = need_module("pya2l", "pya2ldb")

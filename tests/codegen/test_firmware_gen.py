@@ -121,6 +121,7 @@ def test_separable_layout_is_smaller_and_agrees_with_full(fw_root: Path, fw_defa
         assert abs(full_c.interp_y10(a) - sep_c.interp_y10(b)) / 2**fs <= 0.02
 
 
+@pytest.mark.slow
 def test_separable_refused_when_a_rate_limit_breaks_homogeneity(tmp_path: Path) -> None:
     vehicle = tmp_path / "limited.toml"
     vehicle.write_text("[optimal]\nu_max = 80.0\n[fixedpoint]\ntable_layout = \"separable\"\n")
@@ -204,6 +205,7 @@ def test_every_recorded_range_fits_its_type(fw_default: Built) -> None:
         assert f"## {block}" in md
 
 
+@pytest.mark.slow
 def test_firmware_cli_prints_design_and_replaces_folder(tmp_path: Path) -> None:
     out = tmp_path / "fw"
     out.mkdir()

@@ -315,6 +315,7 @@ def test_infeasible_vehicle_names_the_grid_point_and_writes_nothing(tmp_path: Pa
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_infeasibility_starts_where_the_rate_limit_says(tmp_path: Path) -> None:
     # u_max = 10 N m/s over 0.6 s lets Gamma_c fall by at most 6 N m: dGamma_c = 10 N m cannot work.
     vehicle = tmp_path / "slowish.toml"
@@ -329,6 +330,7 @@ def test_infeasibility_starts_where_the_rate_limit_says(tmp_path: Path) -> None:
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_another_grid_horizon_and_step(tmp_path: Path) -> None:
     vehicle = tmp_path / "short.toml"
     vehicle.write_text(

@@ -103,6 +103,7 @@ def test_metadata(npz: dict[str, np.ndarray]) -> None:
     assert str(npz["meta_clarabel"]) == version("clarabel")
 
 
+@pytest.mark.slow
 def test_byte_identical_runs_and_explicit_reference(default_run: tuple[subprocess.CompletedProcess[str], Path],
                                                     tmp_path: Path) -> None:
     _, first = default_run
@@ -113,6 +114,7 @@ def test_byte_identical_runs_and_explicit_reference(default_run: tuple[subproces
     assert again.read_bytes() == first.read_bytes()
 
 
+@pytest.mark.slow
 def test_quiet_prints_nothing(tmp_path: Path) -> None:
     out = tmp_path / "q.npz"
     proc = clutchgen("tables", "--out", str(out), "--quiet")
@@ -121,6 +123,7 @@ def test_quiet_prints_nothing(tmp_path: Path) -> None:
     assert out.is_file()
 
 
+@pytest.mark.slow
 def test_plot_writes_two_valid_pngs(tmp_path: Path) -> None:
     import matplotlib.image as mpimg
 
@@ -179,6 +182,7 @@ def test_tables_help_mentions_each_option() -> None:
     assert "Clarabel" in proc.stdout and "packaged reference vehicle" in proc.stdout
 
 
+@pytest.mark.slow
 def test_progress_bar_on_a_terminal_only(tmp_path: Path) -> None:
     status, err = run_on_a_terminal(CLUTCHGEN, "tables", "--out", str(tmp_path / "a.npz"))
     assert status == 0

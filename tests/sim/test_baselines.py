@@ -53,6 +53,7 @@ def test_launch_tables_interpolate_over_the_pedal_and_clamp_at_the_ends():
     assert np.allclose(StandardController(VEH).clutch_target(pedal), c.engine_torque(pedal))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(BASELINES))
 def test_phases_go_idle_open_loop_locked(name):
     ctrl = BASELINES[name](VEH)
@@ -73,6 +74,7 @@ def test_phases_go_idle_open_loop_locked(name):
     assert closing[-1] == VEH.controller.clamp_torque
 
 
+@pytest.mark.slow
 def test_standard_slips_longer_than_manual_but_locks_up_more_gently(nominal):
     """Section 1: the standard strategy is smooth at the price of a longer slip; the manual driver
     (no reopening, Figure 4's dashed line) is quick and ends with a steeper slip and more jerk."""
@@ -85,6 +87,7 @@ def test_standard_slips_longer_than_manual_but_locks_up_more_gently(nominal):
     assert np.all(man.dissipated_energy < std.dissipated_energy)
 
 
+@pytest.mark.slow
 def test_standard_keeps_the_engine_flat_so_the_slip_closes_at_the_gearbox_acceleration(nominal):
     """With Gamma_c = Gamma_e the engine does not accelerate; with the shaft quasi-static the
     gearbox and car accelerate at Gamma_e / (J_g + J_v): that is -dy1/dt at lock-up."""
@@ -119,6 +122,7 @@ def test_manual_lock_up_slope_is_that_of_the_held_phase_1_torques():
     assert m["slip_rate_at_lock"] == pytest.approx(expected, rel=0.1)
 
 
+@pytest.mark.slow
 def test_standard_needs_the_calibrated_friction():
     """20 % less friction: the clutch passes 0.8 Gamma_e, hardly above the lurch-free
     (J_g + J_v) / J_total = 0.77 Gamma_e, so the slip closes at only

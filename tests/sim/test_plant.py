@@ -241,6 +241,7 @@ def test_a_gentle_clutch_at_idle_is_carried_by_the_governor():
 # --------------------------------------------------------------------------- vectorisation
 
 
+@pytest.mark.slow
 def test_vectorised_cars_match_single_car_runs():
     """Car i of a dispersed fleet gives the same launch as car i alone (elementwise arithmetic)."""
     scen = [SCENARIOS["nominal_p20"], SCENARIOS["ballast_400kg"], SCENARIOS["friction_plus20"],

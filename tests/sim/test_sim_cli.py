@@ -52,6 +52,7 @@ def test_simulate_prints_every_metric_with_its_unit(capsys: pytest.CaptureFixtur
             assert line.endswith(unit), line
 
 
+@pytest.mark.slow
 def test_simulate_json_of_the_optimal_c_controller(capsys: pytest.CaptureFixture[str]) -> None:
     """The JSON carries every metric; the predicted synchronisation is activation + horizon (section 3.4)."""
     status, out, _ = run_cli(capsys, "simulate", "--scenario", "nominal_p60", "--strategy", "optimal", "--json")
@@ -65,6 +66,7 @@ def test_simulate_json_of_the_optimal_c_controller(capsys: pytest.CaptureFixture
     assert m["slip_time"] == pytest.approx(m["t_lock"] - m["t_engage"])
 
 
+@pytest.mark.slow
 def test_simulate_python_controller_runs_the_same_launch(capsys: pytest.CaptureFixture[str]) -> None:
     """The float reference and the C launch the nominal car alike: the activation instants (decided on
     the same plant within the formats' rounding) are at most one task apart."""
@@ -94,6 +96,7 @@ def test_simulate_refuses_unknown_names_in_one_line_listing_the_valid_ones(
         assert re.search(rf"\b{name}\b", err), name
 
 
+@pytest.mark.slow
 def test_simulate_plot_writes_the_five_figures_deterministically(tmp_path: Path,
                                                                   capsys: pytest.CaptureFixture[str]) -> None:
     """Figures 1 to 5 as PNG, without a tIME chunk or a Software tag; rendering the same run again gives
@@ -159,6 +162,7 @@ def test_fleet_of_a_draw_applies_every_dispersed_quantity() -> None:
     assert np.allclose(fleet.pedal_values[-1], dr.pedal)
 
 
+@pytest.mark.slow
 def test_montecarlo_writes_its_outputs_and_is_reproducible(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     files = []
     for k in range(2):
@@ -195,6 +199,7 @@ def test_montecarlo_refuses_a_non_positive_count_or_duration(capsys: pytest.Capt
     assert DURATION_S == mc.DURATION  # the parser's default is the module's
 
 
+@pytest.mark.slow
 def test_montecarlo_progress_bar_on_a_terminal_only() -> None:
     status, err = run_on_a_terminal(CLUTCHGEN, "montecarlo", "--n", "3", "--duration", "1.5")
     assert status == 0 and "3 cars" in err and "/3" in err
@@ -205,6 +210,7 @@ def test_montecarlo_progress_bar_on_a_terminal_only() -> None:
 # --------------------------------------------------------------------------- report
 
 
+@pytest.mark.slow
 def test_report_writes_the_matrix_table_and_every_figure(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """One Markdown table, a row per scenario and strategy (14 x 3), and the five figures of every scenario;
     no progress bar without a terminal."""
