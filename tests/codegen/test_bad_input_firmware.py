@@ -46,6 +46,7 @@ def test_firmware_refuses_values_it_cannot_honour(tmp_path: Path, name: str) -> 
     assert not out.exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args", [["--seed", "-1"], ["--duration", "inf"], ["--duration", "nan"], ["--n", "0"]])
 def test_montecarlo_refuses_bad_options(tmp_path: Path, args: list[str]) -> None:
     out = tmp_path / "mc"

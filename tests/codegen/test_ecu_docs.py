@@ -38,6 +38,7 @@ def _readme(b: Built) -> str:
 
 # --------------------------------------------------------------------------- README
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_readme_signals_agree_with_interface_json(variants: dict[str, Built], variant: str) -> None:
     b = variants[variant]
@@ -59,6 +60,7 @@ def test_readme_signals_agree_with_interface_json(variants: dict[str, Built], va
             assert math.isclose(s["raw_max"] * s["lsb"] + s["offset"], s["max"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_readme_tables_axes_and_phases_agree_with_interface_json(variants: dict[str, Built], variant: str) -> None:
     b = variants[variant]
@@ -175,6 +177,7 @@ def _c_initialiser(tables_c: str, c_name: str) -> list[int]:
     return [int(x) for x in re.findall(r"-?\d+", m.group(1))]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_a2l_characteristics_agree_with_interface_json(a2l: dict[str, Any], variants: dict[str, Built],
                                                        variant: str) -> None:
@@ -220,6 +223,7 @@ def test_a2l_characteristics_agree_with_interface_json(a2l: dict[str, Any], vari
             assert flat.tolist() == raw.ravel().tolist()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_a2l_measurements_agree_with_interface_json(a2l: dict[str, Any], variants: dict[str, Built],
                                                     variant: str) -> None:

@@ -74,6 +74,7 @@ def test_c_has_no_float_no_heap_no_recursion_and_bounded_loops(fw_default: Built
         assert not re.search(rf"\b{name}\s*\(", body), f"{name} is recursive"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cc", ["gcc", "clang"])
 @pytest.mark.parametrize("opts", [{}, {"table_layout": "separable"}, {"word_length": 32},
                                   {"word_length": 32, "table_layout": "separable"}])
@@ -82,6 +83,7 @@ def test_strict_warning_free_build(fw_root: Path, cc: str, opts: dict[str, objec
     compile_objects(b.path, fw_root / f"obj-{cc}-{len(opts)}-{sorted(opts.items())!s:.20}", [], cc=cc)
 
 
+@pytest.mark.slow
 def test_table_memory_matches_the_paper(fw_root: Path, fw_default: Built) -> None:
     """Paper: 4320 samples of 32 bits per trajectory table, 2 x 17,280 bytes; the 16-bit default half that."""
     b32 = build_firmware(fw_root, word_length=32)
@@ -98,6 +100,7 @@ def test_table_memory_matches_the_paper(fw_root: Path, fw_default: Built) -> Non
             assert vmax <= hi and 2 * vmax * (1 + 1e-9) > hi / 2
 
 
+@pytest.mark.slow
 def test_separable_layout_is_smaller_and_agrees_with_full(fw_root: Path, fw_default: Built) -> None:
     sep = build_firmware(fw_root, table_layout="separable")
     assert sep.spec["table_bytes"] < fw_default.spec["table_bytes"] / 20

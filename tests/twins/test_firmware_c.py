@@ -359,6 +359,7 @@ def test_releasing_the_pedal_in_the_open_loop_reopens_the_clutch(fw_default: Bui
 VARIANTS = [{"table_layout": "separable"}, {"word_length": 32}, {"word_length": 32, "table_layout": "separable"}]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("opts", VARIANTS, ids=["separable", "32bit", "32bit-separable"])
 def test_other_layouts_are_bit_exact_with_their_twin(fw_root: Any, opts: dict[str, Any]) -> None:
     """The separable interpolator and the 32-bit tables: C == twin from arbitrary cells, over random held
