@@ -118,6 +118,15 @@ def _write_tree(path: Path, files: dict[str, bytes]) -> None:
         raise UserError(str(exc.filename or path), "", f"expected a writable place ({exc.strerror or exc})") from exc
 
 
+def _write_file(path: Path, data: bytes, option: str) -> None:
+    from gen.output import write_file_atomic
+
+    try:
+        write_file_atomic(path, data)
+    except OSError as exc:
+        raise UserError(str(exc.filename or path), option, f"expected a writable place ({exc.strerror or exc})") from exc
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     """One standing start: print its metrics (table or JSON); --plot writes the paper's figures."""
     from gen.sim.report import CONTROLLERS, STRATEGIES
@@ -129,12 +138,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     veh = _vehicle(args)
     if args.plot is not None:
         _check_destination(Path(args.plot), "--plot", folder=True)
+    if args.mdf is not None:
+        _check_destination(Path(args.mdf), "--mdf", folder=False)
 
     from gen.sim.report import metrics_json, metrics_text, simulate_one
 
-    run = simulate_one(veh, args.scenario, args.strategy, args.controller, plot=args.plot is not None)
+    if args.mdf is None:
+        run = simulate_one(veh, args.scenario, args.strategy, args.controller, plot=args.plot is not None)
+    else:
+        from gen.interop.mdf import simulate_recorded
+
+        run, log = simulate_recorded(veh, args.scenario, args.strategy, args.controller, plot=args.plot is not None)
     if args.plot is not None:
         _write_tree(Path(args.plot), run.figures)
+    if args.mdf is not None:
+        _write_file(Path(args.mdf), log, "--mdf")
     print(metrics_json(run) if args.json else metrics_text(run), end="")
     if args.plot is not None and not args.json and not args.quiet:
         print(f"wrote {len(run.figures)} figures to {args.plot}")
@@ -180,18 +198,66 @@ def cmd_report(args: argparse.Namespace) -> int:
     veh = _vehicle(args)
     out = Path(args.out)
     _check_destination(out, "--out", folder=True)
+    if args.mdf is not None:
+        _check_destination(Path(args.mdf), "--mdf", folder=True)
 
     from gen.sim.report import STRATEGIES, build_report, run_matrix
     from gen.sim.simulate import SCENARIOS
 
+    logs: dict[str, bytes] = {}
     with _progress(len(STRATEGIES) + len(SCENARIOS), "report", args.quiet, unit="step") as bar:
-        run = run_matrix(veh, controller=args.controller, progress=_updater(bar))
+        if args.mdf is None:
+            run = run_matrix(veh, controller=args.controller, progress=_updater(bar))
+        else:
+            from gen.interop.mdf import matrix_logs
+
+            run, logs = matrix_logs(veh, controller=args.controller, progress=_updater(bar))
         files = build_report(run, progress=_updater(bar))
     _write_tree(out, files)
+    if args.mdf is not None:
+        _write_tree(Path(args.mdf), logs)
     if not args.quiet:
         print(f"{veh.name}: {len(SCENARIOS)} scenarios x {len(STRATEGIES)} strategies (one fleet each, "
               + ", ".join(f"{k} {v:.2f} s" for k, v in run.walls.items()) + f"); wrote {len(files)} files "
               f"to {out} (report.md)")
+    return 0
+
+
+def cmd_fmu(args: argparse.Namespace) -> int:
+    """Generate the firmware and pack it as an FMI 2.0 co-simulation FMU (sources and a linux64 binary)."""
+    veh = _vehicle(args)
+    out = Path(args.out)
+    _check_destination(out, "--out", folder=False)
+
+    from gen.codegen.firmware import generate
+    from gen.interop.fmu import build_fmu
+    from gen.output import write_file_atomic
+
+    data = build_fmu(generate(veh).files)
+    try:
+        write_file_atomic(out, data)
+    except OSError as exc:
+        raise UserError(str(exc.filename or out), "--out", f"expected a writable place ({exc.strerror or exc})") from exc
+    if not args.quiet:
+        print(f"{veh.name}: wrote the FMI 2.0 co-simulation FMU {out} ({len(data)} bytes)")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Feed a recorded launch's controller inputs through the generated C; write its outputs and figures."""
+    veh = _vehicle(args)
+    out = Path(args.out)
+    _check_destination(out, "--out", folder=True)
+
+    from gen.codegen.firmware import generate
+    from gen.interop.replay import replay_files
+
+    r, files = replay_files(args.log, veh, generate(veh).files, args.map)
+    _write_tree(out, files)
+    if not args.quiet:
+        same = [k for k in r.recorded if bool((r.outputs[k] == r.recorded[k]).all())]
+        print(f"{veh.name}: replayed {len(r.t)} controller periods of {args.log}; outputs equal to the recording: "
+              f"{len(same)} of {len(r.recorded)} recorded; wrote {len(files)} files to {out} (replay.md)")
     return 0
 
 
@@ -242,6 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="implementation of the optimal strategy: c (generated fixed point, default) or python")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--plot", metavar="DIR", help="write the paper's Figures 1-5 of this scenario as PNGs here")
+    p.add_argument("--mdf", metavar="FILE", help="write every signal of the launch as an ASAM MDF4 file (.mf4)")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("montecarlo", help="launch dispersed cars with every strategy and report the yields",
@@ -264,7 +331,29 @@ def build_parser() -> argparse.ArgumentParser:
     common(p)
     p.add_argument("--out", metavar="DIR", default="report", help="output folder (default: report)")
     p.add_argument("--controller", default="c", metavar="KIND", help="c (default) or python")
+    p.add_argument("--mdf", metavar="DIR", help="also write every launch as <scenario>_<strategy>.mf4 (ASAM MDF4) here")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("fmu", help="pack the generated C as an FMI 2.0 co-simulation FMU",
+                       description="Generate the firmware of the vehicle and wrap it, unchanged, in an FMI 2.0 "
+                       "co-simulation FMU: every interface.json input and output as a variable in physical units, "
+                       "the controller period as the only communication step, the sources and a linux64 binary "
+                       "inside (docs/interop.md).")
+    common(p)
+    p.add_argument("--out", metavar="FILE", required=True, help="the .fmu file to write (e.g. clutch_ctrl.fmu)")
+    p.set_defaults(func=cmd_fmu)
+
+    p = sub.add_parser("replay", help="replay a recorded launch (ASAM MDF4) through the generated C",
+                       description="Read the controller inputs of LOG.mf4 (channel names as the A2L's, or mapped "
+                       "by --map), resample them to the controller period by zero-order hold, run them through "
+                       "the vehicle's generated C and write replay.mf4, replay.md and figures comparing the "
+                       "outputs with the recorded ones into DIR (docs/interop.md).")
+    p.add_argument("log", metavar="LOG.mf4", help="the recorded launch")
+    common(p)
+    p.add_argument("--map", metavar="MAP.toml", default=None,
+                   help="[channels] signal = \"log channel name\" for the channels named otherwise")
+    p.add_argument("--out", metavar="DIR", required=True, help="output folder (replaced as a whole)")
+    p.set_defaults(func=cmd_replay)
 
     return parser
 
