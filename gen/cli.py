@@ -124,7 +124,8 @@ def _write_file(path: Path, data: bytes, option: str) -> None:
     try:
         write_file_atomic(path, data)
     except OSError as exc:
-        raise UserError(str(exc.filename or path), option, f"expected a writable place ({exc.strerror or exc})") from exc
+        raise UserError(str(exc.filename or path), option,
+                        f"expected a writable place ({exc.strerror or exc})") from exc
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -231,13 +232,9 @@ def cmd_fmu(args: argparse.Namespace) -> int:
 
     from gen.codegen.firmware import generate
     from gen.interop.fmu import build_fmu
-    from gen.output import write_file_atomic
 
     data = build_fmu(generate(veh).files)
-    try:
-        write_file_atomic(out, data)
-    except OSError as exc:
-        raise UserError(str(exc.filename or out), "--out", f"expected a writable place ({exc.strerror or exc})") from exc
+    _write_file(out, data, "--out")
     if not args.quiet:
         print(f"{veh.name}: wrote the FMI 2.0 co-simulation FMU {out} ({len(data)} bytes)")
     return 0

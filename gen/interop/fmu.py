@@ -90,7 +90,8 @@ def variables(interface: dict[str, Any]) -> list[dict[str, Any]]:
                 "type": "Integer" if integer else "Real", "member": f"{member}.{sig['name']}",
                 "description": f"{sig['doc']} [{sig['unit'] or '-'}]; {sig['ctype']} raw, lsb {lsb:g}",
                 "lsb_c": _c_double(lsb), "offset_c": _c_double(offset), "start_raw": start,
-                "min_x": repr(float(sig["raw_min"]) * lsb + offset), "max_x": repr(float(sig["raw_max"]) * lsb + offset),
+                "min_x": repr(float(sig["raw_min"]) * lsb + offset),
+                "max_x": repr(float(sig["raw_max"]) * lsb + offset),
                 "start_x": repr(start * lsb + offset),
             })
     return out
@@ -116,7 +117,8 @@ def render(firmware: dict[str, bytes]) -> dict[str, bytes]:
         "period_s": repr(float(interface["period_s"])), "step_tol": repr(STEP_TOL), "variables": var,
         "inputs": [v for v in var if v["causality"] == "input"],
         "outputs": [v for v in var if v["causality"] == "output"],
-        "model_identifier": MODEL_IDENTIFIER, "source_files": sorted([WRAPPER, *(n for n in sources if n.endswith(".c"))]),
+        "model_identifier": MODEL_IDENTIFIER,
+        "source_files": sorted([WRAPPER, *(n for n in sources if n.endswith(".c"))]),
         "units": [{"name": u, "base": sorted(BASE_UNITS[u].items())} for u in used],
     }
     env = environment()

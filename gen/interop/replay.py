@@ -156,7 +156,8 @@ class Replay:
     channels: dict[str, str]
 
 
-def run_c(fw_files: dict[str, bytes], interface: dict[str, Any], inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def run_c(fw_files: dict[str, bytes], interface: dict[str, Any],
+          inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Step the generated C once per grid time on ``inputs`` (interface units); its outputs in interface units."""
     from gen.sim.hil import firmware_dir, quantise_input
     from gen.twins.build import load
@@ -206,8 +207,8 @@ def replay(log: str | Path, veh: Vehicle, fw_files: dict[str, bytes], map_path: 
     t0 = max(float(ch.t[0]) for ch in chans.values())
     t1 = min(float(ch.t[-1]) for ch in chans.values())
     if t1 < t0:
-        raise UserError(where, "", f"expected input channels that overlap in time (they share none: {t0:g} s > {t1:g} s)")
-    grid = t0 + np.arange(int(math.floor((t1 - t0) / period + HOLD_TOL)) + 1) * period
+        raise UserError(where, "", f"expected input channels that overlap in time (none does: {t0:g} s > {t1:g} s)")
+    grid = t0 + np.arange(math.floor((t1 - t0) / period + HOLD_TOL) + 1) * period
     inputs = {k: hold(ch, grid, period) for k, ch in chans.items()}
     outputs = run_c(fw_files, interface, inputs)
     recorded = {k: hold(ch, grid, period) for k, ch in recs.items() if ch is not None}
