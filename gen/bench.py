@@ -214,6 +214,66 @@ def _simulator() -> list[str]:
     return lines
 
 
+#: Simulated time of the FMU benchmark's launch [s] (issue 13).
+FMU_LAUNCH_S = 4.0
+
+
+@section(f"FMU: a {FMU_LAUNCH_S:g} s launch through the FMI 2.0 co-simulation FMU and the cffi controller (issue 13)")
+def _fmu() -> list[str]:
+    import json
+
+    import numpy as np
+    from fmpy import simulate_fmu
+
+    from gen.config import load_vehicle
+    from gen.interop.fmu import build_fmu
+    from gen.interop.record import RecordingController
+    from gen.sim.hil import controller_for
+    from gen.sim.simulate import run_scenario
+
+    veh = load_vehicle(None)
+    ctrl, fw = controller_for(veh)
+    start = time.perf_counter()
+    data = build_fmu(fw.files)
+    build = time.perf_counter() - start
+    # The inputs of a closed-loop launch (pedal 40 %) as the C saw them, every controller period, replayed
+    # open loop into both.
+    rec = RecordingController(ctrl)
+    run_scenario(rec, veh, "nominal_p40", duration=FMU_LAUNCH_S, stop_when_settled=False)
+    names = [s["name"] for s in json.loads(fw.files["interface.json"])["inputs"]]
+    inputs = {name: np.array([row[name][0] for row in rec.inputs]) for name in names}
+    n, period = len(inputs[names[0]]), veh.controller.period
+    signals = np.zeros(n, dtype=[("time", np.float64)] + [(name, np.float64) for name in names])
+    signals["time"] = np.arange(n) * period
+    for name in names:
+        signals[name] = inputs[name]
+    with tempfile.TemporaryDirectory(prefix="clutchgen-bench-") as tmp:
+        path = Path(tmp) / "clutch_ctrl.fmu"
+        path.write_bytes(data)
+        fmu_walls = []
+        for _ in range(REPEATS):
+            start = time.perf_counter()
+            simulate_fmu(str(path), stop_time=n * period, output_interval=period, input=signals,
+                         output=["clutch_torque_cmd", "phase"], fmi_type="CoSimulation")
+            fmu_walls.append(time.perf_counter() - start)
+    c_walls = []
+    for _ in range(REPEATS):
+        ctrl.reset(1)
+        start = time.perf_counter()
+        for k in range(n):
+            ctrl.step(*(inputs[name][k : k + 1] for name in names))
+        c_walls.append(time.perf_counter() - start)
+    fmu_s, c_s = statistics.median(fmu_walls), statistics.median(c_walls)
+    sim_s = n * period
+    return [
+        verdict("FMU build (render, gcc, zip)", build),
+        f"  {n} controller periods ({sim_s:g} s of launch) on the inputs of a closed-loop nominal_p40 launch, "
+        f"median of {REPEATS}",
+        verdict(f"FMU, fmpy.simulate_fmu: {sim_s / fmu_s:.0f} x real time", fmu_s),
+        verdict(f"cffi controller, CController.step: {sim_s / c_s:.0f} x real time", c_s),
+    ]
+
+
 def main() -> int:
     """Run every section and print its lines."""
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())

@@ -246,8 +246,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     out = Path(args.out)
     _check_destination(out, "--out", folder=True)
 
+    from gen.interop.replay import check_log, replay_files
+
+    check_log(args.log)  # a file that is no log fails before the QP sweep
+
     from gen.codegen.firmware import generate
-    from gen.interop.replay import replay_files
 
     r, files = replay_files(args.log, veh, generate(veh).files, args.map)
     _write_tree(out, files)

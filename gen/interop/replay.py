@@ -179,21 +179,31 @@ def run_c(fw_files: dict[str, bytes], interface: dict[str, Any],
     return {s["name"]: raw_out[s["name"]].astype(float) * s["lsb"] + s["offset"] for s in interface["outputs"]}
 
 
-def replay(log: str | Path, veh: Vehicle, fw_files: dict[str, bytes], map_path: str | Path | None = None) -> Replay:
-    """Read, check and resample the log, and run it through the C (UserError on a bad log or map)."""
+def open_log(log: str | Path) -> Any:
+    """The log opened with asammdf (the caller closes it); UserError when it is not an MDF file."""
     from asammdf import MDF
 
+    if not Path(log).is_file():
+        raise UserError(str(log), "", "expected an ASAM MDF4 log file")
+    try:
+        return MDF(str(log))
+    except Exception as exc:  # asammdf raises many kinds on a file that is not MDF
+        raise UserError(str(log), "", f"expected an ASAM MDF file that asammdf reads ({type(exc).__name__})") from exc
+
+
+def check_log(log: str | Path) -> None:
+    """Refuse a log asammdf cannot open, before the firmware is generated."""
+    open_log(log).close()
+
+
+def replay(log: str | Path, veh: Vehicle, fw_files: dict[str, bytes], map_path: str | Path | None = None) -> Replay:
+    """Read, check and resample the log, and run it through the C (UserError on a bad log or map)."""
     where = str(log)
     interface = json.loads(fw_files["interface.json"])
     a2l = a2l_measurements(fw_files["clutch.a2l"].decode())
     names = {s["name"] for s in interface["inputs"] + interface["outputs"]}
     mapping = load_map(map_path, names)
-    if not Path(log).is_file():
-        raise UserError(where, "", "expected an ASAM MDF4 log file")
-    try:
-        mdf = MDF(str(log))
-    except Exception as exc:  # asammdf raises many kinds on a file that is not MDF
-        raise UserError(where, "", f"expected an ASAM MDF file that asammdf reads ({type(exc).__name__})") from exc
+    mdf = open_log(log)
     try:
         period = float(interface["period_s"])
         timeout = CAN_TIMEOUT_FRAMES * float(veh.can.period)
