@@ -56,7 +56,8 @@ def unzipped(fmu_path: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def interface(fw_default: Built) -> dict[str, Any]:
-    return json.loads(fw_default.fw.files["interface.json"])
+    doc: dict[str, Any] = json.loads(fw_default.fw.files["interface.json"])
+    return doc
 
 
 @pytest.fixture(scope="module")
@@ -126,8 +127,9 @@ class Slave:
 
     def _raw(self, fname: str, vr: Any, value: float) -> int:
         f = self.fmu._functions[fname]
-        ctype = fmi2Real if fname == "fmi2SetReal" else ctypes.c_int
-        return int(f(self.fmu.component, vr, 1, (ctype * 1)(value)))
+        if fname == "fmi2SetReal":
+            return int(f(self.fmu.component, vr, 1, (fmi2Real * 1)(value)))
+        return int(f(self.fmu.component, vr, 1, (ctypes.c_int * 1)(int(value))))
 
     def get(self, name: str) -> float:
         if self.types[name] == "Real":
@@ -193,8 +195,8 @@ def test_archive_holds_the_unchanged_sources_and_a_binary(fmu_path: Path, fw_def
         assert {i.date_time for i in zf.infolist()} == {(1980, 1, 1, 0, 0, 0)}
         # The FMI headers come from fmpy at build time; neither the archive nor the repository copies them.
         assert not any(n.rsplit("/", 1)[-1].startswith("fmi2") for n in names)
-    tracked = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True, check=True).stdout
-    assert "fmi2Functions.h" not in tracked and "fmi2TypesPlatform.h" not in tracked
+    copies = [p for folder in ("gen", "templates", "tests", "firmware") for p in (REPO / folder).rglob("fmi2*.h")]
+    assert copies == []
 
 
 def test_byte_identical_on_two_runs(fw_default: Built, fmu_path: Path) -> None:
@@ -363,3 +365,36 @@ def test_cli_bad_destination(tmp_path: Path) -> None:
                           capture_output=True, text=True, check=False)
     assert done.returncode == 2 and done.stderr.count("\n") == 1 and "--out" in done.stderr
     assert not (tmp_path / "no").exists()
+
+
+def test_an_integer_input_flows_through(fw_default: Built, tmp_path: Path) -> None:
+    """An interface input whose raw value is its value (a frame counter) becomes an FMI Integer input.
+
+    The interface and the header are extended here as a controller with such an input would be;
+    the wrapper is rendered from interface.json alone, so it follows.
+    """
+    files = dict(fw_default.fw.files)
+    doc = json.loads(files["interface.json"])
+    doc["inputs"].append({"name": "frame_counter", "ctype": "uint8_t", "frac": 0, "lsb": 1, "offset": 0,
+                          "unit": "", "min": 0, "max": 255, "raw_min": 0, "raw_max": 255,
+                          "doc": "rolling counter of the engine frames"})
+    files["interface.json"] = json.dumps(doc).encode()
+    header = files["clutch_ctrl.h"].decode()
+    assert "} clutch_ctrl_in_t;" in header
+    files["clutch_ctrl.h"] = header.replace("} clutch_ctrl_in_t;", "    uint8_t frame_counter;\n} clutch_ctrl_in_t;",
+                                            1).encode()
+    path = tmp_path / "counter.fmu"
+    path.write_bytes(build_fmu(files))
+    assert validate_fmu(str(path)) == []
+    md = read_model_description(str(path))
+    var = {v.name: v for v in md.modelVariables}["frame_counter"]
+    assert (var.causality, var.type, int(var.min), int(var.max)) == ("input", "Integer", 0, 255)
+    s = Slave(Path(extract(str(path))))
+    try:
+        assert s.set("frame_counter", 7) == FMI_OK and s.get("frame_counter") == 7
+        assert s.set("frame_counter", 300) == FMI_WARNING and s.get("frame_counter") == 255
+        assert "saturated" in s.messages[-1][1]
+        assert s.set("frame_counter", -5) == FMI_WARNING and s.get("frame_counter") == 0
+        s.step(doc["period_s"])
+    finally:
+        s.close()

@@ -41,7 +41,8 @@ def logged(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def interface(fw_default: Built) -> dict[str, Any]:
-    return json.loads(fw_default.fw.files["interface.json"])
+    doc: dict[str, Any] = json.loads(fw_default.fw.files["interface.json"])
+    return doc
 
 
 @pytest.fixture(scope="module")
@@ -55,11 +56,11 @@ def a2l_units(fw_default: Built) -> dict[str, str]:
     out = {}
     for row in session.query(inspect.model.Measurement).all():
         m = inspect.Measurement(session, row.name)
-        out[m.name] = m.compuMethod.unit if m.compuMethod.conversionType != "TAB_VERB" else ""
+        out[str(m.name)] = str(m.compuMethod.unit) if m.compuMethod.conversionType != "TAB_VERB" else ""
     return out
 
 
-def groups(mdf: MDF) -> dict[str, dict[str, Any]]:
+def groups(mdf: Any) -> dict[str, dict[str, Any]]:
     """{acquisition name: {channel: Signal}} of a file."""
     out: dict[str, dict[str, Any]] = {}
     for i, g in enumerate(mdf.groups):
