@@ -2,7 +2,8 @@
 
 Stage 1 of the pipeline. :mod:`gen.config.schema` holds :data:`SCHEMA`, the one
 table of every section and key; :mod:`gen.config.vehicle` reads a TOML file,
-validates it against that table and builds a frozen :class:`Vehicle`.
+validates it against that table and builds a frozen :class:`Vehicle` whose sections are the
+typed dataclasses of :mod:`gen.config.sections`.
 """
 
 from gen.config.schema import (
@@ -13,6 +14,22 @@ from gen.config.schema import (
     schema_markdown,
     with_schema_table,
 )
+from gen.config.sections import (
+    SECTION_TYPES,
+    Axis,
+    Can,
+    Controller,
+    DrivelineParams,
+    FixedPoint,
+    Grid,
+    Launch,
+    Observer,
+    Optimal,
+    Plant,
+    Stabiliser,
+    Standard,
+    Vehicle,
+)
 from gen.config.vehicle import (
     J_V_TOLERANCE,
     MAX_GRID_POINTS,
@@ -21,12 +38,6 @@ from gen.config.vehicle import (
     MAX_SPEED,
     MAX_TABLE_SAMPLES,
     MAX_TORQUE,
-    Axis,
-    DrivelineParams,
-    Grid,
-    Optimal,
-    Section,
-    Vehicle,
     default_vehicle_path,
     load_vehicle,
     vehicle_from_dict,
@@ -44,12 +55,20 @@ __all__ = [
     "README_TABLE_BEGIN",
     "README_TABLE_END",
     "SCHEMA",
+    "SECTION_TYPES",
     "Axis",
+    "Can",
+    "Controller",
     "DrivelineParams",
+    "FixedPoint",
     "Grid",
     "Key",
+    "Launch",
+    "Observer",
     "Optimal",
-    "Section",
+    "Plant",
+    "Stabiliser",
+    "Standard",
     "Vehicle",
     "default_vehicle_path",
     "load_vehicle",

@@ -13,14 +13,26 @@ import hashlib
 import math
 import tomllib
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from gen.config.schema import SCHEMA, Key
+from gen.config.sections import (
+    Axis,
+    Can,
+    Controller,
+    DrivelineParams,
+    FixedPoint,
+    Grid,
+    Launch,
+    Observer,
+    Optimal,
+    Plant,
+    Stabiliser,
+    Standard,
+    Vehicle,
+)
 from gen.errors import UserError
 
 #: Largest number of QP grid points (n_e * n_c) accepted.
@@ -30,109 +42,6 @@ MAX_GRID_POINTS = 10_000
 MAX_TABLE_SAMPLES = 32_000_000
 #: Largest horizon / dt accepted (the sparse QP has 6 N variables).
 MAX_HORIZON_STEPS = 20_000
-
-
-@dataclass(frozen=True)
-class DrivelineParams:
-    """Inertias [kg m^2], shaft stiffness k [N m/rad] and damping beta [N m s/rad]."""
-
-    J_e: float
-    J_g: float
-    J_v: float
-    k: float
-    beta: float
-
-    @property
-    def J_t1(self) -> float:
-        """Series inertia of engine and gearbox, J_e J_g / (J_e + J_g) [kg m^2]."""
-        return self.J_e * self.J_g / (self.J_e + self.J_g)
-
-    @property
-    def J_t2(self) -> float:
-        """Series inertia of gearbox and vehicle, J_g J_v / (J_g + J_v) [kg m^2]."""
-        return self.J_g * self.J_v / (self.J_g + self.J_v)
-
-    @property
-    def J_total(self) -> float:
-        """Total inertia J_e + J_g + J_v [kg m^2]."""
-        return self.J_e + self.J_g + self.J_v
-
-
-@dataclass(frozen=True)
-class Axis:
-    """A uniform grid axis [unit of its quantity]."""
-
-    min: float
-    max: float
-    samples: int
-
-    @property
-    def values(self) -> np.ndarray:
-        """The axis samples, min and max included."""
-        return np.linspace(self.min, self.max, self.samples)
-
-    @property
-    def step(self) -> float:
-        """Spacing between samples."""
-        return (self.max - self.min) / (self.samples - 1)
-
-
-@dataclass(frozen=True)
-class Optimal:
-    """The offline problem of section 2.2: horizon and dt [s], weights q, r, optional u_max [N m/s]."""
-
-    horizon: float
-    dt: float
-    q: tuple[float, ...]
-    r: float
-    u_max: float | None
-
-    @property
-    def N(self) -> int:
-        """Number of control steps, horizon / dt."""
-        return round(self.horizon / self.dt)
-
-
-@dataclass(frozen=True)
-class Grid:
-    """Grid of the table sweep: engine torque [N m] and clutch torque offset [N m]."""
-
-    gamma_e0: Axis
-    dgamma_c: Axis
-
-
-@dataclass(frozen=True)
-class Section:
-    """A plain section: its keys as attributes (see :data:`SCHEMA`)."""
-
-    values: dict[str, Any]
-
-    def __getattr__(self, name: str) -> Any:
-        try:
-            return self.__dict__["values"][name]
-        except KeyError as exc:
-            raise AttributeError(name) from exc
-
-
-@dataclass(frozen=True)
-class Vehicle:
-    """A validated vehicle: every section of :data:`SCHEMA`, plus where it came from."""
-
-    name: str
-    driveline: DrivelineParams
-    optimal: Optimal
-    grid: Grid
-    can: Section
-    controller: Section
-    launch: Section
-    observer: Section
-    stabiliser: Section
-    fixedpoint: Section
-    plant: Section
-    standard: Section
-    source: str
-    sha256: str
-    raw: dict[str, dict[str, Any]] = field(repr=False, default_factory=dict)
 
 
 def default_vehicle_path() -> Path:
@@ -176,14 +85,19 @@ def vehicle_from_dict(doc: dict[str, Any], where: str, sha256: str, stem: str) -
             gamma_e0=Axis(**raw["grid"]["gamma_e0"]),
             dgamma_c=Axis(**raw["grid"]["dgamma_c"]),
         ),
-        can=Section(raw["can"]),
-        controller=Section(raw["controller"]),
-        launch=Section(raw["launch"]),
-        observer=Section(raw["observer"]),
-        stabiliser=Section(raw["stabiliser"]),
-        fixedpoint=Section(raw["fixedpoint"]),
-        plant=Section(raw["plant"]),
-        standard=Section(raw["standard"]),
+        can=Can(**raw["can"]),
+        controller=Controller(**raw["controller"]),
+        launch=Launch(
+            pedal=tuple(raw["launch"]["pedal"]),
+            engine_torque=tuple(raw["launch"]["engine_torque"]),
+            clutch_torque=tuple(raw["launch"]["clutch_torque"]),
+            clutch_rate=raw["launch"]["clutch_rate"],
+        ),
+        observer=Observer(**raw["observer"]),
+        stabiliser=Stabiliser(**raw["stabiliser"]),
+        fixedpoint=FixedPoint(**raw["fixedpoint"]),
+        plant=Plant(**raw["plant"]),
+        standard=Standard(**raw["standard"]),
         source=where,
         sha256=sha256,
         raw=raw,
@@ -346,7 +260,7 @@ def _check_relations(v: Vehicle, where: str) -> None:
     la = v.launch
     n = len(la.pedal)
     for key in ("engine_torque", "clutch_torque"):
-        if len(getattr(la, key)) != n:
+        if len(la.engine_torque if key == "engine_torque" else la.clutch_torque) != n:
             raise UserError(where, f"launch.{key}", f"expected {n} values, one per launch.pedal breakpoint")
     if any(b <= a for a, b in zip(la.pedal, la.pedal[1:], strict=False)):
         raise UserError(where, "launch.pedal", "expected strictly increasing breakpoints")

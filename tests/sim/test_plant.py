@@ -130,9 +130,7 @@ def _with_step(step: float):
     host-in-the-loop issue's bound); the convergence check needs 1 ms too, so the section is replaced directly."""
     from dataclasses import replace
 
-    from gen.config import Section
-
-    return replace(VEH, plant=Section({**VEH.plant.values, "step": step}))
+    return replace(VEH, plant=replace(VEH.plant, step=step))
 
 
 def test_momentum_balance():
