@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 firmware: $(STAMP)
 	$(BIN)/clutchgen firmware --out firmware
 
-test: $(STAMP)
+test: lint
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
@@ -36,8 +36,12 @@ fuzz: $(STAMP)
 prove: $(STAMP)
 	$(BIN)/python -m gen.checks.robust prove --fw firmware --out build/prove
 
+# ruff over the package and the tests, mypy --strict over gen/ ([tool.mypy] in pyproject.toml),
+# and the pipeline's layer contract (import-linter).
 lint: $(STAMP)
 	$(BIN)/ruff check gen tests
+	$(BIN)/mypy --strict gen
+	$(BIN)/lint-imports
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -145,6 +145,7 @@ def _firmware() -> list[str]:
 def _step_instructions() -> list[str]:
     from gen.checks import ecu
     from gen.codegen.firmware import generate
+    from gen.codegen.toolchain import STRICT_FLAGS
     from gen.config import load_vehicle
     from gen.output import write_tree_atomic
 
@@ -157,7 +158,7 @@ def _step_instructions() -> list[str]:
         write_tree_atomic(Path(tmp) / "firmware", fw.files)
         steps = ecu.callgrind_steps(Path(tmp) / "firmware", Path(tmp) / "work", fw.spec, veh)
     pedals = ecu.launches_text()
-    head = [f"  gcc {' '.join(ecu.STRICT_FLAGS)}, x86-64 instructions counted inside clutch_ctrl_step",
+    head = [f"  gcc {' '.join(STRICT_FLAGS)}, x86-64 instructions counted inside clutch_ctrl_step",
             f"  scripted standing starts at {pedals} ({len(steps)} steps, one callgrind dump per call)"]
     return head + ecu.cost_lines(steps, fw.spec["phases"])
 

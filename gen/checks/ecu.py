@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gen.codegen.spectypes import Spec
 from gen.codegen.toolchain import (
     ANALYSIS_FLAGS,
     ARM_COMMON,
@@ -683,7 +684,7 @@ def launches_text(launches: Sequence[tuple[float, float]] = DEFAULT_LAUNCHES) ->
     return "pedal " + ", ".join(nominal) + "".join(f" and {w}" for w in weak)
 
 
-def driver_source(spec: dict[str, Any], veh: Any, idle_steps: int = 40, locked_steps: int = 40) -> str:
+def driver_source(spec: Spec, veh: Any, idle_steps: int = 40, locked_steps: int = 40) -> str:
     """The C of the callgrind driver for this firmware's interface and vehicle."""
     sig = {s["name"]: s for s in spec["inputs"] + spec["outputs"]}
     period = spec["period_s"]
@@ -724,7 +725,7 @@ def _parts(callgrind_out: str) -> list[int]:
     return [int(line.split()[1]) for line in callgrind_out.splitlines() if line.startswith("summary:")]
 
 
-def callgrind_steps(fw_dir: Path, work_dir: Path, spec: dict[str, Any], veh: Any,
+def callgrind_steps(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any,
                     launches: Sequence[tuple[float, float]] = DEFAULT_LAUNCHES, cc: str = "gcc",
                     valgrind: str = "valgrind") -> list[StepCost]:
     """Instructions of every clutch_ctrl_step over scripted standing starts, on a host build.
@@ -832,7 +833,7 @@ README_BEGIN = "<!-- ecu-measured:begin (python -m gen.checks.ecu --readme READM
 README_END = "<!-- ecu-measured:end -->"
 
 
-def readme_block(fw_dir: Path, work_dir: Path, spec: dict[str, Any], veh: Any) -> str:
+def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> str:
     """The measured figures of a firmware folder as the top-level README's markdown block."""
     builds = {t: cross_compile(fw_dir, work_dir / t, t) for t in TARGETS}
     steps = callgrind_steps(fw_dir, work_dir / "callgrind", spec, veh)

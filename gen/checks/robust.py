@@ -39,7 +39,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from gen.codegen.fixedpoint import sat
+from gen.codegen.fixedpoint import sat, shr_rnd
+from gen.codegen.spectypes import Range, Spec
 from gen.twins import twin as twin_mod
 from gen.twins.twin import Cell, Ctrl, Delay, Observer, Twin
 
@@ -314,15 +315,15 @@ def run_fuzzer(exe: Path, corpus: Path, seeds: Path | None = None, *, runs: int 
 class RangeProbe:
     """Observed min/max of every named intermediate, against the declared rows of spec["ranges"]."""
 
-    rows: dict[str, dict[str, Any]]
+    rows: dict[str, Range]
     lo: dict[str, int] = field(default_factory=dict)
     hi: dict[str, int] = field(default_factory=dict)
     count: dict[str, int] = field(default_factory=dict)
     unknown: set[str] = field(default_factory=set)
 
     @classmethod
-    def of(cls, spec: dict[str, Any]) -> RangeProbe:
-        rows: dict[str, dict[str, Any]] = {}
+    def of(cls, spec: Spec) -> RangeProbe:
+        rows: dict[str, Range] = {}
         for row in spec["ranges"]:
             if row["name"] in rows:
                 raise ValueError(f"range row {row['name']} declared twice")
@@ -377,7 +378,7 @@ class ProbedTwin(Twin):
     :meth:`probing`, which routes the twin's module-level primitives through the probe.
     """
 
-    def __init__(self, spec: dict[str, Any], probe: RangeProbe) -> None:
+    def __init__(self, spec: Spec, probe: RangeProbe) -> None:
         super().__init__(spec)
         self.probe = probe
         c = self.c
@@ -455,7 +456,7 @@ class ProbedTwin(Twin):
         gamma_e = self.launch_lookup(pedal, "engine")
         gamma_c_hat = sat(s.obs.gamma_c_hat, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
         self.probe.see("y1", y1)
-        self.probe.see("dgamma_c", gamma_c_hat - twin_mod.shr_rnd(gamma_e * c["CF_RATIO"], c["CF_RATIO_SHIFT"]))
+        self.probe.see("dgamma_c", gamma_c_hat - shr_rnd(gamma_e * c["CF_RATIO"], c["CF_RATIO_SHIFT"]))
         super()._open_loop(s, pedal, y1, omega_pred)
 
     def k_corr_of(self, cmd: int, est: int) -> int:
@@ -476,7 +477,7 @@ class ProbedTwin(Twin):
             gamma_c_ref, y1_ref = Twin.interp_traj(self, s.cell, s.k)
             k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])
             self.probe.see("k_corr_times_gamma_c_ref", k_corr * gamma_c_ref)
-            self.probe.see("cmd", twin_mod.shr_rnd(k_corr * gamma_c_ref, 14) + Twin.stab(self, y1, y1_ref))
+            self.probe.see("cmd", shr_rnd(k_corr * gamma_c_ref, 14) + Twin.stab(self, y1, y1_ref))
         super()._optimal(s, pedal, y1, omega_pred)
 
 
@@ -615,7 +616,7 @@ def trace_corpus(exe: Path, paths: Sequence[Path], trace: Path) -> subprocess.Co
                           check=False, env=env)
 
 
-def observe_ranges(spec: dict[str, Any], trace: Path, *, max_steps: int | None = None,
+def observe_ranges(spec: Spec, trace: Path, *, max_steps: int | None = None,
                    max_steps_per_input: int | None = None) -> tuple[ReplayResult, RangeProbe]:
     """Replay a trace through the probed twin: C == twin, and the observed range of every intermediate."""
     probe = RangeProbe.of(spec)
@@ -812,7 +813,7 @@ def unjustified(alarms: Sequence[Alarm], deviations_md: str) -> list[Alarm]:
 # ---------------------------------------------------------------------- CLI
 
 
-def spec_of(vehicle: str | None = None) -> dict[str, Any]:
+def spec_of(vehicle: str | None = None) -> Spec:
     """The spec of a vehicle's firmware (the first stages of gen.codegen.firmware.generate)."""
     from importlib.metadata import version
 
@@ -829,7 +830,7 @@ def spec_of(vehicle: str | None = None) -> dict[str, Any]:
     return build_spec(veh, design(veh), qt, version("clutchgen"), tab.meta)
 
 
-def _spec_for(fw_dir: Path, vehicle: str | None) -> dict[str, Any]:
+def _spec_for(fw_dir: Path, vehicle: str | None) -> Spec:
     """The spec of the firmware in fw_dir, regenerated from its vehicle; refuses a stale folder."""
     from gen.codegen.render import render_c
     from gen.codegen.spec import interface_json

@@ -15,6 +15,7 @@ from gen.codegen.handoff import HANDOFF_FILES, render_handoff
 from gen.codegen.quantise import QuantisedTables, quantise_tables
 from gen.codegen.render import manifest, ranges_markdown, render_c
 from gen.codegen.spec import build_spec, interface_json
+from gen.codegen.spectypes import Spec
 from gen.config import Vehicle, with_overrides
 from gen.offline.design import ControllerDesign, design
 from gen.offline.tables import Tables, sweep
@@ -28,7 +29,7 @@ class Firmware:
     tables: Tables
     qtables: QuantisedTables
     design: ControllerDesign
-    spec: dict[str, Any]
+    spec: Spec
     files: dict[str, bytes]
 
 

@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from gen.codegen.spectypes import Range
+
 #: Inclusive ranges of the C integer types used by the generated code.
 CTYPES: dict[str, tuple[int, int]] = {
     "int8_t": (-(2**7), 2**7 - 1),
@@ -113,14 +115,14 @@ class RangeRow:
         """The range in physical units."""
         return (math.ldexp(self.lo, -self.frac), math.ldexp(self.hi, -self.frac))
 
-    def as_dict(self) -> dict[str, object]:
+    def as_dict(self) -> Range:
         """Serialisable form (for the spec and the range tables)."""
         lo_p, hi_p = self.phys
-        return {
-            "block": self.block, "name": self.name, "ctype": self.ctype, "frac": self.frac,
-            "unit": self.unit, "min_raw": self.lo, "max_raw": self.hi,
-            "min": lo_p, "max": hi_p, "doc": self.doc,
-        }
+        return Range(
+            block=self.block, name=self.name, ctype=self.ctype, frac=self.frac,
+            unit=self.unit, min_raw=self.lo, max_raw=self.hi,
+            min=lo_p, max=hi_p, doc=self.doc,
+        )
 
 
 @dataclass

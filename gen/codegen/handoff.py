@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from gen.codegen.render import context, environment
+from gen.codegen.spectypes import Design, Spec, Table
 from gen.codegen.toolchain import CPPCHECK_PLATFORM, STRICT_FLAGS, TARGETS, struct_layout
 
 #: The documents this module renders, in the order of the README's file list.
@@ -87,7 +88,7 @@ C_RANGE = {"int8_t": (-(2**7), 2**7 - 1), "uint8_t": (0, 2**8 - 1), "int16_t": (
 A2L_CHAR_TYPE = {0: "VALUE", 1: "CURVE", 2: "MAP", 3: "CUBOID"}
 
 
-def phase_docs(design: dict[str, Any]) -> dict[str, str]:
+def phase_docs(design: Design) -> dict[str, str]:
     """What the controller does in each phase it knows, from the design figures."""
     d = design
     docs = {
@@ -137,7 +138,7 @@ def a2l_string(text: str) -> str:
     return " ".join(str(text).replace('"', "'").replace("\\", "/").split())
 
 
-def _table_view(t: dict[str, Any]) -> dict[str, Any]:
+def _table_view(t: Table) -> dict[str, Any]:
     """A table as the A2L sees it: dimensions without the 'one' placeholder of a scalar."""
     axes = [a for a in t["axes"] if a != "one"]
     lo, hi = C_RANGE[t["ctype"]]
@@ -145,11 +146,7 @@ def _table_view(t: dict[str, Any]) -> dict[str, Any]:
             "phys_min": lo * t["lsb"], "phys_max": hi * t["lsb"]}
 
 
-def _axis_step(axis: dict[str, Any]) -> float:
-    return float(axis["step"]) if "step" in axis else float(axis["dt"])
-
-
-def handoff_context(spec: dict[str, Any], file_names: list[str]) -> dict[str, Any]:
+def handoff_context(spec: Spec, file_names: list[str]) -> dict[str, Any]:
     """The template variables of the hand-off documents."""
     ctx = context(spec)
     ctx["file_list"] = [(n, FILE_DOCS.get(n, "")) for n in sorted(file_names)]
@@ -160,7 +157,9 @@ def handoff_context(spec: dict[str, Any], file_names: list[str]) -> dict[str, An
     ctx["deviations"] = load_deviations()
     ctx["cppcheck_platform"] = CPPCHECK_PLATFORM
     ctx["a2l_tables"] = [_table_view(t) for t in spec["tables"].values()]
-    ctx["axis_step"] = {name: _axis_step(a) for name, a in spec["axes"].items()}
+    axes = spec["axes"]  # the spacing of each axis's samples [its unit]
+    ctx["axis_step"] = {"gamma_e0": float(axes["gamma_e0"]["step"]), "dgamma_c": float(axes["dgamma_c"]["step"]),
+                        "t": float(axes["t"]["dt"])}
     ctx["datatype"] = A2L_DATATYPE
     ctx["phase_docs"] = phase_docs(spec["design"])
     ctx["memory"] = struct_layout(int(spec["design"]["delay_steps"]))
@@ -171,7 +170,7 @@ def handoff_context(spec: dict[str, Any], file_names: list[str]) -> dict[str, An
     return ctx
 
 
-def render_handoff(spec: dict[str, Any], file_names: list[str]) -> dict[str, bytes]:
+def render_handoff(spec: Spec, file_names: list[str]) -> dict[str, bytes]:
     """README.md, clutch.a2l and DEVIATIONS.md; ``file_names`` lists every file of the package."""
     env = environment()
     env.filters["a2l_format"] = a2l_format

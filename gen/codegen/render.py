@@ -3,13 +3,14 @@
 jinja2 is set up as CVXPYgen does (StrictUndefined, trim_blocks,
 lstrip_blocks, keep_trailing_newline); every template in ``templates/`` is
 named after its output (``clutch_interp.c.j2`` renders ``clutch_interp.c``).
-Nothing here writes to disk: :func:`render_firmware` returns {file name: bytes}.
+Nothing here writes to disk: :func:`render_c` returns {file name: bytes}.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,7 @@ from typing import Any
 import jinja2
 
 from gen.codegen.fixedpoint import CTYPES
+from gen.codegen.spectypes import Const, Range, Spec
 
 #: The templates: package data ``gen.templates`` (the repository's top-level ``templates/``).
 TEMPLATE_DIR = Path(str(resources.files("gen.templates")))
@@ -41,7 +43,7 @@ def environment() -> jinja2.Environment:
     return env
 
 
-class _Fmt(dict):
+class _Fmt(dict[str, Any]):
     """A format dict whose ``comment`` reads like 'int32_t Q18 [rad/s]' in templates."""
 
     @property
@@ -55,7 +57,7 @@ class _Fmt(dict):
             raise AttributeError(name) from exc
 
 
-def _cdef(consts: dict[str, dict[str, Any]]) -> Any:
+def _cdef(consts: dict[str, Const]) -> Callable[[str], str]:
     def cdef(name: str) -> str:
         c = consts[name]
         if c["ctype"] == "uint32_t":
@@ -67,17 +69,19 @@ def _cdef(consts: dict[str, dict[str, Any]]) -> Any:
     return cdef
 
 
-def context(spec: dict[str, Any]) -> dict[str, Any]:
+def context(spec: Spec) -> dict[str, Any]:
     """Template variables: the spec itself, with formats and a constant helper."""
-    ctx = dict(spec)
+    ctx: dict[str, Any] = {**spec}
     ctx["gen"] = spec["generator"]
-    ctx["fmt"] = {k: _Fmt(v) for k, v in spec["fmt"].items()}
+    f = spec["fmt"]
+    ctx["fmt"] = {"speed": _Fmt(f["speed"]), "torque": _Fmt(f["torque"]), "weight": _Fmt(f["weight"]),
+                  "kcorr": _Fmt(f["kcorr"])}
     ctx["cdef"] = _cdef(spec["consts"])
     ctx["t_step_cells"] = spec["design"]["t_step_cells"]
     return ctx
 
 
-def render_c(spec: dict[str, Any]) -> dict[str, bytes]:
+def render_c(spec: Spec) -> dict[str, bytes]:
     """Every C source and header."""
     env = environment()
     ctx = context(spec)
@@ -94,7 +98,7 @@ RANGE_BLOCKS = {
 }
 
 
-def _headroom(row: dict[str, Any]) -> str:
+def _headroom(row: Range) -> str:
     """Bits between the largest magnitude of a row and its limit: the type's, or 2^62 for a
     product (the domain of cf_shr_rnd)."""
     limit = 2**62 if row["name"].endswith("_product") else CTYPES[row["ctype"]][1] + 1
@@ -102,7 +106,7 @@ def _headroom(row: dict[str, Any]) -> str:
     return str(max(0, (limit // big).bit_length() - 1))
 
 
-def ranges_markdown(spec: dict[str, Any]) -> str:
+def ranges_markdown(spec: Spec) -> str:
     """The value range of every intermediate, one table per block."""
     lines = ["# Value ranges of the fixed-point intermediates", "",
              "Computed by the generator from the formats; every C expression stays inside its row.",
@@ -110,7 +114,7 @@ def ranges_markdown(spec: dict[str, Any]) -> str:
              "(the type's; 2^62 for a product, the domain of the rounding shift cf_shr_rnd).",
              "The tests replay the fuzzer's corpus through the integer twin and fail if any value leaves",
              "its row; Frama-C Eva proves the C free of overflow from any state (`make prove`).", ""]
-    blocks: dict[str, list[dict[str, Any]]] = {}
+    blocks: dict[str, list[Range]] = {}
     for row in spec["ranges"]:
         blocks.setdefault(row["block"], []).append(row)
     for block, rows in blocks.items():
@@ -126,7 +130,7 @@ def ranges_markdown(spec: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def manifest(files: dict[str, bytes], spec: dict[str, Any]) -> str:
+def manifest(files: dict[str, bytes], spec: Spec) -> str:
     """SHA-256 of every generated file, the vehicle file's and the generator version."""
     doc = {
         "generator": spec["generator"],

@@ -23,13 +23,14 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
 from gen.codegen.fixedpoint import CTYPES, Fmt, RangeTable, frac_bits, q
 from gen.codegen.quantise import QuantisedTables
+from gen.codegen.spectypes import Const, LaunchTables, Signal, Spec, Table
 from gen.config import Vehicle
 from gen.errors import UserError
 from gen.offline.design import ControllerDesign
@@ -48,7 +49,7 @@ MAX_CTRL_STEPS = 60_000
 class ConstTable:
     """C constants: name -> {value, ctype, doc}, in the order defined."""
 
-    items: dict[str, dict[str, Any]] = field(default_factory=dict)
+    items: dict[str, Const] = field(default_factory=dict)
 
     def add(self, name: str, value: int, ctype: str, doc: str) -> int:
         """Define a constant; its value must fit its type."""
@@ -95,7 +96,7 @@ class Builder:
         return c_best, s_best
 
 
-def _signal(name: str, ctype: str, frac: int, unit: str, lo: float, hi: float, doc: str) -> dict[str, Any]:
+def _signal(name: str, ctype: str, frac: int, unit: str, lo: float, hi: float, doc: str) -> Signal:
     fmt = Fmt(ctype, frac, unit)
     raw_lo = max(CTYPES[ctype][0], math.ceil(lo * 2.0**frac - 1e-9))
     raw_hi = min(CTYPES[ctype][1], math.floor(hi * 2.0**frac + 1e-9))
@@ -106,7 +107,7 @@ def _signal(name: str, ctype: str, frac: int, unit: str, lo: float, hi: float, d
     }
 
 
-def interface_signals(d: ControllerDesign) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+def interface_signals(d: ControllerDesign) -> tuple[list[Signal], list[Signal]]:
     """Inputs and outputs of clutch_ctrl_step with their raw formats and physical ranges."""
     fs = frac_bits(d.speed_max, "int16_t")
     ft = frac_bits(d.torque_max, "int16_t")
@@ -119,7 +120,7 @@ def interface_signals(d: ControllerDesign) -> tuple[list[dict[str, Any]], list[d
         _signal("gearbox_speed", "int16_t", fs, "rad/s", -d.speed_max, d.speed_max,
                 "gearbox input speed measured by the gearbox unit"),
     ]
-    outputs = [
+    outputs: list[Signal] = [
         _signal("clutch_torque_cmd", "int16_t", ft, "N m", 0.0, d.clamp_torque, "clutch torque command"),
         _signal("engine_torque_cmd", "int16_t", ft, "N m", 0.0, d.torque_max, "engine torque request"),
         _signal("engine_speed_pred", "int16_t", fs, "rad/s", -d.speed_max, d.speed_max,
@@ -146,8 +147,8 @@ def _c_init(raw: np.ndarray, indent: int = 0) -> str:
     return "{\n" + ",\n".join(pad + s for s in inner) + "\n" + " " * indent + "}"
 
 
-def _describe_tables(qt: QuantisedTables, fs: int, ft: int) -> dict[str, dict[str, Any]]:
-    out: dict[str, dict[str, Any]] = {}
+def _describe_tables(qt: QuantisedTables, fs: int, ft: int) -> dict[str, Table]:
+    out: dict[str, Table] = {}
     for name, t in qt.tables.items():
         f_int = ft if t.unit == "N m" else fs
         out[name] = {
@@ -238,8 +239,8 @@ def _stab_consts(b: Builder, d: ControllerDesign, fs: int, ft: int) -> None:
     b.gain("stab", "STAB_KP", d.kp, fs, ft, e, "N m per rad/s", "K_p = J_s / T_cl")
 
 
-def _ctrl_consts(b: Builder, veh: Vehicle, d: ControllerDesign, inputs: list[dict[str, Any]],
-                 outputs: list[dict[str, Any]], fs: int, ft: int) -> dict[str, list[int]]:
+def _ctrl_consts(b: Builder, veh: Vehicle, d: ControllerDesign, inputs: list[Signal],
+                 outputs: list[Signal], fs: int, ft: int) -> LaunchTables:
     c = b.consts
     sig = {s["name"]: s for s in inputs + outputs}
     c.add("IN_SPEED_SCALE", 2 ** (fs - sig["engine_speed_can"]["frac"]), "int32_t",
@@ -320,7 +321,8 @@ def _ctrl_consts(b: Builder, veh: Vehicle, d: ControllerDesign, inputs: list[dic
           (kmax * gmax >> KCORR_FRAC) + stab + 1, "k_corr Gamma_c* + Gamma_stab, before saturation")
     if kmax > 0xFFFF:
         raise UserError(veh.source, "stabiliser.k_corr_max", "expected at most 3.99 (Q14 in 16 bits)")
-    return tables
+    return LaunchTables(pedal=tables["pedal"], engine=tables["engine"], clutch=tables["clutch"],
+                        engine_slope=tables["engine_slope"], clutch_slope=tables["clutch_slope"])
 
 
 CTRL_CONSTS = (
@@ -347,7 +349,7 @@ KEY_OF = (
 
 
 def build_spec(veh: Vehicle, d: ControllerDesign, qt: QuantisedTables, version: str,
-               tables_meta: dict[str, str]) -> dict[str, Any]:
+               tables_meta: dict[str, str]) -> Spec:
     """The complete description of the firmware of one vehicle; UserError when a value does not fit."""
     try:
         return _build_spec(veh, d, qt, version, tables_meta)
@@ -359,7 +361,7 @@ def build_spec(veh: Vehicle, d: ControllerDesign, qt: QuantisedTables, version: 
 
 
 def _build_spec(veh: Vehicle, d: ControllerDesign, qt: QuantisedTables, version: str,
-                tables_meta: dict[str, str]) -> dict[str, Any]:
+                tables_meta: dict[str, str]) -> Spec:
     """The complete description of the firmware of one vehicle."""
     if d.horizon_steps > MAX_CTRL_STEPS:
         raise UserError(veh.source, "controller.period",
@@ -423,7 +425,12 @@ def _build_spec(veh: Vehicle, d: ControllerDesign, qt: QuantisedTables, version:
     }
 
 
-def interface_json(spec: dict[str, Any]) -> str:
+def _fields(entry: Mapping[str, object]) -> Mapping[str, object]:
+    """A spec entry read by key name (any TypedDict is such a mapping)."""
+    return entry
+
+
+def interface_json(spec: Spec) -> str:
     """The interface.json document: what a harness needs to drive clutch_ctrl_step."""
     strip = ("lsb_text",)
     doc = {
@@ -432,7 +439,7 @@ def interface_json(spec: dict[str, Any]) -> str:
         "outputs": [{k: v for k, v in s.items() if k not in strip} for s in spec["outputs"]],
         "phases": spec["phases"],
         "tables": {
-            name: {k: t[k] for k in ("ctype", "lsb", "frac", "unit", "shape", "axes", "max_error", "bytes")}
+            name: {k: _fields(t)[k] for k in ("ctype", "lsb", "frac", "unit", "shape", "axes", "max_error", "bytes")}
             for name, t in spec["tables"].items()
         },
         "table_layout": spec["layout"],

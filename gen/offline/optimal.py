@@ -33,13 +33,13 @@ from dataclasses import dataclass
 import cvxpy as cp
 import numpy as np
 
+from gen.config import DrivelineParams
 from gen.offline.model import (
     GAMMA_C,
     GAMMA_E,
     THETA,
     Y1,
     Y2,
-    DrivelineParams,
     discretise_zoh,
     equilibrium,
     initial_state,
@@ -172,12 +172,14 @@ class EngagementQP:
     def _eq_scaled(self) -> cp.Expression:
         """x_eq(Gamma_e0) over KEPT, scaled: linear in the parameter."""
         e = equilibrium(self.spec.driveline, 1.0)[np.array(KEPT)] / self.scale.x
-        return e * self.gamma_e0
+        expr: cp.Expression = e * self.gamma_e0
+        return expr
 
     def _x0_scaled(self) -> cp.Expression:
         """[y2, theta, Gamma_c] of x0(., Gamma_e0, Gamma_c0), scaled: linear in Gamma_c0."""
         unit = initial_state(self.spec.driveline, 0.0, 0.0, 1.0)[np.array(KEPT)] / self.scale.x
-        return unit[1:] * self.gamma_c0
+        expr: cp.Expression = unit[1:] * self.gamma_c0
+        return expr
 
     def solve(self, gamma_e0: float, gamma_c0: float) -> Solution:
         """Solve the QP for one (Gamma_e0, Gamma_c0) [N m]; the status is not checked here."""

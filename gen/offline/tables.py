@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
@@ -43,7 +44,7 @@ class Tables:
     @property
     def shape(self) -> tuple[int, int, int]:
         """(n_e, n_c, N)."""
-        return self.gamma_c_opt.shape  # type: ignore[return-value]
+        return self.gamma_c_opt.shape
 
 
 @dataclass(frozen=True)
@@ -149,7 +150,7 @@ def metadata(veh: Vehicle) -> dict[str, str]:
 def to_npz_bytes(tab: Tables) -> bytes:
     """The tables as the bytes of an .npz archive (deterministic: no timestamps inside)."""
     buf = io.BytesIO()
-    arrays = {
+    arrays: dict[str, Any] = {
         "t": tab.t,
         "gamma_e0": tab.gamma_e0,
         "dgamma_c": tab.dgamma_c,

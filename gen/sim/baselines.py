@@ -28,6 +28,7 @@ They differ in the phase-1 clutch target:
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import cast
 
 import numpy as np
 
@@ -61,7 +62,7 @@ class OpenLoopLaunch:
 
     def engine_torque(self, pedal: np.ndarray) -> np.ndarray:
         """Gamma_driver: the launch.engine_torque table at the pedal [N m]."""
-        return np.interp(pedal, self.pedal_points, self.engine_table)
+        return cast(np.ndarray, np.interp(pedal, self.pedal_points, self.engine_table))
 
     def clutch_target(self, pedal: np.ndarray) -> np.ndarray:
         """Phase-1 clutch torque target [N m]."""
@@ -104,7 +105,7 @@ class ManualController(OpenLoopLaunch):
 
     def clutch_target(self, pedal: np.ndarray) -> np.ndarray:
         """The launch.clutch_torque table at the pedal [N m]."""
-        return np.interp(pedal, self.pedal_points, self.clutch_table)
+        return cast(np.ndarray, np.interp(pedal, self.pedal_points, self.clutch_table))
 
 
 #: Baseline strategies by name: each builds a controller for a vehicle.

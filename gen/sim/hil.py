@@ -11,11 +11,12 @@ from __future__ import annotations
 import hashlib
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import cast
 
 import numpy as np
 
 from gen.codegen.firmware import Firmware, generate
+from gen.codegen.spectypes import Signal, Spec
 from gen.config import Vehicle
 from gen.offline.design import ControllerDesign
 from gen.offline.tables import Tables
@@ -26,10 +27,10 @@ from gen.twins.reference import PHASE_OPTIMAL, ReferenceController
 INPUTS = ("pedal", "engine_speed_can", "engine_torque_can", "gearbox_speed")
 
 
-def quantise_input(sig: dict[str, Any], value: np.ndarray) -> np.ndarray:
+def quantise_input(sig: Signal, value: np.ndarray) -> np.ndarray:
     """Physical value to raw, rounded to nearest, saturated to the declared raw range."""
     raw = np.rint((np.asarray(value, dtype=float) - sig["offset"]) / sig["lsb"])
-    return np.clip(np.nan_to_num(raw), sig["raw_min"], sig["raw_max"]).astype(np.int64)
+    return cast(np.ndarray, np.clip(np.nan_to_num(raw), sig["raw_min"], sig["raw_max"]).astype(np.int64))
 
 
 class _FleetHooks:
@@ -58,7 +59,7 @@ class _FleetHooks:
 class CController(_FleetHooks):
     """The generated clutch_ctrl_step, one instance per car, stepped in one batched call."""
 
-    def __init__(self, fw_dir: str | Path, spec: dict[str, Any], build_dir: str | Path | None = None) -> None:
+    def __init__(self, fw_dir: str | Path, spec: Spec, build_dir: str | Path | None = None) -> None:
         self.ffi, self.lib = load(fw_dir, build_dir=build_dir)
         self.spec = spec
         self.sig = {s["name"]: s for s in spec["inputs"] + spec["outputs"]}
@@ -113,7 +114,7 @@ class CController(_FleetHooks):
                        for name in INPUTS}
         self.lib.clutch_ctrl_step_batch(self.n, self.c, self.inp, self.out)
         phys = {name: self.out_view[name].astype(float) * self.sig[name]["lsb"] + self.sig[name]["offset"]
-                for name in self.out_view.dtype.names}
+                for name in self.out_view.dtype.names or ()}
         return self._record(phys, self.out_view["phase"].astype(np.int64))
 
 

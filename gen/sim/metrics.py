@@ -26,7 +26,7 @@ Definitions (SI units):
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -79,7 +79,7 @@ class Metrics:
     @property
     def success(self) -> np.ndarray:
         """Locked up without stall (the Monte Carlo yield's criterion)."""
-        return self.locked & ~self.stalled
+        return cast(np.ndarray, self.locked & ~self.stalled)
 
 
 class MetricsRecorder:

@@ -51,7 +51,7 @@ of order ``(lambda dt)^5 / 120 ~ 2e-10`` relative.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -72,12 +72,12 @@ N_STATES = 11
 
 def vehicle_inertia(mass: Any, wheel_radius: Any, wheel_inertia: Any, ratio: Any) -> np.ndarray:
     """J_v = (m r^2 + wheel inertia) / i^2 [kg m^2] from mass [kg], radius [m], inertia [kg m^2], ratio [1]."""
-    return (np.asarray(mass) * np.asarray(wheel_radius) ** 2 + wheel_inertia) / np.asarray(ratio) ** 2
+    return cast(np.ndarray, (np.asarray(mass) * np.asarray(wheel_radius) ** 2 + wheel_inertia) / np.asarray(ratio) ** 2)
 
 
 def grade_torque(mass: Any, slope: Any, wheel_radius: Any, ratio: Any) -> np.ndarray:
     """Slope load at the gearbox input, m g r sin(atan(slope)) / i [N m]; slope is rise over run [1]."""
-    return np.asarray(mass) * GRAVITY * np.asarray(wheel_radius) * np.sin(np.arctan(slope)) / ratio
+    return cast(np.ndarray, np.asarray(mass) * GRAVITY * np.asarray(wheel_radius) * np.sin(np.arctan(slope)) / ratio)
 
 
 @dataclass(frozen=True)
@@ -115,17 +115,17 @@ class PlantParams:
     @property
     def J_eg(self) -> np.ndarray:
         """Locked engine and gearbox inertia J_e + J_g [kg m^2]."""
-        return self.J_e + self.J_g
+        return cast(np.ndarray, self.J_e + self.J_g)
 
     @property
     def J_t1(self) -> np.ndarray:
         """Series inertia J_e J_g / (J_e + J_g) [kg m^2] (the slip mode's)."""
-        return self.J_e * self.J_g / (self.J_e + self.J_g)
+        return cast(np.ndarray, self.J_e * self.J_g / (self.J_e + self.J_g))
 
     @property
     def speed_factor(self) -> np.ndarray:
         """Vehicle speed per gearbox-side vehicle speed, r / i [m/rad]."""
-        return self.wheel_radius / self.ratio
+        return cast(np.ndarray, self.wheel_radius / self.ratio)
 
     def car(self, i: int) -> PlantParams:
         """The parameters of car i alone, as a 1-car set."""
@@ -206,22 +206,22 @@ class PlantState:
     @property
     def omega_e(self) -> np.ndarray:
         """Engine speed [rad/s]."""
-        return self.x[W_E]
+        return cast(np.ndarray, self.x[W_E])
 
     @property
     def omega_g(self) -> np.ndarray:
         """Gearbox input speed [rad/s]."""
-        return self.x[W_G]
+        return cast(np.ndarray, self.x[W_G])
 
     @property
     def omega_v(self) -> np.ndarray:
         """Vehicle speed referred to the gearbox input [rad/s]."""
-        return self.x[W_V]
+        return cast(np.ndarray, self.x[W_V])
 
     @property
     def slip(self) -> np.ndarray:
         """Clutch slip y1 = omega_e - omega_g [rad/s]."""
-        return self.x[W_E] - self.x[W_G]
+        return cast(np.ndarray, self.x[W_E] - self.x[W_G])
 
     def copy(self) -> PlantState:
         """An independent copy."""
@@ -248,23 +248,23 @@ def initial_state(p: PlantParams) -> PlantState:
 
 def shaft_torque(x: np.ndarray, p: PlantParams) -> np.ndarray:
     """Shaft torque k theta + beta (omega_g - omega_v) [N m]."""
-    return p.k * x[THETA] + p.beta * (x[W_G] - x[W_V])
+    return cast(np.ndarray, p.k * x[THETA] + p.beta * (x[W_G] - x[W_V]))
 
 
 def hold_torque(x: np.ndarray, p: PlantParams, shaft: np.ndarray) -> np.ndarray:
     """Clutch torque that keeps omega_e = omega_g, (J_g Gamma_e + J_e shaft) / (J_e + J_g) [N m]."""
-    return (p.J_g * x[GE] + p.J_e * shaft) / p.J_eg
+    return cast(np.ndarray, (p.J_g * x[GE] + p.J_e * shaft) / p.J_eg)
 
 
 def static_capacity(x: np.ndarray, p: PlantParams) -> np.ndarray:
     """Largest torque a stuck clutch holds, static_ratio * friction_scale * actuator torque [N m]."""
-    return p.static_ratio * p.friction_scale * x[GC]
+    return cast(np.ndarray, p.static_ratio * p.friction_scale * x[GC])
 
 
 def engine_target(x: np.ndarray, p: PlantParams, engine_cmd: np.ndarray) -> np.ndarray:
     """Torque the engine tends to: request + idle governor, within [0, engine_max_torque] [N m]."""
     governor = p.idle_gain * np.maximum(p.idle_speed - x[W_E], 0.0)
-    return np.clip(engine_cmd + governor, ENGINE_MIN_TORQUE, p.engine_max_torque)
+    return cast(np.ndarray, np.clip(engine_cmd + governor, ENGINE_MIN_TORQUE, p.engine_max_torque))
 
 
 def clutch_torque(x: np.ndarray, p: PlantParams, locked: np.ndarray, slip_dir: np.ndarray,
@@ -322,7 +322,7 @@ def _rk4(x: np.ndarray, dt: float, f: Any, k1: np.ndarray) -> np.ndarray:
     k2 = f(x + (0.5 * dt) * k1)
     k3 = f(x + (0.5 * dt) * k2)
     k4 = f(x + dt * k3)
-    return x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    return cast(np.ndarray, x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4))
 
 
 def _merge(x: np.ndarray, p: PlantParams, where: np.ndarray) -> None:
@@ -438,13 +438,13 @@ class EnergyBudget:
     @property
     def residual(self) -> np.ndarray:
         """Engine work minus every sink [J]; zero for an exact integration."""
-        return self.engine_work - (self.kinetic + self.shaft_potential + self.clutch_loss
-                                   + self.damping_loss + self.load_work + self.brake_loss)
+        return cast(np.ndarray, self.engine_work - (self.kinetic + self.shaft_potential + self.clutch_loss
+                                                    + self.damping_loss + self.load_work + self.brake_loss))
 
 
 def kinetic_energy(x: np.ndarray, p: PlantParams) -> np.ndarray:
     """0.5 (J_e omega_e^2 + J_g omega_g^2 + J_v omega_v^2) [J]."""
-    return 0.5 * (p.J_e * x[W_E] ** 2 + p.J_g * x[W_G] ** 2 + p.J_v * x[W_V] ** 2)
+    return cast(np.ndarray, 0.5 * (p.J_e * x[W_E] ** 2 + p.J_g * x[W_G] ** 2 + p.J_v * x[W_V] ** 2))
 
 
 def energy_budget(s: PlantState, s0: PlantState, p: PlantParams) -> EnergyBudget:

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, cast, runtime_checkable
 
 import numpy as np
 
@@ -189,7 +189,7 @@ class Fleet:
         j = int(np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2))
         span = times[j + 1] - times[j]
         f = float(np.clip((t - times[j]) / span, 0.0, 1.0)) if span > 0.0 else 1.0
-        return self.pedal_values[j] * (1.0 - f) + self.pedal_values[j + 1] * f
+        return cast(np.ndarray, self.pedal_values[j] * (1.0 - f) + self.pedal_values[j + 1] * f)
 
     def car(self, i: int) -> Fleet:
         """Car i alone."""
@@ -211,7 +211,8 @@ def fleet_of(veh: Vehicle, scenarios: Sequence[Scenario]) -> Fleet:
         raise ValueError("fleet_of: expected at least one scenario")
     n = len(scenarios)
     times = np.unique(np.concatenate([[t for t, _ in sc.pedal] for sc in scenarios]))
-    values = np.stack([np.interp(times, *zip(*sc.pedal, strict=True)) for sc in scenarios], axis=1)
+    values = np.stack([np.interp(times, [t for t, _ in sc.pedal], [p for _, p in sc.pedal]) for sc in scenarios],
+                      axis=1)
 
     def col(name: str) -> np.ndarray:
         return np.array([getattr(sc, name) for sc in scenarios], dtype=float)
@@ -270,7 +271,7 @@ class Trace:
 
     def __getattr__(self, name: str) -> np.ndarray:
         try:
-            return self.__dict__["channels"][name]
+            return cast(np.ndarray, self.__dict__["channels"][name])
         except KeyError as exc:
             raise AttributeError(name) from exc
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from gen.codegen.fixedpoint import sat, shr_rnd
+from gen.codegen.spectypes import Spec
 
 INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
 W_ONE = 1 << 15
@@ -80,7 +81,7 @@ class Ctrl:
 class Twin:
     """All blocks of one generated firmware, as integer Python functions."""
 
-    def __init__(self, spec: dict[str, Any]) -> None:
+    def __init__(self, spec: Spec) -> None:
         self.spec = spec
         self.c = {name: item["value"] for name, item in spec["consts"].items()}
         self.tables = spec["tables"]
@@ -104,7 +105,7 @@ class Twin:
 
     def _sample(self, name: str, *idx: int) -> int:
         t = self.tables[name]
-        v = t["raw"]
+        v: Any = t["raw"]  # nested lists, one level per index
         for i in idx:
             v = v[i]
         return v * (1 << t["up"]) if t["up"] >= 0 else shr_rnd(v, -t["up"])
@@ -216,7 +217,9 @@ class Twin:
 
     def launch_lookup(self, pedal: int, key: str) -> int:
         """Twin of launch_lookup over the 'engine' or 'clutch' table."""
-        p, y, slope = self.launch["pedal"], self.launch[key], self.launch[f"{key}_slope"]
+        la = self.launch
+        p = la["pedal"]
+        y, slope = (la["engine"], la["engine_slope"]) if key == "engine" else (la["clutch"], la["clutch_slope"])
         n = len(p)
         v = y[0]
         for i in range(n):

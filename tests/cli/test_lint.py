@@ -1,4 +1,5 @@
-"""The code standard, checked with the suite: ruff over the package and the tests (pyproject's rules)."""
+"""The code standard, checked with the suite: ruff over the package and the tests (pyproject's rules),
+mypy --strict over the package, and the pipeline's import-linter contract."""
 
 from __future__ import annotations
 
@@ -13,6 +14,13 @@ def test_ruff_is_clean() -> None:
     res = subprocess.run([sys.executable, "-m", "ruff", "check", "gen", "tests"], cwd=REPO,
                          capture_output=True, text=True, check=False)
     assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_mypy_strict_is_clean() -> None:
+    """mypy --strict over gen/ with pyproject's [tool.mypy]: every annotation holds."""
+    res = subprocess.run([sys.executable, "-m", "mypy", "--strict", "gen"], cwd=REPO,
+                         capture_output=True, text=True, check=False)
+    assert res.returncode == 0 and "Success: no issues found" in res.stdout, res.stdout + res.stderr
 
 
 def test_the_pipeline_layers_hold() -> None:

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from gen.codegen.firmware import Firmware, generate
+from gen.codegen.spectypes import Spec
 from gen.config import Vehicle, load_vehicle, with_overrides
 from gen.output import write_tree_atomic
 from gen.twins.build import load
@@ -24,7 +25,7 @@ class Built:
     twin: Twin
 
     @property
-    def spec(self) -> dict[str, Any]:
+    def spec(self) -> Spec:
         return self.fw.spec
 
 
