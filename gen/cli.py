@@ -13,7 +13,7 @@ from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
 from typing import Any
 
-from gen.errors import SolveError, UserError
+from gen.errors import SolveError, ToolError, UserError
 
 EXIT_USER_ERROR = 2
 #: Default simulated time of a Monte Carlo launch [s] (gen.sim.montecarlo.DURATION, kept here so that
@@ -274,7 +274,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (UserError, SolveError) as exc:
+    except (UserError, SolveError, ToolError) as exc:
         print(exc.line(), file=sys.stderr)
         return EXIT_USER_ERROR
     except OSError as exc:

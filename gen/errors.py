@@ -33,3 +33,16 @@ class SolveError(Exception):
             f"clutchgen: error: grid point Gamma_e0 = {self.gamma_e0:g} N m, "
             f"dGamma_c = {self.dgamma_c:g} N m: {self.reason}"
         )
+
+
+class ToolError(Exception):
+    """A tool the generator itself runs (the clang-format of its wheel) missing or failing (exit status 2)."""
+
+    def __init__(self, tool: str, problem: str) -> None:
+        self.tool = tool
+        self.problem = problem
+        super().__init__(self.line())
+
+    def line(self) -> str:
+        """The single line printed on stderr."""
+        return f"clutchgen: error: {self.tool}: {self.problem}"

@@ -60,6 +60,7 @@ FILE_DOCS = {
                      "`clutch_ctrl_step`, the phase values and the raw ranges of every signal",
     "clutch_ctrl.c": "the supervisor: the phases of a launch",
     "clutch_fixed.h": "fixed-point primitives (`static inline`): rounding shift, saturation, gain, interpolation",
+    "clutch_consts.h": "the constants more than one block uses (gains, bounds, horizon), each defined once",
     "clutch_tables.h": "declarations and formats of the calibration tables",
     "clutch_tables.c": "the calibration tables (`const`, solved offline)",
     "clutch_interp.h": "look-up of the tables: grid cell and trajectory",
@@ -177,4 +178,5 @@ def render_handoff(spec: Spec, file_names: list[str]) -> dict[str, bytes]:
     env.filters["a2l_string"] = a2l_string
     env.filters["a2l_axis_format"] = a2l_axis_format
     ctx = handoff_context(spec, file_names)
-    return {name: env.get_template(f"docs/{name}.j2").render(ctx).encode() for name in HANDOFF_FILES}
+    return {name: env.get_template(f"docs/{name}.j2").render(ctx, template=f"docs/{name}.j2").encode()
+            for name in HANDOFF_FILES}

@@ -2,7 +2,10 @@
 
 jinja2 is set up as CVXPYgen does (StrictUndefined, trim_blocks,
 lstrip_blocks, keep_trailing_newline); every template in ``templates/`` is
-named after its output (``clutch_interp.c.j2`` renders ``clutch_interp.c``).
+named after its output (``c/clutch_interp.c.j2`` renders ``clutch_interp.c``)
+and gets its own name as ``template``, which the shared ``banner`` macro of
+``_macros.j2`` prints at the top of the file. The rendered C then goes through
+clang-format (:mod:`gen.codegen.cformat`), so its layout is the style file's.
 Nothing here writes to disk: :func:`render_c` returns {file name: bytes}.
 """
 
@@ -17,6 +20,7 @@ from typing import Any
 
 import jinja2
 
+from gen.codegen.cformat import column_limit, format_c
 from gen.codegen.fixedpoint import CTYPES
 from gen.codegen.spectypes import Const, Range, Spec
 
@@ -24,7 +28,7 @@ from gen.codegen.spectypes import Const, Range, Spec
 TEMPLATE_DIR = Path(str(resources.files("gen.templates")))
 #: C sources and headers, in build order.
 C_TEMPLATES = (
-    "clutch_fixed.h", "clutch_tables.h", "clutch_tables.c", "clutch_interp.h", "clutch_interp.c",
+    "clutch_fixed.h", "clutch_consts.h", "clutch_tables.h", "clutch_tables.c", "clutch_interp.h", "clutch_interp.c",
     "clutch_observer.h", "clutch_observer.c", "clutch_predictor.h", "clutch_predictor.c",
     "clutch_stab.h", "clutch_stab.c", "clutch_ctrl.h", "clutch_ctrl.c",
 )
@@ -64,9 +68,29 @@ def _cdef(consts: dict[str, Const]) -> Callable[[str], str]:
             value = f"({c['value']}U)"
         else:
             value = f"(({c['ctype']}){c['value']})"
-        return f"#define {name} {value}  /* {c['doc']} */"
+        return f"/** {c['doc']} */\n#define {name} {value}"
 
     return cdef
+
+
+#: Most values on one line of a table initialiser.
+_INIT_PER_LINE = 8
+
+
+def c_init(raw: list[Any], indent: int = 0) -> str:
+    """Nested C initialiser of an integer array (nested lists), one brace level per line and at
+    most eight values a line at the innermost level, as many as fit the style's column limit.
+
+    clutch_tables.c keeps this layout (clang-format is off around the tables)."""
+    pad = " " * (indent + 4)
+    if raw and not isinstance(raw[0], list):
+        vals = [str(int(v)) for v in raw]
+        width = max(len(v) for v in vals) + 2  # a value and its ", "
+        per_line = max(1, min(_INIT_PER_LINE, (column_limit() - len(pad) + 1) // width))
+        lines = [", ".join(vals[i:i + per_line]) for i in range(0, len(vals), per_line)]
+        return "{\n" + ",\n".join(pad + line for line in lines) + "\n" + " " * indent + "}"
+    inner = [c_init(sub, indent + 4) for sub in raw]
+    return "{\n" + ",\n".join(pad + s for s in inner) + "\n" + " " * indent + "}"
 
 
 def context(spec: Spec) -> dict[str, Any]:
@@ -77,6 +101,7 @@ def context(spec: Spec) -> dict[str, Any]:
     ctx["fmt"] = {"speed": _Fmt(f["speed"]), "torque": _Fmt(f["torque"]), "weight": _Fmt(f["weight"]),
                   "kcorr": _Fmt(f["kcorr"])}
     ctx["cdef"] = _cdef(spec["consts"])
+    ctx["c_init"] = c_init
     ctx["t_step_cells"] = spec["design"]["t_step_cells"]
     return ctx
 
@@ -85,7 +110,11 @@ def render_c(spec: Spec) -> dict[str, bytes]:
     """Every C source and header."""
     env = environment()
     ctx = context(spec)
-    return {name: env.get_template(f"c/{name}.j2").render(ctx).encode() for name in C_TEMPLATES}
+    out: dict[str, bytes] = {}
+    for name in C_TEMPLATES:
+        template = f"c/{name}.j2"
+        out[name] = format_c(name, env.get_template(template).render(ctx, template=template)).encode()
+    return out
 
 
 #: The C functions whose intermediates each block of the range table lists.

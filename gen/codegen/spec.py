@@ -86,7 +86,8 @@ class Builder:
                 break
         else:
             raise OverflowError(f"{block}.{name}: no shift represents gain {coef}")
-        self.consts.add(name, c_best, "int32_t", f"{doc} = {coef:.9g} {unit} as c / 2^s")
+        per = "" if unit == "1" else f" {unit}"  # a ratio has no unit to print
+        self.consts.add(name, c_best, "int32_t", f"{doc} = {coef:.9g}{per} as c / 2^s")
         self.consts.shift(f"{name}_SHIFT", s_best, f"binary point of {name}")
         self.ranges.product(block, f"{name.lower()}_product", (-in_max, in_max), (c_best, c_best),
                             f_out + s_best, unit, f"{doc}: input times c, before the shift by {s_best}")
@@ -136,17 +137,6 @@ def interface_signals(d: ControllerDesign) -> tuple[list[Signal], list[Signal]]:
     return inputs, outputs
 
 
-def _c_init(raw: np.ndarray, indent: int = 0) -> str:
-    """Nested C initialiser of an integer array, eight values a line at the innermost level."""
-    pad = " " * (indent + 4)
-    if raw.ndim == 1:
-        vals = [str(int(v)) for v in raw]
-        lines = [", ".join(vals[i:i + 8]) for i in range(0, len(vals), 8)]
-        return "{\n" + ",\n".join(pad + line for line in lines) + "\n" + " " * indent + "}"
-    inner = [_c_init(sub, indent + 4) for sub in raw]
-    return "{\n" + ",\n".join(pad + s for s in inner) + "\n" + " " * indent + "}"
-
-
 def _describe_tables(qt: QuantisedTables, fs: int, ft: int) -> dict[str, Table]:
     out: dict[str, Table] = {}
     for name, t in qt.tables.items():
@@ -156,7 +146,7 @@ def _describe_tables(qt: QuantisedTables, fs: int, ft: int) -> dict[str, Table]:
             "lsb": t.lsb, "unit": t.unit, "shape": list(t.shape), "axes": list(t.axes),
             "max_error": t.max_error, "bytes": t.nbytes, "doc": t.doc,
             "up": f_int - t.frac, "internal": f"Q{f_int}",
-            "raw": t.raw.tolist(), "c_init": _c_init(t.raw),
+            "raw": t.raw.tolist(),
         }
     return out
 
@@ -325,11 +315,16 @@ def _ctrl_consts(b: Builder, veh: Vehicle, d: ControllerDesign, inputs: list[Sig
                         engine_slope=tables["engine_slope"], clutch_slope=tables["clutch_slope"])
 
 
+#: Constants that more than one C source uses: defined once, in clutch_consts.h.
+SHARED_CONSTS = (
+    "CF_RATIO", "CF_RATIO_SHIFT", "HORIZON_STEPS",
+    "SPEED_STATE_MIN", "SPEED_STATE_MAX", "TORQUE_STATE_MIN", "TORQUE_STATE_MAX",
+)
+#: Constants private to clutch_ctrl.c.
 CTRL_CONSTS = (
     "IN_SPEED_SCALE", "IN_TORQUE_SCALE", "OUT_TORQUE_SHIFT", "OUT_SPEED_SHIFT", "PEDAL_ON", "CLUTCH_STEP",
     "CLOSE_STEP", "CLAMP_TORQUE", "ENGINE_CMD_MAX", "LOCK_SLIP", "ACT_DG_MIN", "KCORR_MIN", "KCORR_MAX",
-    "KCORR_ONE", "LAUNCH_N", "LAUNCH_SLOPE_SHIFT", "CF_RATIO", "CF_RATIO_SHIFT", "HORIZON_STEPS",
-    "TORQUE_STATE_MIN", "TORQUE_STATE_MAX", "STALL_GUARD", "OPEN_LOOP_TIMEOUT", "FALLBACK_RATIO",
+    "KCORR_ONE", "LAUNCH_N", "LAUNCH_SLOPE_SHIFT", "STALL_GUARD", "OPEN_LOOP_TIMEOUT", "FALLBACK_RATIO",
     "FALLBACK_RATIO_SHIFT", "STALL_RESUME", "FALLBACK_STEP",
 )
 
@@ -406,6 +401,7 @@ def _build_spec(veh: Vehicle, d: ControllerDesign, qt: QuantisedTables, version:
             "kcorr": {"ctype": "int32_t", "frac": KCORR_FRAC, "unit": "1"},
         },
         "consts": b.consts.items,
+        "shared_consts": list(SHARED_CONSTS),
         "ctrl_consts": list(CTRL_CONSTS),
         "launch": launch,
         "ranges": [row.as_dict() for row in b.ranges.rows],

@@ -48,7 +48,7 @@ class Signal(TypedDict):
 class Table(TypedDict):
     """A stored table: ``ctype`` samples of ``lsb`` [unit] (Q``frac``), raised by ``up`` bits to ``internal``.
 
-    ``raw`` is the nested list of samples (``shape``), ``c_init`` its C initialiser,
+    ``raw`` is the nested list of samples (``shape``),
     ``max_error`` the worst quantisation error [unit] and ``bytes`` its size in ROM.
     """
 
@@ -66,7 +66,6 @@ class Table(TypedDict):
     up: int
     internal: str
     raw: list[Any]  # nested lists of int, as deep as ``shape`` is long
-    c_init: str
 
 
 class GridAxis(TypedDict):
@@ -208,6 +207,7 @@ class Spec(TypedDict):
     axes: Axes
     fmt: Formats
     consts: dict[str, Const]
+    shared_consts: list[str]
     ctrl_consts: list[str]
     launch: LaunchTables
     ranges: list[Range]

@@ -83,9 +83,9 @@ def test_readme_tables_axes_and_phases_agree_with_interface_json(variants: dict[
     assert phases == doc["phases"]
     header = b.fw.files["clutch_ctrl.h"].decode()
     for name, value in doc["phases"].items():
-        assert re.search(rf"#define CLUTCH_PHASE_{name.upper()} \(\(uint8_t\){value}U\)", header)
+        assert re.search(rf"#define CLUTCH_PHASE_{name.upper()}\s+\(\(uint8_t\){value}U\)", header)
     assert f"every **{doc['period_s']} s**" in readme
-    period_us = re.search(r"#define CLUTCH_CTRL_PERIOD_US \((\d+)U\)", header)
+    period_us = re.search(r"#define CLUTCH_CTRL_PERIOD_US\s+\((\d+)U\)", header)
     assert period_us is not None and f"`CLUTCH_CTRL_PERIOD_US` = {period_us.group(1)} us" in readme
     assert math.isclose(int(period_us.group(1)) * 1e-6, doc["period_s"])
     memory = {r["what"]: r["bytes"] for r in markdown_table(readme, "## Memory")}
