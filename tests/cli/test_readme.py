@@ -120,7 +120,6 @@ def test_readme_tree_is_gen() -> None:
     real = {f"gen/{p.parent.relative_to(gen)}/" for p in gen.glob("*/__init__.py")}
     real |= {f"gen/{p.relative_to(gen)}" for p in gen.rglob("*.py") if p.name != "__init__.py"}
     real |= {f"gen/{p.relative_to(gen)}" for p in gen.glob("*/*.toml")}
-    real.add("gen/config/__init__.py")  # the config stage is its package's __init__
     assert {p for p in listed if p.endswith("/")} == {p for p in real if p.endswith("/")}, "subpackages differ"
     assert listed - real == set(), f"the README names what gen/ lacks: {sorted(listed - real)}"
     assert real - listed == set(), f"the README's tree lacks: {sorted(real - listed)}"
