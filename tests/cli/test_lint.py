@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -16,6 +18,7 @@ def test_ruff_is_clean() -> None:
     assert res.returncode == 0, res.stdout + res.stderr
 
 
+@pytest.mark.slow
 def test_mypy_strict_is_clean() -> None:
     """mypy --strict over gen/ with pyproject's [tool.mypy]: every annotation holds."""
     res = subprocess.run([sys.executable, "-m", "mypy", "--strict", "gen"], cwd=REPO,

@@ -40,7 +40,10 @@ def _committed() -> dict[str, str]:
     return {p.name: p.read_text() for p in C_FILES}
 
 
-@pytest.fixture(scope="module", params=[{}, *LAYOUTS], ids=["committed", "separable", "32-bit"])
+# The variants' builds are slow (each generates and compiles a firmware); the committed sources are not.
+@pytest.fixture(scope="module", params=[pytest.param({}, id="committed"),
+                                        *(pytest.param(o, id=i, marks=pytest.mark.slow)
+                                          for o, i in zip(LAYOUTS, ["separable", "32-bit"], strict=True))])
 def sources(request: pytest.FixtureRequest, fw_root: Path) -> dict[str, str]:
     options: dict[str, Any] = request.param
     if not options:

@@ -66,6 +66,7 @@ def test_default_spec_conforms(fw_default: Built) -> None:
     json.dumps(fw_default.spec, allow_nan=False)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("options", [{"table_layout": "separable"}, {"word_length": 32}])
 def test_other_layouts_conform(fw_root: Path, options: dict[str, Any]) -> None:
     """The separable shape functions and the 32-bit tables fill the same declaration."""

@@ -75,6 +75,7 @@ def test_loaded_values_have_the_declared_types() -> None:
         veh.controller.period = 1.0  # type: ignore[misc]
 
 
+@pytest.mark.slow
 def test_a_misspelt_key_is_a_type_error(tmp_path: Path) -> None:
     """mypy --strict rejects an attribute that is not a schema key and accepts the right one."""
     good = tmp_path / "good.py"
