@@ -14,8 +14,11 @@ from pathlib import Path
 from typing import Any
 
 from gen.errors import SolveError, UserError
+from gen.interrupt import checkpoint, committed, install, interrupted
 
 EXIT_USER_ERROR = 2
+#: Exit status after Ctrl-C (128 + SIGINT), what a shell reports for a process the signal ended.
+EXIT_INTERRUPTED = 130
 #: Default simulated time of a Monte Carlo launch [s] (gen.sim.montecarlo.DURATION, kept here so that
 #: building the parser imports nothing heavy).
 DURATION_S = 6.0
@@ -37,64 +40,80 @@ def _updater(bar: Any) -> Callable[[int], None] | None:
 def _vehicle(args: argparse.Namespace) -> Any:
     from gen.config import load_vehicle
 
-    return load_vehicle(args.vehicle)
+    veh = load_vehicle(args.vehicle)
+    checkpoint("vehicle")
+    return veh
 
 
-def _check_destination(path: Path, option: str, folder: bool) -> None:
-    """Refuse an output place we could not write, before any work is done."""
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise UserError(str(path), option, f"expected an existing folder {parent} to write into")
-    if folder and path.exists() and not path.is_dir():
-        raise UserError(str(path), option, "expected a folder, found a file")
-    if not folder and path.is_dir():
-        raise UserError(str(path), option, "expected a file name, found a folder")
+def _targets(args: argparse.Namespace, *specs: tuple[str, str, bool]) -> list[Any]:
+    """The outputs named on the command line ((attribute, option, folder) each), checked before any work."""
+    from gen.output import Target, check_targets
+
+    targets = [Target(Path(getattr(args, attr)), option, folder) for attr, option, folder in specs
+               if getattr(args, attr) is not None]
+    check_targets(targets, args.force)
+    return targets
+
+
+def _commit(args: argparse.Namespace, outputs: list[tuple[Any, bytes | dict[str, bytes]]]) -> None:
+    """Write every output of the command at once (gen.output.commit)."""
+    from gen.output import commit
+
+    try:
+        commit(outputs, args.force)
+    except OSError as exc:
+        # Name the user's place, not the hidden staging file beside it (.NAME.xxxx.tmp).
+        failed = str(exc.filename or "")
+        t = next((t for t, _ in outputs if f"/.{t.path.name}." in f"/{failed}"), outputs[0][0])
+        raise UserError(str(t.path), t.option, f"cannot write ({exc.strerror or exc}); nothing changed "
+                        "(expected a writable place with room for the output)") from exc
+
+
+def _say(args: argparse.Namespace, text: str) -> None:
+    """Print unless --quiet."""
+    if not args.quiet:
+        print(text, end="" if text.endswith("\n") else "\n")
 
 
 def cmd_tables(args: argparse.Namespace) -> int:
     """Solve the grid and write tables.npz (and the PNG families with --plot)."""
-    veh = _vehicle(args)  # validate the input before the heavy imports below
     if args.out is None and args.plot is None:
         raise UserError("clutchgen tables", "--out", "expected --out FILE and/or --plot DIR")
-    if args.out is not None:
-        _check_destination(Path(args.out), "--out", folder=False)
-    if args.plot is not None:
-        _check_destination(Path(args.plot), "--plot", folder=True)
+    veh = _vehicle(args)  # validate the input before the heavy imports below
+    targets = _targets(args, ("out", "--out", False), ("plot", "--plot", True))
 
     from gen.offline.tables import plot_families, sweep, to_npz_bytes
-    from gen.output import write_file_atomic, write_tree_atomic
+    from gen.output import with_manifest
 
     points = veh.grid.gamma_e0.samples * veh.grid.dgamma_c.samples
     with _progress(points, "QP sweep", args.quiet) as bar:
         tab, stats = sweep(veh, progress=_updater(bar))
-    # Everything is computed before anything is written.
-    npz = to_npz_bytes(tab) if args.out is not None else None
-    pngs = plot_families(tab, Path(args.plot)) if args.plot is not None else None
-    try:
-        if npz is not None:
-            write_file_atomic(Path(args.out), npz)
-        if pngs is not None:
-            write_tree_atomic(Path(args.plot), pngs)
-    except OSError as exc:
-        raise UserError(str(exc.filename or args.out or args.plot), "",
-                        f"expected a writable place ({exc.strerror or exc})") from exc
-    if not args.quiet:
-        ne, nc, n = tab.shape
-        print(f"{veh.name}: {points} QPs solved and verified in {stats.wall:.3f} s; "
-              f"tables {ne} x {nc} x {n} = {ne * nc * n} samples each")
+    # Everything is computed before anything is written, and then all of it at once.
+    contents: list[bytes | dict[str, bytes]] = []
+    for t in targets:
+        if t.folder:
+            contents.append(with_manifest(plot_families(tab, t.path), (veh.name, veh.sha256)))
+        else:
+            contents.append(to_npz_bytes(tab))
+    _commit(args, list(zip(targets, contents, strict=True)))
+    ne, nc, n = tab.shape
+    _say(args, f"{veh.name}: {points} QPs solved and verified in {stats.wall:.3f} s; "
+         f"tables {ne} x {nc} x {n} = {ne * nc * n} samples each")
     return 0
 
 
 def cmd_firmware(args: argparse.Namespace) -> int:
     """Generate the firmware package into --out, all or nothing."""
-    from gen.codegen.firmware import apply_options, generate, summary
-    from gen.output import write_tree_atomic
+    veh = _vehicle(args)
+    targets = _targets(args, ("out", "--out", True))
 
-    veh = apply_options(_vehicle(args), args.word_length, args.table_layout)
+    from gen.codegen.firmware import apply_options, generate, summary
+
+    veh = apply_options(veh, args.word_length, args.table_layout)
     points = veh.grid.gamma_e0.samples * veh.grid.dgamma_c.samples
     with _progress(points, "QP sweep", args.quiet) as bar:
         fw = generate(veh, progress=_updater(bar))
-    write_tree_atomic(Path(args.out), fw.files)
+    _commit(args, [(targets[0], fw.files)])
     if not args.quiet:
         for line in summary(fw):
             print(line)
@@ -109,41 +128,34 @@ def _choice(value: str, valid: Sequence[str], what: str, option: str) -> str:
     return value
 
 
-def _write_tree(path: Path, files: dict[str, bytes]) -> None:
-    from gen.output import write_tree_atomic
-
-    try:
-        write_tree_atomic(path, files)
-    except OSError as exc:
-        raise UserError(str(exc.filename or path), "", f"expected a writable place ({exc.strerror or exc})") from exc
-
-
 def cmd_simulate(args: argparse.Namespace) -> int:
     """One standing start: print its metrics (table or JSON); --plot writes the paper's figures."""
-    from gen.sim.report import CONTROLLERS, STRATEGIES
-    from gen.sim.simulate import SCENARIOS
+    from gen.sim.simulate import CONTROLLERS, SCENARIOS, STRATEGIES
 
     _choice(args.scenario, list(SCENARIOS), "simulate", "--scenario")
     _choice(args.strategy, STRATEGIES, "simulate", "--strategy")
     _choice(args.controller, CONTROLLERS, "simulate", "--controller")
     veh = _vehicle(args)
-    if args.plot is not None:
-        _check_destination(Path(args.plot), "--plot", folder=True)
+    targets = _targets(args, ("plot", "--plot", True))
 
+    from gen.output import with_manifest
     from gen.sim.report import metrics_json, metrics_text, simulate_one
 
     run = simulate_one(veh, args.scenario, args.strategy, args.controller, plot=args.plot is not None)
-    if args.plot is not None:
-        _write_tree(Path(args.plot), run.figures)
-    print(metrics_json(run) if args.json else metrics_text(run), end="")
-    if args.plot is not None and not args.json and not args.quiet:
-        print(f"wrote {len(run.figures)} figures to {args.plot}")
+    text = metrics_json(run) if args.json else metrics_text(run)
+    if targets:
+        _commit(args, [(targets[0], with_manifest(run.figures, (veh.name, veh.sha256)))])
+    else:
+        checkpoint("write")
+    _say(args, text)
+    if args.plot is not None and not args.json:
+        _say(args, f"wrote {len(run.figures)} figures to {args.plot}")
     return 0
 
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
     """Launch --n cars drawn from the dispersion with every strategy; print the yields and percentiles."""
-    from gen.sim.report import CONTROLLERS
+    from gen.sim.simulate import CONTROLLERS
 
     _choice(args.controller, CONTROLLERS, "montecarlo", "--controller")
     if args.n < 1:
@@ -153,45 +165,45 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     if not 0 <= args.seed < 2**63:
         raise UserError("clutchgen montecarlo", "--seed", f"expected an integer in 0 .. 2^63 - 1, got {args.seed}")
     veh = _vehicle(args)
-    if args.out is not None:
-        _check_destination(Path(args.out), "--out", folder=True)
+    targets = _targets(args, ("out", "--out", True))
 
+    from gen.output import with_manifest
     from gen.sim.montecarlo import output_files, run, summary_table
 
     with _progress(3, f"{args.n} cars", args.quiet, unit="strategy") as bar:
         mc = run(veh, args.n, args.seed, controller=args.controller, duration=args.duration,
                  progress=_updater(bar))
+    if targets:
+        _commit(args, [(targets[0], with_manifest(output_files(mc, veh), (veh.name, veh.sha256)))])
+    else:
+        checkpoint("write")
+    _say(args, f"{veh.name} (SHA-256 {veh.sha256[:12]}): {args.n} cars, seed {args.seed}; wall time "
+         + ", ".join(f"{s.strategy} {s.wall_s:.1f} s" for s in mc.stats.values()))
+    _say(args, summary_table(mc))
     if args.out is not None:
-        _write_tree(Path(args.out), output_files(mc, veh))
-    if not args.quiet:
-        print(f"{veh.name}: {args.n} cars, seed {args.seed}; wall time "
-              + ", ".join(f"{s.strategy} {s.wall_s:.1f} s" for s in mc.stats.values()))
-        print(summary_table(mc), end="")
-        if args.out is not None:
-            print(f"wrote {args.out}/montecarlo.md, summary.json, cars.csv, histograms.png")
+        _say(args, f"wrote {args.out}/montecarlo.md, summary.json, cars.csv, histograms.png")
     return 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:
     """The whole scenario matrix for the three strategies: report.md and the figures, all or nothing."""
-    from gen.sim.report import CONTROLLERS
+    from gen.sim.simulate import CONTROLLERS
 
     _choice(args.controller, CONTROLLERS, "report", "--controller")
     veh = _vehicle(args)
-    out = Path(args.out)
-    _check_destination(out, "--out", folder=True)
+    targets = _targets(args, ("out", "--out", True))
 
+    from gen.output import with_manifest
     from gen.sim.report import STRATEGIES, build_report, run_matrix
     from gen.sim.simulate import SCENARIOS
 
     with _progress(len(STRATEGIES) + len(SCENARIOS), "report", args.quiet, unit="step") as bar:
         run = run_matrix(veh, controller=args.controller, progress=_updater(bar))
-        files = build_report(run, progress=_updater(bar))
-    _write_tree(out, files)
-    if not args.quiet:
-        print(f"{veh.name}: {len(SCENARIOS)} scenarios x {len(STRATEGIES)} strategies (one fleet each, "
-              + ", ".join(f"{k} {v:.2f} s" for k, v in run.walls.items()) + f"); wrote {len(files)} files "
-              f"to {out} (report.md)")
+        files = with_manifest(build_report(run, progress=_updater(bar)), (veh.name, veh.sha256))
+    _commit(args, [(targets[0], files)])
+    _say(args, f"{veh.name}: {len(SCENARIOS)} scenarios x {len(STRATEGIES)} strategies (one fleet each, "
+         + ", ".join(f"{k} {v:.2f} s" for k, v in run.walls.items()) + f"); wrote {len(files)} files "
+         f"to {args.out} (report.md)")
     return 0
 
 
@@ -204,10 +216,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    def common(p: argparse.ArgumentParser) -> None:
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+
+    def common(p: argparse.ArgumentParser, writes: bool = True) -> None:
         p.add_argument("--vehicle", metavar="FILE", default=None,
                        help="vehicle TOML file (default: the packaged reference vehicle)")
         p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+        if writes:
+            p.add_argument("--force", action="store_true",
+                           help="replace output places even when they hold files clutchgen did not write")
+
+    from gen.sim.simulate import CONTROLLERS, SCENARIOS, STRATEGIES
+
+    scenarios = ", ".join(SCENARIOS)
+    strategies = ", ".join(STRATEGIES)
 
     p = sub.add_parser("tables", help="solve the offline QPs over the grid and write the optimal tables",
                        description="Solve the finite-horizon QP of section 2.2 at every grid point with "
@@ -224,7 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "replacing it only when complete. Prints the observer's lambda, k1, k2 and the tables' "
                        "formats, errors and sizes.")
     common(p)
-    p.add_argument("--out", metavar="DIR", required=True, help="output folder (replaced as a whole)")
+    p.add_argument("--out", metavar="DIR", required=True,
+                   help="output folder: absent, empty or a previous clutchgen output (replaced as a whole)")
     p.add_argument("--word-length", type=int, choices=(16, 32), default=None,
                    help="table word length in bits (default: [fixedpoint] word_length, 16)")
     p.add_argument("--table-layout", choices=("full", "separable"), default=None,
@@ -233,21 +256,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="simulate one standing start and print its metrics",
                        description="Launch the simulated car (plant, CAN view) in one scenario with one strategy "
-                       "and print the metrics of issue 4. The optimal strategy generates and compiles the "
-                       "firmware of the vehicle (cached).")
+                       "and print its metrics: slip time, dissipated energy, slip rate at lock, jerk, "
+                       "oscillations, predicted and actual synchronisation. The optimal strategy generates and "
+                       "compiles the firmware of the vehicle (cached). "
+                       f"Scenarios: {scenarios}. Strategies: {strategies}.")
     common(p)
-    p.add_argument("--scenario", required=True, metavar="NAME", help="scenario name (see the README)")
-    p.add_argument("--strategy", required=True, metavar="NAME", help="optimal, standard or manual")
+    p.add_argument("--scenario", required=True, metavar="NAME", help=f"one of {scenarios}")
+    p.add_argument("--strategy", required=True, metavar="NAME", help=f"one of {strategies}")
     p.add_argument("--controller", default="c", metavar="KIND",
-                   help="implementation of the optimal strategy: c (generated fixed point, default) or python")
+                   help=f"implementation of the optimal strategy: {' or '.join(CONTROLLERS)} "
+                   "(c: the generated fixed point, default; python: the float reference)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--plot", metavar="DIR", help="write the paper's Figures 1-5 of this scenario as PNGs here")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("montecarlo", help="launch dispersed cars with every strategy and report the yields",
                        description="Draw cars from the documented dispersion (mass, friction, stiffness, torque "
-                       "estimate error, CAN delay, pedal) and launch the same draw with the optimal, standard "
-                       "and manual strategies.")
+                       f"estimate error, CAN delay, pedal) and launch the same draw with each strategy "
+                       f"({strategies}).")
     common(p)
     p.add_argument("--n", type=int, default=1000, help="number of cars (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the draw (default 0)")
@@ -258,7 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_montecarlo)
 
     p = sub.add_parser("report", help="run the whole scenario matrix and write a Markdown report with figures",
-                       description="Every scenario with the optimal, standard and manual strategies (one "
+                       description=f"Every scenario ({scenarios}) with every strategy ({strategies}; one "
                        "vectorised fleet each), one Markdown table of the metrics and the paper's figures "
                        "per scenario, written into DIR all or nothing.")
     common(p)
@@ -269,11 +295,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _version() -> str:
+    from gen.output import clutchgen_version
+
+    return clutchgen_version()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script."""
-    args = build_parser().parse_args(argv)
+    install()  # first: Ctrl-C from here on is answered with exit 130, see gen.interrupt
     try:
-        return int(args.func(args))
+        checkpoint("start")
+        args = build_parser().parse_args(argv)
+        status = int(args.func(args))
+        if interrupted():  # a Ctrl-C that a library swallowed after the last checkpoint, or a late one
+            raise KeyboardInterrupt
+        return status
     except (UserError, SolveError) as exc:
         print(exc.line(), file=sys.stderr)
         return EXIT_USER_ERROR
@@ -284,8 +321,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"clutchgen: error: {where}: cannot write ({exc.strerror or exc}); nothing changed", file=sys.stderr)
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
-        print("clutchgen: interrupted; nothing written", file=sys.stderr)
-        return 130
+        if committed():
+            print("clutchgen: interrupted after the outputs were complete and written", file=sys.stderr)
+        else:
+            print("clutchgen: interrupted; nothing written", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ from gen.codegen.quantise import QuantisedTables, quantise_tables
 from gen.codegen.render import manifest, ranges_markdown, render_c
 from gen.codegen.spec import build_spec, interface_json
 from gen.config import Vehicle, with_overrides
+from gen.interrupt import checkpoint
 from gen.offline.design import ControllerDesign, design
 from gen.offline.tables import Tables, sweep
 
@@ -50,6 +51,7 @@ def generate(veh: Vehicle, progress: Callable[[int], None] | None = None,
     qt = quantise_tables(tab, fp.word_length, fp.table_layout, fp.separable_tol, veh.source)
     des = design(veh)
     spec = build_spec(veh, des, qt, version("clutchgen"), tab.meta)
+    checkpoint("render")
     files = render_c(spec)
     files["interface.json"] = interface_json(spec).encode()
     files["clutch_ranges.md"] = ranges_markdown(spec).encode()

@@ -22,6 +22,7 @@ import numpy as np
 
 from gen.config import Vehicle
 from gen.errors import SolveError, UserError
+from gen.interrupt import checkpoint
 from gen.offline.model import GAMMA_C, Y1, check_discretisable, gamma_cf
 from gen.offline.optimal import EngagementQP, ProblemSpec, Solution, verify
 
@@ -102,6 +103,7 @@ def sweep(
     for n, (i, j, ge, dg) in enumerate(grid_points(veh)):
         if rebuild:
             qp = EngagementQP(spec)
+        checkpoint("compile" if n == 0 else "solve")  # cvxpy compiles the DPP problem at the first solve
         sol = qp.solve(ge, float(gamma_cf(veh.driveline, ge)) + dg)
         _accept(spec, sol, dg)
         y10[i, j] = sol.y10

@@ -24,12 +24,9 @@ import numpy as np
 from gen.codegen.firmware import Firmware
 from gen.config import Vehicle
 from gen.sim.baselines import BASELINES
-from gen.sim.simulate import SCENARIOS, Controller, Scenario, SimResult, fleet_of, simulate
+from gen.sim.simulate import CONTROLLERS, SCENARIOS, STRATEGIES, Controller, Scenario, SimResult, fleet_of, simulate
 
-#: Strategy names, in the order of every table.
-STRATEGIES: tuple[str, ...] = ("optimal", "standard", "manual")
-#: Controller implementations of the optimal strategy.
-CONTROLLERS: tuple[str, ...] = ("c", "python")
+__all__ = ["CONTROLLERS", "STRATEGIES"]  # defined with the scenarios, which the CLI's help lists cheaply
 
 #: Metric columns of the report: (Metrics field, header, unit, scale, format).
 COLUMNS: tuple[tuple[str, str, str, float, str], ...] = (

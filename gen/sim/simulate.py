@@ -161,6 +161,10 @@ def _scenarios() -> dict[str, Scenario]:
 
 #: The scenario matrix of issue 4, by name.
 SCENARIOS: dict[str, Scenario] = _scenarios()
+#: Strategy names, in the order of every table (section 1 and 4 of the paper).
+STRATEGIES: tuple[str, ...] = ("optimal", "standard", "manual")
+#: Controller implementations of the optimal strategy: the generated fixed-point C, or the float reference.
+CONTROLLERS: tuple[str, ...] = ("c", "python")
 
 
 # --------------------------------------------------------------------------- fleets
