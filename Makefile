@@ -4,13 +4,24 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: firmware test bench lint clean
+.PHONY: firmware test bench lint clean tools
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
+
+# The system tools of the tool-bound checks (compilers, analysers, prover, fuzzing runtimes); needs root.
+# Without them those checks skip with their reason (outside CI), and `make test` ends by counting them.
+TOOLS_APT := build-essential python3-venv python3-dev \
+	gcc-arm-none-eabi libnewlib-arm-none-eabi \
+	cppcheck clang valgrind frama-c-base \
+	libclang-rt-14-dev llvm-14
+
+tools:
+	DEBIAN_FRONTEND=noninteractive apt-get update -qq
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(TOOLS_APT) >/dev/null
 
 firmware: $(STAMP)
 	$(BIN)/clutchgen firmware --out firmware

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 from helpers.fwfixtures import Built, build_firmware
+from helpers.summary import pytest_unconfigure
 
 
 @pytest.fixture(scope="session")
@@ -18,3 +19,6 @@ def fw_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def fw_default(fw_root: Path) -> Built:
     """The reference vehicle's firmware (full tables, 16-bit)."""
     return build_firmware(fw_root)
+
+
+__all__ = ["pytest_unconfigure"]  # the hook, re-exported for pytest to find

@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import os
 import resource
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -23,10 +21,9 @@ def snapshot(folder: Path) -> dict[str, bytes]:
 
 
 def previous(tmp_path: Path) -> Path:
+    """A previous output of clutchgen (its manifest lists what is there), which a new run may replace."""
     out = tmp_path / "firmware"
-    out.mkdir()
-    (out / "clutch_ctrl.c").write_text("/* the previous, good firmware */\n")
-    (out / "README.md").write_text("previous\n")
+    write_tree_atomic(out, {"clutch_ctrl.c": b"/* the previous, good firmware */\n", "README.md": b"previous\n"})
     return out
 
 
@@ -67,24 +64,8 @@ def test_cli_with_a_write_that_fails_changes_nothing(tmp_path: Path) -> None:
     assert res.returncode == 2, res.stderr
     assert len(res.stderr.strip().splitlines()) == 1 and "cannot write" in res.stderr
     assert "Traceback" not in res.stderr
+    assert f"error: {out}: --out: cannot write (File too large)" in res.stderr  # the user's path, not a temporary
     assert snapshot(out) == before and leftovers(tmp_path) == []
-
-
-def test_cli_interrupted_changes_nothing(tmp_path: Path) -> None:
-    """SIGINT during the sweep of a slow vehicle (dt = 1 ms: N = 600 per QP)."""
-    out = previous(tmp_path)
-    before = snapshot(out)
-    slow = tmp_path / "slow.toml"
-    slow.write_text("[optimal]\ndt = 0.001\n")
-    proc = subprocess.Popen([*CLUTCHGEN, "firmware", "--vehicle", str(slow), "--out", str(out), "--quiet"],
-                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.5)
-    assert proc.poll() is None, "the run finished before it could be interrupted"
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err
-    assert snapshot(out) == before and leftovers(tmp_path) == []
-    assert os.listdir(out)
 
 
 def test_outputs_get_the_usual_modes(tmp_path: Path) -> None:

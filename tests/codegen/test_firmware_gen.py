@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.ecu_tools import need
 from helpers.fwfixtures import Built, build_firmware
 
 from gen.codegen.firmware import generate
@@ -78,6 +79,7 @@ def test_c_has_no_float_no_heap_no_recursion_and_bounded_loops(fw_default: Built
 @pytest.mark.parametrize("opts", [{}, {"table_layout": "separable"}, {"word_length": 32},
                                   {"word_length": 32, "table_layout": "separable"}])
 def test_strict_warning_free_build(fw_root: Path, cc: str, opts: dict[str, object]) -> None:
+    need(cc)  # skips with its reason without the compiler (fails in CI), not a FileNotFoundError
     b = build_firmware(fw_root, **opts)
     compile_objects(b.path, fw_root / f"obj-{cc}-{len(opts)}-{sorted(opts.items())!s:.20}", [], cc=cc)
 

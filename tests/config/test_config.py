@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import re
 import subprocess
 import tomllib
@@ -24,6 +25,9 @@ from gen.config import SCHEMA, default_vehicle_path, load_vehicle, schema_markdo
 from gen.errors import UserError
 
 REPO = Path(__file__).resolve().parents[2]
+#: The packaged reference vehicle: the source of every test (a clone needs nothing beside it).
+REFERENCE = REPO / "gen" / "config" / "reference.toml"
+#: The project's shared copy, compared when it sits beside the repository (required with CI=true).
 SHARED_REFERENCE = REPO.parent / "shared" / "vehicles" / "reference.toml"
 BAD = Path(__file__).resolve().parent / "bad_vehicles"
 CLUTCHGEN = REPO / ".venv" / "bin" / "clutchgen"
@@ -98,16 +102,24 @@ def test_bad_file_leaves_an_existing_output_untouched(tmp_path: Path) -> None:
 
 
 def test_packaged_reference_is_byte_identical_to_shared() -> None:
-    assert SHARED_REFERENCE.is_file(), f"shared/ must be a sibling of the repository: {SHARED_REFERENCE}"
+    if not SHARED_REFERENCE.is_file():
+        why = f"no shared folder beside the repository ({SHARED_REFERENCE})"
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"CI: {why}")
+        pytest.skip(why)
     assert default_vehicle_path().read_bytes() == SHARED_REFERENCE.read_bytes()
-    assert (REPO / "gen" / "config" / "reference.toml").read_bytes() == SHARED_REFERENCE.read_bytes()
+    assert REFERENCE.read_bytes() == SHARED_REFERENCE.read_bytes()
+
+
+def test_packaged_reference_is_the_default() -> None:
+    assert default_vehicle_path().read_bytes() == REFERENCE.read_bytes()
 
 
 def test_reference_accepted_exactly_as_is() -> None:
-    doc = tomllib.loads(SHARED_REFERENCE.read_text(encoding="utf-8"))
-    veh = load_vehicle(SHARED_REFERENCE)
+    doc = tomllib.loads(REFERENCE.read_text(encoding="utf-8"))
+    veh = load_vehicle(REFERENCE)
     assert veh.name == doc["vehicle"]["name"] == "reference"
-    assert veh.sha256 == hashlib.sha256(SHARED_REFERENCE.read_bytes()).hexdigest()
+    assert veh.sha256 == hashlib.sha256(REFERENCE.read_bytes()).hexdigest()
     # Every value the file gives is the value loaded, unchanged.
     for section, keys in doc.items():
         for key, value in keys.items():
@@ -117,7 +129,7 @@ def test_reference_accepted_exactly_as_is() -> None:
 
 
 def test_default_vehicle_is_the_reference() -> None:
-    assert load_vehicle(None).raw == load_vehicle(SHARED_REFERENCE).raw
+    assert load_vehicle(None).raw == load_vehicle(REFERENCE).raw
 
 
 def test_empty_file_yields_the_documented_defaults(tmp_path: Path) -> None:
@@ -132,7 +144,7 @@ def test_empty_file_yields_the_documented_defaults(tmp_path: Path) -> None:
             assert veh.raw[section][key] == spec.default, f"{section}.{key}"
     assert veh.optimal.u_max is None  # no rate limit unless asked for
     # The reference file sets a subset of the keys, all at their documented defaults.
-    ref = tomllib.loads(SHARED_REFERENCE.read_text(encoding="utf-8"))
+    ref = tomllib.loads(REFERENCE.read_text(encoding="utf-8"))
     for section, keys in ref.items():
         for key, value in keys.items():
             if (section, key) != ("vehicle", "name"):

@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-#: The apt packages that provide each tool (see .ci/run).
+#: The apt packages that provide each tool (installed by `make tools`).
 PACKAGES = {
     "arm-none-eabi-gcc": "gcc-arm-none-eabi libnewlib-arm-none-eabi",
     "cppcheck": "cppcheck",
@@ -24,7 +24,7 @@ def need(name: str) -> str:
     """The path of a tool; skip without it, except in CI (CI=true), where a missing tool fails."""
     path = shutil.which(name)
     if path is None:
-        why = f"{name} is not installed (apt package {PACKAGES.get(name, name)}; .ci/run installs it)"
+        why = f"{name} is not installed (apt package {PACKAGES.get(name, name)}; `make tools` installs it)"
         if os.environ.get("CI") == "true":
             pytest.fail(f"CI: {why}")
         pytest.skip(why)

@@ -17,7 +17,7 @@ from gen.cli import build_parser
 from gen.config import load_vehicle
 
 REPO = Path(__file__).resolve().parents[2]
-SHARED_REFERENCE = REPO.parent / "shared" / "vehicles" / "reference.toml"
+REFERENCE = REPO / "gen" / "config" / "reference.toml"  # packaged: the clone stands on its own
 CLUTCHGEN = REPO / ".venv" / "bin" / "clutchgen"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -97,7 +97,7 @@ def test_units_are_si(npz: dict[str, np.ndarray]) -> None:
 
 def test_metadata(npz: dict[str, np.ndarray]) -> None:
     assert str(npz["meta_vehicle"]) == "reference"
-    assert str(npz["meta_vehicle_sha256"]) == hashlib.sha256(SHARED_REFERENCE.read_bytes()).hexdigest()
+    assert str(npz["meta_vehicle_sha256"]) == hashlib.sha256(REFERENCE.read_bytes()).hexdigest()
     assert str(npz["meta_clutchgen"]) == version("clutchgen")
     assert str(npz["meta_cvxpy"]) == version("cvxpy")
     assert str(npz["meta_clarabel"]) == version("clarabel")
@@ -107,9 +107,9 @@ def test_byte_identical_runs_and_explicit_reference(default_run: tuple[subproces
                                                     tmp_path: Path) -> None:
     _, first = default_run
     again = tmp_path / "again.npz"
-    proc = clutchgen("tables", "--vehicle", str(SHARED_REFERENCE), "--out", str(again), "--quiet")
+    proc = clutchgen("tables", "--vehicle", str(REFERENCE), "--out", str(again), "--quiet")
     assert proc.returncode == 0, proc.stderr
-    # The shared reference is accepted as is, and (same bytes, same name) gives the same file.
+    # The reference file is accepted as is, and (same bytes, same name) gives the same file.
     assert again.read_bytes() == first.read_bytes()
 
 

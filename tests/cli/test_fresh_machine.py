@@ -1,0 +1,60 @@
+"""The repository stands on its own: a wheel installed outside it renders, and skipped checks are counted."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+#: What a clone holds but a source copy for building need not.
+NOT_SOURCES = shutil.ignore_patterns(".venv", ".git", "build", "dist", "*.egg-info", "__pycache__", ".*_cache",
+                                     ".hypothesis", ".import_linter_cache")
+
+
+def _run(cmd: list[str], cwd: Path, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    res = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, check=False, env=env)
+    assert res.returncode == 0, f"{cmd}: {res.stdout[-2000:]}{res.stderr[-2000:]}"
+    return res
+
+
+@pytest.mark.slow
+def test_wheel_installed_outside_the_repository_renders_the_committed_firmware(tmp_path: Path) -> None:
+    """pip wheel, a fresh venv elsewhere, `clutchgen firmware`: the same bytes as the repository's firmware/."""
+    src = tmp_path / "src"
+    shutil.copytree(REPO, src, ignore=NOT_SOURCES)
+    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
+          str(tmp_path / "wheels"), str(src)], tmp_path)
+    wheels = list((tmp_path / "wheels").glob("clutchgen-*.whl"))
+    assert len(wheels) == 1, wheels
+    venv = tmp_path / "venv"
+    _run([sys.executable, "-m", "venv", str(venv)], tmp_path)
+    _run([str(venv / "bin" / "python"), "-m", "pip", "install", "-q", str(wheels[0])], tmp_path)
+    shutil.rmtree(src)  # nothing of the sources is left to read
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    res = _run([str(venv / "bin" / "clutchgen"), "firmware", "--out", "fw"], work, env)
+    assert "wrote" in res.stdout
+    made = {p.relative_to(work / "fw").as_posix(): p.read_bytes() for p in (work / "fw").rglob("*") if p.is_file()}
+    committed = {p.relative_to(REPO / "firmware").as_posix(): p.read_bytes()
+                 for p in (REPO / "firmware").rglob("*") if p.is_file()}
+    assert made == committed
+
+
+def test_skipped_checks_are_counted_last(tmp_path: Path) -> None:
+    """The closing line of a run with skips names their number and `make tools`."""
+    (tmp_path / "conftest.py").write_text("from helpers.summary import pytest_unconfigure  # noqa: F401\n")
+    (tmp_path / "test_x.py").write_text(
+        "import pytest\n\ndef test_a():\n    pytest.skip('frob is not installed')\n\n"
+        "def test_b():\n    pytest.skip('frob is not installed')\n\ndef test_c():\n    pass\n")
+    env = {**os.environ, "PYTHONPATH": str(REPO / "tests")}
+    res = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path)],
+                         cwd=tmp_path, capture_output=True, text=True, env=env, check=False)
+    assert res.returncode == 0, res.stdout + res.stderr
+    last = res.stdout.strip().splitlines()[-1]
+    assert last.startswith("clutchgen: 2 checks skipped") and "`make tools`" in last, res.stdout
