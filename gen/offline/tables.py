@@ -195,12 +195,13 @@ def plot_families(tab: Tables, out_dir: Path) -> dict[str, bytes]:
             ax.plot(tab.t, data[mid, j], label=f"dGamma_c = {dg:g} N m")
         ax.set_xlabel("time since activation t - t0 [s]")
         ax.set_ylabel(ylabel)
-        ax.set_title(f"Optimal trajectories, Gamma_e0 = {tab.gamma_e0[mid]:g} N m ({tab.meta['vehicle']})")
+        ax.set_title(f"Optimal trajectories, Gamma_e0 = {tab.gamma_e0[mid]:g} N m ({tab.meta['vehicle']}, "
+                     f"SHA-256 {tab.meta['vehicle_sha256'][:16]})")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
         fig.tight_layout()
         buf = io.BytesIO()
-        fig.savefig(buf, format="png", metadata={"Software": None})
+        fig.savefig(buf, format="png", metadata={"Software": None, "Title": ax.get_title()})
         plt.close(fig)
         files[name] = buf.getvalue()
     return files

@@ -49,7 +49,10 @@ def png(fig: Any) -> bytes:
     """The figure as PNG bytes, without timestamp or software metadata (deterministic)."""
     buf = io.BytesIO()
     fig.tight_layout()
-    fig.savefig(buf, format="png", metadata={"Software": None})
+    # The titles (which name the vehicle and its SHA-256) also go into the PNG's Title text chunk.
+    titles = [t for t in (fig._suptitle.get_text() if fig._suptitle else "",
+                          *(ax.get_title() for ax in fig.axes)) if t]
+    fig.savefig(buf, format="png", metadata={"Software": None, "Title": " / ".join(titles)})
     return buf.getvalue()
 
 

@@ -208,7 +208,7 @@ def summary_table(mc: MonteCarlo) -> str:
     return "\n".join(lines) + "\n"
 
 
-def histogram_png(mc: MonteCarlo) -> bytes:
+def histogram_png(mc: MonteCarlo, veh: Vehicle) -> bytes:
     """Histograms of slip time, peak jerk and slip rate at lock-up of the successful cars, per strategy."""
     from gen.sim.figures import histograms
 
@@ -216,28 +216,32 @@ def histogram_png(mc: MonteCarlo) -> bytes:
                       "slip_rate_at_lock": m.slip_rate_at_lock[m.success]} for name, m in mc.metrics.items()}
     labels = {"slip_time": "slip time [s]", "peak_jerk": "peak jerk in the second after lock-up [m/s^3]",
               "slip_rate_at_lock": "slip derivative at lock-up dy1/dt [rad/s^2]"}
-    return histograms(samples, labels, title=f"Monte Carlo: {mc.draw.n} cars, seed {mc.draw.seed}")
+    return histograms(samples, labels, title=f"Monte Carlo: {mc.draw.n} cars, seed {mc.draw.seed} "
+                      f"({veh.name}, SHA-256 {veh.sha256[:16]})")
 
 
-def draws_csv(mc: MonteCarlo) -> str:
-    """One line per car: the drawn quantities and, per strategy, success, slip time and peak jerk."""
+def draws_csv(mc: MonteCarlo, veh: Vehicle) -> str:
+    """One line per car: the drawn quantities and, per strategy, success, slip time and peak jerk; the vehicle."""
     dr = mc.draw
     cols = ["car", "extra_mass_kg", "friction_factor", "stiffness_factor", "torque_bias", "can_delay_s", "pedal"]
     for name in mc.metrics:
         cols += [f"{name}_ok", f"{name}_slip_time_s", f"{name}_peak_jerk_m_s3", f"{name}_max_phase"]
+    cols += ["vehicle", "vehicle_sha256"]
     lines = [",".join(cols)]
     for i in range(dr.n):
         row = [str(i), f"{dr.extra_mass[i]:.3f}", f"{dr.friction_factor[i]:.5f}", f"{dr.stiffness_factor[i]:.5f}",
                f"{dr.torque_bias[i]:+.5f}", f"{dr.can_delay[i]:.5f}", f"{dr.pedal[i]:.5f}"]
         for m in mc.metrics.values():
             row += [str(int(m.success[i])), f"{m.slip_time[i]:.4f}", f"{m.peak_jerk[i]:.3f}", str(int(m.max_phase[i]))]
+        row += [veh.name.replace(",", " "), veh.sha256]
         lines.append(",".join(row))
     return "\n".join(lines) + "\n"
 
 
-def summary_json(mc: MonteCarlo) -> str:
-    """The summaries and the dispersion as JSON (sorted keys, stable)."""
-    out: dict[str, Any] = {"n": mc.draw.n, "seed": mc.draw.seed, "duration_s": mc.duration,
+def summary_json(mc: MonteCarlo, veh: Vehicle) -> str:
+    """The vehicle, the summaries and the dispersion as JSON (sorted keys, stable)."""
+    out: dict[str, Any] = {"vehicle": {"name": veh.name, "sha256": veh.sha256},
+                           "n": mc.draw.n, "seed": mc.draw.seed, "duration_s": mc.duration,
                            "dispersion": asdict(mc.dispersion),
                            "strategies": {}}
     for name, s in mc.stats.items():
@@ -250,10 +254,11 @@ def summary_json(mc: MonteCarlo) -> str:
 def output_files(mc: MonteCarlo, veh: Vehicle) -> dict[str, bytes]:
     """``montecarlo.md``, ``summary.json``, ``cars.csv`` and ``histograms.png``."""
     rows = "\n".join(f"| {q} | {r} | {u} |" for q, r, u in mc.dispersion.rows())
-    md = (f"# Monte Carlo launches: {veh.name}\n\n{mc.draw.n} cars, seed {mc.draw.seed}, each quantity uniform "
+    md = (f"# Monte Carlo launches: {veh.name}\n\nVehicle file SHA-256 `{veh.sha256}`.\n\n"
+          f"{mc.draw.n} cars, seed {mc.draw.seed}, each quantity uniform "
           f"over its range, the same cars for every strategy. The optimal controller is generated for the nominal "
           f"CAN delay of {1e3 * veh.can.delay:g} ms.\n\n| quantity | range | unit |\n| --- | --- | --- |\n{rows}\n\n"
           f"Yield: locked up without stall within {mc.duration:g} s. Percentiles over the successful cars.\n\n"
           f"{summary_table(mc)}\n![histograms](histograms.png)\n")
-    return {"montecarlo.md": md.encode(), "summary.json": summary_json(mc).encode(),
-            "cars.csv": draws_csv(mc).encode(), "histograms.png": histogram_png(mc)}
+    return {"montecarlo.md": md.encode(), "summary.json": summary_json(mc, veh).encode(),
+            "cars.csv": draws_csv(mc, veh).encode(), "histograms.png": histogram_png(mc, veh)}

@@ -153,12 +153,17 @@ def nominal_table(run: MatrixRun) -> str:
     return "\n".join(lines) + "\n"
 
 
+def vehicle_label(veh: Vehicle) -> str:
+    """How figures name the vehicle: its name and the first 16 hex digits of its file's SHA-256."""
+    return f"{veh.name}, SHA-256 {veh.sha256[:16]}"
+
+
 def figures_of(run: MatrixRun, scenario: str, prefix: str = "") -> dict[str, bytes]:
     """The paper's five figures for one scenario (needs all three strategies recorded)."""
     from gen.sim.figures import paper_figures
 
     return paper_figures(run.car("optimal", scenario), run.car("standard", scenario), run.car("manual", scenario),
-                         title=f"({scenario})", prefix=prefix)
+                         title=f"({scenario}; {vehicle_label(run.vehicle)})", prefix=prefix)
 
 
 def build_report(run: MatrixRun, progress: Callable[[int], None] | None = None) -> dict[str, bytes]:
@@ -179,7 +184,7 @@ def report_markdown(run: MatrixRun, figs: dict[str, list[str]]) -> str:
     """The Markdown text of the report, linking the figure files ``figs`` {scenario: [paths]}."""
     veh = run.vehicle
     lines = [f"# Standing-start scenario matrix: {veh.name}", ""]
-    lines.append(f"Vehicle file SHA-256 `{veh.sha256[:16]}`; plant step {veh.plant.step * 1e3:g} ms, controller "
+    lines.append(f"Vehicle file SHA-256 `{veh.sha256}`; plant step {veh.plant.step * 1e3:g} ms, controller "
                  f"period {veh.controller.period * 1e3:g} ms, CAN delay {veh.can.delay * 1e3:g} ms, "
                  f"optimal horizon {veh.optimal.horizon:g} s. The optimal strategy runs the "
                  f"{'generated fixed-point C' if run.controller == 'c' else 'float reference controller'}.")
@@ -230,6 +235,7 @@ class SingleRun:
     metrics: dict[str, Any]
     wall_s: float
     figures: dict[str, bytes]
+    vehicle: Vehicle
 
 
 def simulate_one(veh: Vehicle, scenario: str, strategy: str, controller: str = "c",
@@ -244,12 +250,13 @@ def simulate_one(veh: Vehicle, scenario: str, strategy: str, controller: str = "
     strategies = STRATEGIES if plot else (strategy,)
     run = run_matrix(veh, [sc], strategies=strategies, controller=controller, record=plot)
     figs = figures_of(run, sc.name) if plot else {}
-    return SingleRun(sc, strategy, controller, run.metrics(strategy, sc.name), run.walls[strategy], figs)
+    return SingleRun(sc, strategy, controller, run.metrics(strategy, sc.name), run.walls[strategy], figs, veh)
 
 
 def metrics_text(r: SingleRun) -> str:
     """The metrics of one run as an aligned two-column table with units."""
-    lines = [f"scenario {r.scenario.name} ({r.scenario.description}), strategy {r.strategy}"
+    lines = [f"vehicle {r.vehicle.name} (SHA-256 {r.vehicle.sha256})",
+             f"scenario {r.scenario.name} ({r.scenario.description}), strategy {r.strategy}"
              + (f", controller {r.controller}" if r.strategy == "optimal" else "")
              + f": {outcome(r.metrics)}; simulated in {r.wall_s:.2f} s"]
     for name, unit in METRIC_UNITS.items():
@@ -271,7 +278,8 @@ def metrics_json(r: SingleRun) -> str:
     def clean(v: Any) -> Any:
         return None if isinstance(v, float) and not np.isfinite(v) else v
 
-    out = {"scenario": r.scenario.name, "strategy": r.strategy,
+    out = {"vehicle": {"name": r.vehicle.name, "sha256": r.vehicle.sha256},
+           "scenario": r.scenario.name, "strategy": r.strategy,
            "controller": r.controller if r.strategy == "optimal" else None,
            "units": METRIC_UNITS, "metrics": {k: clean(r.metrics[k]) for k in METRIC_UNITS}}
     return json.dumps(out, indent=2) + "\n"

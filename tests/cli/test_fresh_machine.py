@@ -27,7 +27,7 @@ def test_wheel_installed_outside_the_repository_renders_the_committed_firmware(t
     """pip wheel, a fresh venv elsewhere, `clutchgen firmware`: the same bytes as the repository's firmware/."""
     src = tmp_path / "src"
     shutil.copytree(REPO, src, ignore=NOT_SOURCES)
-    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
+    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w",
           str(tmp_path / "wheels"), str(src)], tmp_path)
     wheels = list((tmp_path / "wheels").glob("clutchgen-*.whl"))
     assert len(wheels) == 1, wheels
