@@ -37,11 +37,15 @@ def _updater(bar: Any) -> Callable[[int], None] | None:
     return None if bar is None else bar.update
 
 
-def _vehicle(args: argparse.Namespace) -> Any:
-    from gen.config import load_vehicle
+def _vehicle(args: argparse.Namespace, sections: str = "all") -> Any:
+    """The vehicle file, validated in the sections the command reads ("all", "firmware" or "tables")."""
+    from gen import config
 
-    veh = load_vehicle(args.vehicle)
+    used = {"all": config.ALL_SECTIONS, "firmware": config.FIRMWARE_SECTIONS, "tables": config.TABLES_SECTIONS}
+    veh = config.load_vehicle(args.vehicle, used[sections])
     checkpoint("vehicle")
+    for note in veh.notes:  # what was derived rather than read (one car, one source)
+        _say(args, f"{veh.name}: {note}")
     return veh
 
 
@@ -79,7 +83,7 @@ def cmd_tables(args: argparse.Namespace) -> int:
     """Solve the grid and write tables.npz (and the PNG families with --plot)."""
     if args.out is None and args.plot is None:
         raise UserError("clutchgen tables", "--out", "expected --out FILE and/or --plot DIR")
-    veh = _vehicle(args)  # validate the input before the heavy imports below
+    veh = _vehicle(args, "tables")  # validate the input before the heavy imports below
     targets = _targets(args, ("out", "--out", False), ("plot", "--plot", True))
 
     from gen.offline.tables import plot_families, sweep, to_npz_bytes
@@ -104,7 +108,7 @@ def cmd_tables(args: argparse.Namespace) -> int:
 
 def cmd_firmware(args: argparse.Namespace) -> int:
     """Generate the firmware package into --out, all or nothing."""
-    veh = _vehicle(args)
+    veh = _vehicle(args, "firmware")
     targets = _targets(args, ("out", "--out", True))
 
     from gen.codegen.firmware import apply_options, generate, summary

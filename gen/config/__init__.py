@@ -14,13 +14,14 @@ import hashlib
 import math
 import tomllib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from gen.config.plausible import PLAUSIBILITY_CHOICES, check_plausible, range_text, table_bytes
 from gen.errors import UserError
 
 #: Largest number of QP grid points (n_e * n_c) accepted.
@@ -53,6 +54,8 @@ def _axis(lo: float, hi: float, n: int) -> dict[str, float | int]:
 SCHEMA: dict[str, dict[str, Key]] = {
     "vehicle": {
         "name": Key("str", "", "", "vehicle name (defaults to the file name without extension)"),
+        "plausibility": Key("choice", "on", "", "'off' accepts values outside the plausible ranges of a passenger "
+                            "car with a dry clutch", choices=PLAUSIBILITY_CHOICES),
     },
     "driveline": {
         "J_e": Key("float", 0.16, "kg m^2", "engine and flywheel inertia", "pos"),
@@ -133,6 +136,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                             choices=("full", "separable")),
         "separable_tol": Key("float", 1e-4, "1", "relative tolerance the tables must meet to be stored separable",
                              "pos"),
+        "flash_budget": Key("float", 64.0, "KiB", "largest flash the tables may take; a larger grid is refused "
+                            "before solving", "pos"),
     },
     "plant": {
         "mass": Key("float", 1175.0, "kg", "vehicle mass", "pos"),
@@ -253,6 +258,8 @@ class Vehicle:
     source: str
     sha256: str
     raw: dict[str, dict[str, Any]] = field(repr=False, default_factory=dict)
+    #: What the loader derived rather than read (one car, one source), for the commands to say.
+    notes: tuple[str, ...] = ()
 
 
 def default_vehicle_path() -> Path:
@@ -260,8 +267,20 @@ def default_vehicle_path() -> Path:
     return Path(str(resources.files("gen.config") / "reference.toml"))
 
 
-def load_vehicle(path: str | Path | None = None) -> Vehicle:
-    """Read, validate and complete a vehicle file (the packaged default when None)."""
+#: Every section: what the simulating commands read.
+ALL_SECTIONS: frozenset[str] = frozenset(SCHEMA)
+#: The sections `firmware` reads: not the simulator's [plant] and [standard].
+FIRMWARE_SECTIONS: frozenset[str] = ALL_SECTIONS - {"plant", "standard"}
+#: The sections `tables` reads: the model, the problem, the grid and the table format.
+TABLES_SECTIONS: frozenset[str] = frozenset({"vehicle", "driveline", "optimal", "grid", "fixedpoint"})
+
+
+def load_vehicle(path: str | Path | None = None, sections: frozenset[str] = ALL_SECTIONS) -> Vehicle:
+    """Read, validate and complete a vehicle file (the packaged default when None).
+
+    Only ``sections`` are validated; a mistake in another section (one the command does not
+    read) leaves that key at its default. A UTF-8 byte-order mark is accepted.
+    """
     p = Path(path) if path is not None else default_vehicle_path()
     where = str(p)
     try:
@@ -269,19 +288,21 @@ def load_vehicle(path: str | Path | None = None) -> Vehicle:
     except OSError as exc:
         raise UserError(where, "", f"expected a readable vehicle file ({exc.strerror or exc})") from exc
     try:
-        doc = tomllib.loads(data.decode("utf-8"))
+        doc = tomllib.loads(data.decode("utf-8-sig"))
     except UnicodeDecodeError as exc:
         raise UserError(where, "", "expected a UTF-8 text file") from exc
     except tomllib.TOMLDecodeError as exc:
         raise UserError(where, "", f"expected valid TOML ({exc})") from exc
     except ValueError as exc:  # e.g. an integer literal past Python's int-to-str digit limit
         raise UserError(where, "", f"expected valid TOML ({_one_line(str(exc))})") from exc
-    return vehicle_from_dict(doc, where, hashlib.sha256(data).hexdigest(), p.stem)
+    return vehicle_from_dict(doc, where, hashlib.sha256(data).hexdigest(), p.stem, sections)
 
 
-def vehicle_from_dict(doc: dict[str, Any], where: str, sha256: str, stem: str) -> Vehicle:
+def vehicle_from_dict(doc: dict[str, Any], where: str, sha256: str, stem: str,
+                      sections: frozenset[str] = ALL_SECTIONS) -> Vehicle:
     """Validate a parsed TOML document against :data:`SCHEMA` and build a :class:`Vehicle`."""
-    raw = _validate(doc, where)
+    raw = _validate(doc, where, sections | {"vehicle"})
+    notes = _one_car(raw, doc, where)
     veh = Vehicle(
         name=raw["vehicle"]["name"] or stem,
         driveline=DrivelineParams(**raw["driveline"]),
@@ -307,9 +328,52 @@ def vehicle_from_dict(doc: dict[str, Any], where: str, sha256: str, stem: str) -
         source=where,
         sha256=sha256,
         raw=raw,
+        notes=notes,
     )
-    _check_relations(veh, where)
+    _check_relations(veh, where, sections)
+    if raw["vehicle"]["plausibility"] == "on":  # after the hard checks, whose messages say more
+        units = {f"{s}.{k}": spec.unit for s, keys in SCHEMA.items() for k, spec in keys.items()}
+        check_plausible(raw, units, where, sections)
     return veh
+
+
+#: The [plant] keys that fix driveline.J_v = (mass wheel_radius^2 + wheel_inertia) / ratio^2.
+_J_V_PLANT_KEYS = ("mass", "wheel_radius", "wheel_inertia", "ratio")
+
+
+def plant_j_v(plant: dict[str, Any]) -> float:
+    """The vehicle inertia at the gearbox input the plant's values give, (m r^2 + I_w) / i^2 [kg m^2]."""
+    return float((plant["mass"] * plant["wheel_radius"] ** 2 + plant["wheel_inertia"]) / plant["ratio"] ** 2)
+
+
+def _one_car(raw: dict[str, dict[str, Any]], doc: dict[str, Any], where: str) -> tuple[str, ...]:
+    """Make driveline.J_v and the plant's mass agree when the file gives only one side; what was derived.
+
+    Where the side given already agrees with the other's defaults within J_V_TOLERANCE (the
+    reference's J_v = 0.52 is the plant's 0.5196 rounded) nothing is derived.
+    """
+    plant_given = [k for k in _J_V_PLANT_KEYS if k in doc.get("plant", {})]
+    jv_given = "J_v" in doc.get("driveline", {})
+    p = raw["plant"]
+    if abs(raw["driveline"]["J_v"] - plant_j_v(p)) <= J_V_TOLERANCE * raw["driveline"]["J_v"]:
+        return ()
+    if jv_given and not plant_given:
+        j_v = raw["driveline"]["J_v"]
+        mass = (j_v * p["ratio"] ** 2 - p["wheel_inertia"]) / p["wheel_radius"] ** 2
+        if mass <= 0.0:
+            raise UserError(where, "driveline.J_v",
+                            f"expected more than the wheels' inertia alone, plant.wheel_inertia / ratio^2 = "
+                            f"{p['wheel_inertia'] / p['ratio'] ** 2:.4g} kg m^2, got {j_v:g}")
+        p["mass"] = mass
+        return (f"plant.mass = {mass:.1f} kg derived from driveline.J_v = {j_v:g} kg m^2 "
+                f"(wheel radius {p['wheel_radius']:g} m, wheel inertia {p['wheel_inertia']:g} kg m^2, "
+                f"ratio {p['ratio']:g})",)
+    if plant_given and not jv_given:
+        j_v = plant_j_v(p)
+        raw["driveline"]["J_v"] = j_v
+        return (f"driveline.J_v = {j_v:.4g} kg m^2 derived from the plant, (mass r^2 + wheel_inertia) / "
+                f"ratio^2 with {', '.join(f'{k} = {p[k]:g}' for k in _J_V_PLANT_KEYS)}",)
+    return ()
 
 
 def with_overrides(veh: Vehicle, section: str, **values: Any) -> Vehicle:
@@ -317,7 +381,8 @@ def with_overrides(veh: Vehicle, section: str, **values: Any) -> Vehicle:
     raw = {s: dict(v) for s, v in veh.raw.items()}
     raw[section].update(values)
     raw["vehicle"]["name"] = veh.name
-    return vehicle_from_dict(raw, veh.source, veh.sha256, veh.name)
+    again = vehicle_from_dict(raw, veh.source, veh.sha256, veh.name)
+    return replace(again, notes=veh.notes)
 
 
 # --------------------------------------------------------------------------- documentation
@@ -341,7 +406,13 @@ def _toml_value(v: Any) -> str:
 _VALID: dict[str, str] = {"pos": "> 0", "nonneg": ">= 0", "unit": "in [0, 1]", "": "any"}
 
 
-def _valid_text(spec: Key) -> str:
+def _valid_text(spec: Key, path: str = "") -> str:
+    plausible = range_text(path, spec.unit)
+    text = _valid_kind_text(spec)
+    return f"{text}; {plausible}" if plausible else text
+
+
+def _valid_kind_text(spec: Key) -> str:
     if spec.kind == "choice":
         return " or ".join(_toml_value(c) for c in spec.choices)
     if spec.kind == "axis":
@@ -364,7 +435,7 @@ def schema_markdown() -> str:
         for name, spec in keys.items():
             default = "absent" if spec.default is None else f"`{_toml_value(spec.default)}`"
             unit = spec.unit or "-"
-            cells = (f"`[{section}]`", f"`{name}`", default, unit, _valid_text(spec), spec.doc)
+            cells = (f"`[{section}]`", f"`{name}`", default, unit, _valid_text(spec, f"{section}.{name}"), spec.doc)
             rows.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
     return "\n".join(rows) + "\n"
 
@@ -372,22 +443,32 @@ def schema_markdown() -> str:
 # --------------------------------------------------------------------------- checks
 
 
-def _validate(doc: dict[str, Any], where: str) -> dict[str, dict[str, Any]]:
+def _validate(doc: dict[str, Any], where: str, sections: frozenset[str]) -> dict[str, dict[str, Any]]:
+    """Every key of SCHEMA: the file's value, checked, or the default; sections not used are not checked."""
     out: dict[str, dict[str, Any]] = {}
     for section in doc:
         if section not in SCHEMA:
             raise UserError(where, section, f"unknown section (expected one of {', '.join(SCHEMA)})")
-        if not isinstance(doc[section], dict):
+        if not isinstance(doc[section], dict) and section in sections:
             raise UserError(where, section, "expected a table [section]")
     for section, keys in SCHEMA.items():
         given = doc.get(section, {})
+        if not isinstance(given, dict):
+            given = {}
+        used = section in sections
         for key in given:
-            if key not in keys:
+            if key not in keys and used:
                 raise UserError(where, f"{section}.{key}", f"unknown key (expected one of {', '.join(keys)})")
-        out[section] = {
-            key: _value(given[key], spec, where, f"{section}.{key}") if key in given else spec.default
-            for key, spec in keys.items()
-        }
+        out[section] = {}
+        for key, spec in keys.items():
+            value = spec.default
+            if key in given:
+                try:
+                    value = _value(given[key], spec, where, f"{section}.{key}")
+                except UserError:
+                    if used:
+                        raise  # in a section the command does not read, a bad value keeps the default
+            out[section][key] = value
     return out
 
 
@@ -476,7 +557,7 @@ def _whole_multiple(a: float, b: float) -> bool:
     return n >= 1 and abs(n * b - a) <= 1e-9 * max(a, b)
 
 
-def _check_relations(v: Vehicle, where: str) -> None:
+def _check_relations(v: Vehicle, where: str, sections: frozenset[str] = ALL_SECTIONS) -> None:
     o = v.optimal
     if o.horizon / o.dt > MAX_HORIZON_STEPS:
         raise UserError(where, "optimal.dt",
@@ -495,6 +576,15 @@ def _check_relations(v: Vehicle, where: str) -> None:
     if g.dgamma_c.min <= 0.0:
         raise UserError(where, "grid.dgamma_c.min",
                         f"expected a positive offset (u <= 0 needs Gamma_c0 > Gamma_cf), got {g.dgamma_c.min:g}")
+    fp = v.fixedpoint
+    need = table_bytes(g.gamma_e0.samples, g.dgamma_c.samples, o.N, fp.word_length, fp.table_layout)
+    if need > fp.flash_budget * 1024:
+        raise UserError(where, "grid",
+                        f"expected tables within fixedpoint.flash_budget = {fp.flash_budget:g} KiB, but "
+                        f"{g.gamma_e0.samples} x {g.dgamma_c.samples} points x N = {o.N} ({fp.table_layout}, "
+                        f"{fp.word_length}-bit) take {need} bytes ({need / 1024:.1f} KiB)")
+    if not {"can", "controller", "launch", "stabiliser"} <= sections:
+        return
     c = v.controller
     if not _whole_multiple(v.can.delay, c.period):
         raise UserError(where, "can.delay", f"expected a whole number of controller periods ({c.period:g} s)")
@@ -524,10 +614,10 @@ def _check_relations(v: Vehicle, where: str) -> None:
     if s.k_corr_min >= s.k_corr_max or not s.k_corr_min <= 1.0 <= s.k_corr_max:
         raise UserError(where, "stabiliser.k_corr_min", "expected k_corr_min <= 1 <= k_corr_max and min < max")
     p = v.plant
-    if not _whole_multiple(c.period, p.step):
+    if "plant" in sections and not _whole_multiple(c.period, p.step):
         raise UserError(where, "plant.step",
                         f"expected the controller period {c.period:g} s to be a whole number of steps")
-    _check_controller(v, where)
+    _check_controller(v, where, "plant" in sections)
 
 
 #: Plant integration step bound of the host-in-the-loop issue [s].
@@ -538,12 +628,16 @@ MAX_SPEED, MAX_TORQUE = 4000.0, 4000.0
 J_V_TOLERANCE = 0.02
 
 
-def _check_controller(v: Vehicle, where: str) -> None:
-    """Relations between the controller's, the grid's and the plant's values that the C relies on."""
+def _check_controller(v: Vehicle, where: str, plant: bool = True) -> None:
+    """Relations between the controller's, the grid's and the plant's values that the C relies on.
+
+    Without ``plant`` (a command that simulates nothing) the relations that read a [plant] key
+    are left out, but for J_v: the model and the simulator describe one car.
+    """
     c, p, g = v.controller, v.plant, v.grid
-    if p.step > MAX_PLANT_STEP:
+    if plant and p.step > MAX_PLANT_STEP:
         raise UserError(where, "plant.step", f"expected at most {MAX_PLANT_STEP * 1e3:g} ms, got {p.step:g} s")
-    if c.clamp_torque <= p.engine_max_torque:
+    if plant and c.clamp_torque <= p.engine_max_torque:
         raise UserError(where, "controller.clamp_torque",
                         f"expected above the engine's largest torque plant.engine_max_torque = "
                         f"{p.engine_max_torque:g} N m, got {c.clamp_torque:g}")
@@ -555,7 +649,7 @@ def _check_controller(v: Vehicle, where: str) -> None:
         raise UserError(where, "grid", f"expected every table torque (Gamma_e0 up to {g.gamma_e0.max:g}, "
                         f"Gamma_c* up to {gcf_max + g.dgamma_c.max:.4g} N m) within controller.torque_max = "
                         f"{c.torque_max:g} N m")
-    if not c.stall_guard + c.stall_margin < p.idle_speed < c.speed_max:
+    if plant and not c.stall_guard + c.stall_margin < p.idle_speed < c.speed_max:
         raise UserError(where, "controller.stall_guard",
                         f"expected stall_guard + stall_margin < plant.idle_speed = {p.idle_speed:g} rad/s "
                         f"< controller.speed_max = {c.speed_max:g} rad/s")
@@ -566,12 +660,15 @@ def _check_controller(v: Vehicle, where: str) -> None:
         raise UserError(where, "stabiliser.time_constant",
                         f"expected at least two controller periods ({2.0 * c.period:g} s), got {s.time_constant:g}")
     lsb = 2.0 ** -math.floor(math.log2(32767.0 / c.torque_max))  # the interface's torque lsb [N m]
-    for key, rate in (("launch.clutch_rate", v.launch.clutch_rate), ("controller.close_rate", c.close_rate),
-                      ("controller.fallback_rate", c.fallback_rate), ("standard.clutch_rate", v.standard.clutch_rate)):
+    rates = [("launch.clutch_rate", v.launch.clutch_rate), ("controller.close_rate", c.close_rate),
+             ("controller.fallback_rate", c.fallback_rate)]
+    if plant:  # the standard strategy is the simulator's baseline, read with the plant
+        rates.append(("standard.clutch_rate", v.standard.clutch_rate))
+    for key, rate in rates:
         if not lsb <= rate * c.period <= c.torque_max:
             raise UserError(where, key, f"expected a change per period between the torque lsb {lsb:g} N m and "
                             f"controller.torque_max, got {rate * c.period:g} N m")
-    j_v = (p.mass * p.wheel_radius**2 + p.wheel_inertia) / p.ratio**2
+    j_v = plant_j_v(v.raw["plant"])
     if abs(v.driveline.J_v - j_v) > J_V_TOLERANCE * v.driveline.J_v:
         raise UserError(where, "driveline.J_v",
                         f"expected (plant.mass r^2 + wheel_inertia) / ratio^2 = {j_v:.4g} kg m^2 within "

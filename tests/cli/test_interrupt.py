@@ -105,7 +105,7 @@ def test_sigint_inside_running_solves(tmp_path: Path, load: None) -> None:
     out = previous_firmware(tmp_path)
     before = snapshot(out)
     slow = tmp_path / "slow.toml"
-    slow.write_text("[optimal]\ndt = 0.001\n")
+    slow.write_text("[optimal]\ndt = 0.001\n[fixedpoint]\nflash_budget = 256.0\n")  # N = 600: 169 KiB
     for solves in (1, 4):
         proc = start(["firmware", "--vehicle", str(slow), "--out", str(out), "--quiet"], {ENV_CHECKPOINTS: "1"}, REPO)
         err = interrupt(proc, wait_for(proc, "clutchgen: checkpoint solve", solves))

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from gen.config import SCHEMA, default_vehicle_path, load_vehicle, schema_markdown, with_overrides
+from gen.config import FIRMWARE_SECTIONS, SCHEMA, TABLES_SECTIONS, default_vehicle_path, load_vehicle, schema_markdown, with_overrides
 from gen.errors import UserError
 
 REPO = Path(__file__).resolve().parents[2]
@@ -34,12 +34,18 @@ CLUTCHGEN = REPO / ".venv" / "bin" / "clutchgen"
 BAD_FILES = sorted(BAD.glob("*.toml"))
 
 
-def run_tables(vehicle: Path, out: Path) -> subprocess.CompletedProcess[str]:
-    """``clutchgen tables --vehicle F --out OUT`` as a user runs it."""
-    return subprocess.run(
-        [str(CLUTCHGEN), "tables", "--vehicle", str(vehicle), "--out", str(out)],
-        capture_output=True, text=True, timeout=120, check=False,
-    )
+def run_tables(vehicle: Path, out: Path, key: str = "-") -> subprocess.CompletedProcess[str]:
+    """The command that reads the section of ``key``, as a user runs it: ``clutchgen tables --vehicle F --out
+    OUT``, or ``firmware`` for the controller's sections, or ``simulate --plot OUT`` for the simulator's."""
+    section = key.split(".")[0]
+    if key == "-" or section in TABLES_SECTIONS:
+        args = ["tables", "--out", str(out)]
+    elif section in FIRMWARE_SECTIONS:
+        args = ["firmware", "--out", str(out)]
+    else:
+        args = ["simulate", "--scenario", "nominal_p40", "--strategy", "standard", "--plot", str(out)]
+    return subprocess.run([str(CLUTCHGEN), *args, "--vehicle", str(vehicle)],
+                          capture_output=True, text=True, timeout=300, check=False)
 
 
 def expectation(path: Path) -> tuple[str, str]:
@@ -75,7 +81,7 @@ def test_there_are_enough_bad_vehicles() -> None:
 def test_bad_vehicle_is_one_line_exit_2_and_writes_nothing(vehicle: Path, tmp_path: Path) -> None:
     key, expect = expectation(vehicle)
     out = tmp_path / "tables.npz"
-    assert_user_error(run_tables(vehicle, out), vehicle, out, key, expect)
+    assert_user_error(run_tables(vehicle, out, key), vehicle, out, key, expect)
 
 
 def test_missing_file(tmp_path: Path) -> None:
