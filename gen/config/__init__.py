@@ -333,7 +333,8 @@ def vehicle_from_dict(doc: dict[str, Any], where: str, sha256: str, stem: str,
     _check_relations(veh, where, sections)
     if raw["vehicle"]["plausibility"] == "on":  # after the hard checks, whose messages say more
         units = {f"{s}.{k}": spec.unit for s, keys in SCHEMA.items() for k, spec in keys.items()}
-        check_plausible(raw, units, where, sections)
+        given = frozenset(f"{s}.{k}" for s, keys in doc.items() if isinstance(keys, dict) for k in keys)
+        check_plausible(raw, units, where, sections, given)
     return veh
 
 

@@ -108,9 +108,13 @@ def _values(value: Any) -> list[tuple[str, float]]:
 
 
 def check_plausible(raw: dict[str, dict[str, Any]], units: dict[str, str], where: str,
-                    sections: frozenset[str]) -> None:
-    """Refuse the first value of the used ``sections`` outside its plausible range (UserError)."""
-    for path, (lo, hi) in PLAUSIBLE.items():
+                    sections: frozenset[str], given: frozenset[str] = frozenset()) -> None:
+    """Refuse the first value of the used ``sections`` outside its plausible range (UserError).
+
+    The keys the file ``given`` are judged before the ones derived from them, so the error names
+    what the user typed.
+    """
+    for path, (lo, hi) in sorted(PLAUSIBLE.items(), key=lambda item: item[0] not in given):
         section, key = path.split(".")
         if section not in sections or key not in raw.get(section, {}):
             continue

@@ -21,7 +21,15 @@ from pathlib import Path
 
 import pytest
 
-from gen.config import FIRMWARE_SECTIONS, SCHEMA, TABLES_SECTIONS, default_vehicle_path, load_vehicle, schema_markdown, with_overrides
+from gen.config import (
+    FIRMWARE_SECTIONS,
+    SCHEMA,
+    TABLES_SECTIONS,
+    default_vehicle_path,
+    load_vehicle,
+    schema_markdown,
+    with_overrides,
+)
 from gen.errors import UserError
 
 REPO = Path(__file__).resolve().parents[2]
