@@ -632,13 +632,14 @@ J_V_TOLERANCE = 0.02
 def _check_controller(v: Vehicle, where: str, plant: bool = True) -> None:
     """Relations between the controller's, the grid's and the plant's values that the C relies on.
 
-    Without ``plant`` (a command that simulates nothing) the relations that read a [plant] key
-    are left out, but for J_v: the model and the simulator describe one car.
+    Without ``plant`` (a command that simulates nothing) the simulator's own relations (its
+    step, the standard strategy) are left out; the engine's facts the controller relies on
+    (idle speed, largest torque) and J_v (one car for the model and the simulator) stay.
     """
     c, p, g = v.controller, v.plant, v.grid
     if plant and p.step > MAX_PLANT_STEP:
         raise UserError(where, "plant.step", f"expected at most {MAX_PLANT_STEP * 1e3:g} ms, got {p.step:g} s")
-    if plant and c.clamp_torque <= p.engine_max_torque:
+    if c.clamp_torque <= p.engine_max_torque:
         raise UserError(where, "controller.clamp_torque",
                         f"expected above the engine's largest torque plant.engine_max_torque = "
                         f"{p.engine_max_torque:g} N m, got {c.clamp_torque:g}")
@@ -650,7 +651,7 @@ def _check_controller(v: Vehicle, where: str, plant: bool = True) -> None:
         raise UserError(where, "grid", f"expected every table torque (Gamma_e0 up to {g.gamma_e0.max:g}, "
                         f"Gamma_c* up to {gcf_max + g.dgamma_c.max:.4g} N m) within controller.torque_max = "
                         f"{c.torque_max:g} N m")
-    if plant and not c.stall_guard + c.stall_margin < p.idle_speed < c.speed_max:
+    if not c.stall_guard + c.stall_margin < p.idle_speed < c.speed_max:
         raise UserError(where, "controller.stall_guard",
                         f"expected stall_guard + stall_margin < plant.idle_speed = {p.idle_speed:g} rad/s "
                         f"< controller.speed_max = {c.speed_max:g} rad/s")

@@ -25,9 +25,28 @@ CASES = {
     "torque_range_huge": ("[controller]\ntorque_max = 1e9\n", "controller.torque_max"),
     "grid_beyond_torque_range": ("[grid]\ngamma_e0 = { min = 30.0, max = 300.0, samples = 9 }\n", "grid"),
     "clamp_not_above_engine": ("[controller]\nclamp_torque = 150.0\n", "controller.clamp_torque"),
-    "plant_step_too_long": ("[plant]\nstep = 0.001\n", "plant.step"),
-    "model_and_plant_disagree": ("[driveline]\nJ_v = 0.8\n", "driveline.J_v"),
+    "model_and_plant_disagree": ("[driveline]\nJ_v = 0.8\n[plant]\nmass = 1175.0\n", "driveline.J_v"),
 }
+#: Values only the simulator cannot honour: `simulate` refuses them (`firmware` does not read them).
+SIM_CASES = {
+    "plant_step_too_long": ("[plant]\nstep = 0.001\n", "plant.step"),
+    "standard_rate_below_one_lsb": ("[standard]\nclutch_rate = 1e-9\n", "standard.clutch_rate"),
+}
+
+
+@pytest.mark.parametrize("name", list(SIM_CASES))
+def test_simulate_refuses_values_the_simulator_cannot_honour(tmp_path: Path, name: str) -> None:
+    text, key = SIM_CASES[name]
+    vehicle = tmp_path / f"{name}.toml"
+    vehicle.write_text(text)
+    out = tmp_path / "png"
+    res = subprocess.run([*CLUTCHGEN, "simulate", "--scenario", "nominal_p40", "--strategy", "standard",
+                          "--vehicle", str(vehicle), "--plot", str(out)], capture_output=True, text=True, cwd=REPO,
+                         check=False)
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"{vehicle}: {key}: expected" in lines[0], res.stderr
+    assert not out.exists()
 
 
 @pytest.mark.parametrize("name", list(CASES))

@@ -207,9 +207,10 @@ def test_every_recorded_range_fits_its_type(fw_default: Built) -> None:
 
 
 def test_firmware_cli_prints_design_and_replaces_folder(tmp_path: Path) -> None:
+    from gen.output import write_tree_atomic
+
     out = tmp_path / "fw"
-    out.mkdir()
-    (out / "old.c").write_text("stale")
+    write_tree_atomic(out, {"old.c": b"stale"})  # a previous output of clutchgen: its manifest lists old.c
     res = subprocess.run([*CLUTCHGEN, "firmware", "--out", str(out)], capture_output=True, text=True,
                          cwd=REPO, check=True)
     assert re.search(r"lambda = -?\d", res.stdout) and "k1 =" in res.stdout and "k2 =" in res.stdout

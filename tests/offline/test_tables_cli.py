@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import re
 import subprocess
 from importlib.metadata import version
@@ -127,8 +128,9 @@ def test_plot_writes_two_valid_pngs(tmp_path: Path) -> None:
     plots = tmp_path / "plots"
     proc = clutchgen("tables", "--plot", str(plots), "--quiet")
     assert proc.returncode == 0, proc.stderr
-    files = sorted(p.name for p in plots.iterdir())
+    files = sorted(p.name for p in plots.iterdir() if p.name != "manifest.json")
     assert files == ["gamma_c_opt.png", "y1_opt.png"]
+    assert sorted(json.loads((plots / "manifest.json").read_text())["files"]) == files
     for name in files:
         data = (plots / name).read_bytes()
         assert data.startswith(PNG_SIGNATURE)

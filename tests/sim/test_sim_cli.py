@@ -58,6 +58,7 @@ def test_simulate_json_of_the_optimal_c_controller(capsys: pytest.CaptureFixture
     assert status == 0
     doc = json.loads(out)
     assert doc["scenario"] == "nominal_p60" and doc["strategy"] == "optimal" and doc["controller"] == "c"
+    assert doc["vehicle"] == {"name": VEH.name, "sha256": VEH.sha256}
     m = doc["metrics"]
     assert set(m) == set(METRIC_UNITS) == set(doc["units"])
     assert m["locked"] is True and m["stalled"] is False and m["max_phase"] >= 3
@@ -104,7 +105,9 @@ def test_simulate_plot_writes_the_five_figures_deterministically(tmp_path: Path,
     status, _, _ = run_cli(capsys, "simulate", "--scenario", "ballast_400kg", "--strategy", "optimal",
                            "--plot", str(out))
     assert status == 0
-    got = {p.name: p.read_bytes() for p in sorted(out.iterdir())}
+    got = {p.name: p.read_bytes() for p in sorted(out.iterdir()) if p.name != "manifest.json"}
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert sorted(manifest["files"]) == sorted(got) and manifest["vehicle"]["sha256"] == VEH.sha256
     assert sorted(got) == [
         "fig1_speeds_optimal_vs_standard.png", "fig2_engine_speed_estimate.png", "fig3_optimal_phase_detail.png",
         "fig4_slip_vs_optimal_trajectory.png", "fig5_torques.png"]
@@ -114,6 +117,8 @@ def test_simulate_plot_writes_the_five_figures_deterministically(tmp_path: Path,
         kinds = png_chunks(data)
         assert kinds[0] == b"IHDR" and kinds[-1] == b"IEND" and b"tIME" not in kinds
         assert b"Software" not in data and b"matplotlib" not in data
+        # The title (and the PNG's Title text) names the vehicle and its SHA-256.
+        assert f"{VEH.name}, SHA-256 {VEH.sha256[:16]}".encode() in data
 
 
 def test_simulate_plot_into_a_missing_folder_is_refused_before_any_work(tmp_path: Path,
@@ -170,7 +175,12 @@ def test_montecarlo_writes_its_outputs_and_is_reproducible(tmp_path: Path, capsy
         assert "| optimal |" in text and "| standard |" in text and "| manual |" in text
         files.append(out)
     a, b = files
-    assert sorted(p.name for p in a.iterdir()) == ["cars.csv", "histograms.png", "montecarlo.md", "summary.json"]
+    assert sorted(p.name for p in a.iterdir()) == ["cars.csv", "histograms.png", "manifest.json", "montecarlo.md",
+                                                  "summary.json"]
+    veh = load_vehicle(None)
+    assert f"SHA-256 `{veh.sha256}`" in (a / "montecarlo.md").read_text()
+    assert json.loads((a / "summary.json").read_text())["vehicle"] == {"name": veh.name, "sha256": veh.sha256}
+    assert (a / "cars.csv").read_text().splitlines()[1].endswith(f",{veh.name},{veh.sha256}")
     assert (a / "cars.csv").read_bytes() == (b / "cars.csv").read_bytes()
     assert (a / "histograms.png").read_bytes() == (b / "histograms.png").read_bytes()
     doc = json.loads((a / "summary.json").read_text())
