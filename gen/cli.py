@@ -140,15 +140,24 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     _choice(args.strategy, STRATEGIES, "simulate", "--strategy")
     _choice(args.controller, CONTROLLERS, "simulate", "--controller")
     veh = _vehicle(args)
-    targets = _targets(args, ("plot", "--plot", True))
+    targets = _targets(args, ("plot", "--plot", True), ("mdf", "--mdf", False))
 
     from gen.output import with_manifest
     from gen.sim.report import metrics_json, metrics_text, simulate_one
 
-    run = simulate_one(veh, args.scenario, args.strategy, args.controller, plot=args.plot is not None)
+    if args.mdf is None:
+        run = simulate_one(veh, args.scenario, args.strategy, args.controller, plot=args.plot is not None)
+        log = b""
+    else:
+        from gen.interop.mdf import simulate_recorded
+
+        run, log = simulate_recorded(veh, args.scenario, args.strategy, args.controller, plot=args.plot is not None)
     text = metrics_json(run) if args.json else metrics_text(run)
-    if targets:
-        _commit(args, [(targets[0], with_manifest(run.figures, (veh.name, veh.sha256)))])
+    outputs: list[tuple[Any, bytes | dict[str, bytes]]] = []
+    for t in targets:
+        outputs.append((t, with_manifest(run.figures, (veh.name, veh.sha256)) if t.folder else log))
+    if outputs:
+        _commit(args, outputs)
     else:
         checkpoint("write")
     _say(args, text)
@@ -195,19 +204,60 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     _choice(args.controller, CONTROLLERS, "report", "--controller")
     veh = _vehicle(args)
-    targets = _targets(args, ("out", "--out", True))
+    targets = _targets(args, ("out", "--out", True), ("mdf", "--mdf", True))
 
     from gen.output import with_manifest
     from gen.sim.report import STRATEGIES, build_report, run_matrix
     from gen.sim.simulate import SCENARIOS
 
+    logs: dict[str, bytes] = {}
     with _progress(len(STRATEGIES) + len(SCENARIOS), "report", args.quiet, unit="step") as bar:
-        run = run_matrix(veh, controller=args.controller, progress=_updater(bar))
+        if args.mdf is None:
+            run = run_matrix(veh, controller=args.controller, progress=_updater(bar))
+        else:
+            from gen.interop.mdf import matrix_logs
+
+            run, logs = matrix_logs(veh, controller=args.controller, progress=_updater(bar))
         files = with_manifest(build_report(run, progress=_updater(bar)), (veh.name, veh.sha256))
-    _commit(args, [(targets[0], files)])
+    contents = {"--out": files, "--mdf": with_manifest(logs, (veh.name, veh.sha256))}
+    _commit(args, [(t, contents[t.option]) for t in targets])
     _say(args, f"{veh.name}: {len(SCENARIOS)} scenarios x {len(STRATEGIES)} strategies (one fleet each, "
          + ", ".join(f"{k} {v:.2f} s" for k, v in run.walls.items()) + f"); wrote {len(files)} files "
          f"to {args.out} (report.md)")
+    return 0
+
+
+def cmd_fmu(args: argparse.Namespace) -> int:
+    """Generate the firmware and pack it as an FMI 2.0 co-simulation FMU (sources and a linux64 binary)."""
+    veh = _vehicle(args, "firmware")
+    targets = _targets(args, ("out", "--out", False))
+
+    from gen.codegen.firmware import generate
+    from gen.interop.fmu import build_fmu
+
+    data = build_fmu(generate(veh).files)
+    _commit(args, [(targets[0], data)])
+    _say(args, f"{veh.name}: wrote the FMI 2.0 co-simulation FMU {args.out} ({len(data)} bytes)")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Feed a recorded launch's controller inputs through the generated C; write its outputs and figures."""
+    veh = _vehicle(args, "firmware")
+    targets = _targets(args, ("out", "--out", True))
+
+    from gen.interop.replay import check_log, replay_files
+    from gen.output import with_manifest
+
+    check_log(args.log)  # a file that is no log fails before the QP sweep
+
+    from gen.codegen.firmware import generate
+
+    r, files = replay_files(args.log, veh, generate(veh).files, args.map)
+    _commit(args, [(targets[0], with_manifest(files, (veh.name, veh.sha256)))])
+    same = [k for k in r.recorded if bool((r.outputs[k] == r.recorded[k]).all())]
+    _say(args, f"{veh.name}: replayed {len(r.t)} controller periods of {args.log}; outputs equal to the recording: "
+         f"{len(same)} of {len(r.recorded)} recorded; wrote {len(files)} files to {args.out} (replay.md)")
     return 0
 
 
@@ -272,6 +322,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "(c: the generated fixed point, default; python: the float reference)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--plot", metavar="DIR", help="write the paper's Figures 1-5 of this scenario as PNGs here")
+    p.add_argument("--mdf", metavar="FILE", help="write every signal of the launch as an ASAM MDF4 file (.mf4)")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("montecarlo", help="launch dispersed cars with every strategy and report the yields",
@@ -294,7 +345,29 @@ def build_parser() -> argparse.ArgumentParser:
     common(p)
     p.add_argument("--out", metavar="DIR", default="report", help="output folder (default: report)")
     p.add_argument("--controller", default="c", metavar="KIND", help="c (default) or python")
+    p.add_argument("--mdf", metavar="DIR", help="also write every launch as <scenario>_<strategy>.mf4 (ASAM MDF4) here")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("fmu", help="pack the generated C as an FMI 2.0 co-simulation FMU",
+                       description="Generate the firmware of the vehicle and wrap it, unchanged, in an FMI 2.0 "
+                       "co-simulation FMU: every interface.json input and output as a variable in physical units, "
+                       "the controller period as the only communication step, the sources and a linux64 binary "
+                       "inside (docs/interop.md).")
+    common(p)
+    p.add_argument("--out", metavar="FILE", required=True, help="the .fmu file to write (e.g. clutch_ctrl.fmu)")
+    p.set_defaults(func=cmd_fmu)
+
+    p = sub.add_parser("replay", help="replay a recorded launch (ASAM MDF4) through the generated C",
+                       description="Read the controller inputs of LOG.mf4 (channel names as the A2L's, or mapped "
+                       "by --map), resample them to the controller period by zero-order hold, run them through "
+                       "the vehicle's generated C and write replay.mf4, replay.md and figures comparing the "
+                       "outputs with the recorded ones into DIR (docs/interop.md).")
+    p.add_argument("log", metavar="LOG.mf4", help="the recorded launch")
+    common(p)
+    p.add_argument("--map", metavar="MAP.toml", default=None,
+                   help="[channels] signal = \"log channel name\" for the channels named otherwise")
+    p.add_argument("--out", metavar="DIR", required=True, help="output folder (replaced as a whole)")
+    p.set_defaults(func=cmd_replay)
 
     return parser
 

@@ -119,15 +119,36 @@ def foreign_entry(folder: Path) -> str | None:
     return None
 
 
+#: How far into an MDF4 log its header comment (``<tool_id>clutchgen</tool_id>``) is looked for [byte].
+MDF_HEAD = 1 << 16
+
+
 def foreign_file(path: Path) -> bool:
-    """Whether replacing the file ``path`` would lose something clutchgen did not write."""
+    """Whether replacing the file ``path`` would lose something clutchgen did not write.
+
+    clutchgen's files: an empty file, an .npz with clutchgen's metadata, an FMU whose
+    modelDescription.xml names clutchgen as its generation tool, an MDF4 log whose header
+    comment names it.
+    """
     if not path.exists() or (path.is_file() and path.stat().st_size == 0):
         return False
     try:
         with zipfile.ZipFile(path) as z:
-            return NPZ_MARK not in z.namelist()
-    except (OSError, zipfile.BadZipFile):
+            names = z.namelist()
+            if NPZ_MARK in names:
+                return False
+            return not ("modelDescription.xml" in names
+                        and b'generationTool="clutchgen' in z.read("modelDescription.xml"))
+    except zipfile.BadZipFile:
+        pass
+    except OSError:
         return True
+    try:
+        with open(path, "rb") as f:
+            head = f.read(MDF_HEAD)
+    except OSError:
+        return True
+    return not (head.startswith(b"MDF     ") and b"<tool_id>clutchgen</tool_id>" in head)
 
 
 # --------------------------------------------------------------------------- targets
