@@ -170,7 +170,7 @@ def simulate_recorded(veh: Any, scenario: str, strategy: str, controller: str = 
     strategies = STRATEGIES if plot else (strategy,)
     run, launches = record_matrix(veh, [sc], strategies=strategies, controller=controller)
     figs = figures_of(run, sc.name) if plot else {}
-    single = SingleRun(sc, strategy, controller, run.metrics(strategy, sc.name), run.walls[strategy], figs)
+    single = SingleRun(sc, strategy, controller, run.metrics(strategy, sc.name), run.walls[strategy], figs, veh)
     interface, a2l = firmware_texts(veh, run.firmware)
     launch = next(ln for ln in launches if ln.strategy == strategy)
     return single, launch_mdf(launch, interface, a2l)
