@@ -275,7 +275,7 @@ def test_replay_cli_in_a_fresh_process(logged: Path, tmp_path: Path) -> None:
 def test_report_writes_every_launch(tmp_path: Path) -> None:
     out, logs = tmp_path / "report", tmp_path / "logs"
     assert main(["report", "--out", str(out), "--mdf", str(logs), "--quiet"]) == 0
-    names = sorted(p.name for p in logs.iterdir())
+    names = sorted(p.name for p in logs.iterdir() if p.name != "manifest.json")  # the folder's list, see gen.output
     assert names == sorted(f"{sc}_{st}.mf4" for sc in SCENARIOS for st in ("optimal", "standard", "manual"))
     with MDF(io.BytesIO((logs / "nominal_p40_standard.mf4").read_bytes())) as mdf:
         g = groups(mdf)
