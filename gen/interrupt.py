@@ -26,6 +26,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from types import FrameType
@@ -34,6 +35,8 @@ from types import FrameType
 ENV_CHECKPOINTS = "CLUTCHGEN_CHECKPOINTS"
 ENV_HOLD = "CLUTCHGEN_HOLD"
 
+#: Longest wait of a held checkpoint between two looks at the interrupt flag [s].
+HOLD_POLL_S = 0.05
 #: Checkpoint names, in the order a firmware run passes them.
 POINTS: tuple[str, ...] = ("start", "vehicle", "compile", "solve", "render", "write")
 
@@ -76,8 +79,11 @@ def checkpoint(name: str) -> None:
         raise KeyboardInterrupt
     if _State.installed and not _State.held and os.environ.get(ENV_HOLD) == name:
         _State.held = True
+        # Not signal.pause(): a SIGINT landing between the test of the flag and the pause would be
+        # lost (the run then waited for ever, seen once in 15 runs). A short sleep ends on the signal
+        # (the handler raises out of it), and at the latest after its timeout the flag is seen.
         while not _State.interrupted:
-            signal.pause()  # the handler raises KeyboardInterrupt out of here
+            time.sleep(HOLD_POLL_S)
 
 
 @contextmanager
