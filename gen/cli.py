@@ -13,7 +13,7 @@ from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
 from typing import Any
 
-from gen.errors import SolveError, UserError
+from gen.errors import SolveError, ToolError, UserError
 from gen.interrupt import checkpoint, committed, install, interrupted
 
 EXIT_USER_ERROR = 2
@@ -388,7 +388,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if interrupted():  # a Ctrl-C that a library swallowed after the last checkpoint, or a late one
             raise KeyboardInterrupt
         return status
-    except (UserError, SolveError) as exc:
+    except (UserError, SolveError, ToolError) as exc:
         print(exc.line(), file=sys.stderr)
         return EXIT_USER_ERROR
     except OSError as exc:
