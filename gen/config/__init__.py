@@ -32,6 +32,8 @@ from gen.config.sections import (
     Vehicle,
 )
 from gen.config.vehicle import (
+    ALL_SECTIONS,
+    FIRMWARE_SECTIONS,
     J_V_TOLERANCE,
     MAX_GRID_POINTS,
     MAX_HORIZON_STEPS,
@@ -39,6 +41,7 @@ from gen.config.vehicle import (
     MAX_SPEED,
     MAX_TABLE_SAMPLES,
     MAX_TORQUE,
+    TABLES_SECTIONS,
     default_vehicle_path,
     load_vehicle,
     vehicle_from_dict,
@@ -46,6 +49,8 @@ from gen.config.vehicle import (
 )
 
 __all__ = [
+    "ALL_SECTIONS",
+    "FIRMWARE_SECTIONS",
     "J_V_TOLERANCE",
     "KEY_TABLE_DOC",
     "MAX_GRID_POINTS",
@@ -58,6 +63,7 @@ __all__ = [
     "README_TABLE_END",
     "SCHEMA",
     "SECTION_TYPES",
+    "TABLES_SECTIONS",
     "Axis",
     "Can",
     "Controller",

@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from gen.config.plausible import PLAUSIBILITY_CHOICES, range_text
+
 
 @dataclass(frozen=True)
 class Key:
@@ -32,6 +34,8 @@ def _axis(lo: float, hi: float, n: int) -> dict[str, float | int]:
 SCHEMA: dict[str, dict[str, Key]] = {
     "vehicle": {
         "name": Key("str", "", "", "vehicle name (defaults to the file name without extension)"),
+        "plausibility": Key("choice", "on", "", "'off' accepts values outside the plausible ranges of a passenger "
+                            "car with a dry clutch", choices=PLAUSIBILITY_CHOICES),
     },
     "driveline": {
         "J_e": Key("float", 0.16, "kg m^2", "engine and flywheel inertia", "pos"),
@@ -112,6 +116,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                             choices=("full", "separable")),
         "separable_tol": Key("float", 1e-4, "1", "relative tolerance the tables must meet to be stored separable",
                              "pos"),
+        "flash_budget": Key("float", 64.0, "KiB", "largest flash the tables may take; a larger grid is refused "
+                            "before solving", "pos"),
     },
     "plant": {
         "mass": Key("float", 1175.0, "kg", "vehicle mass", "pos"),
@@ -150,7 +156,13 @@ def _toml_value(v: Any) -> str:
 _VALID: dict[str, str] = {"pos": "> 0", "nonneg": ">= 0", "unit": "in [0, 1]", "": "any"}
 
 
-def _valid_text(spec: Key) -> str:
+def _valid_text(spec: Key, path: str = "") -> str:
+    plausible = range_text(path, spec.unit)
+    text = _valid_kind_text(spec)
+    return f"{text}; {plausible}" if plausible else text
+
+
+def _valid_kind_text(spec: Key) -> str:
     if spec.kind == "choice":
         return " or ".join(_toml_value(c) for c in spec.choices)
     if spec.kind == "axis":
@@ -173,7 +185,7 @@ def schema_markdown() -> str:
         for name, spec in keys.items():
             default = "absent" if spec.default is None else f"`{_toml_value(spec.default)}`"
             unit = spec.unit or "-"
-            cells = (f"`[{section}]`", f"`{name}`", default, unit, _valid_text(spec), spec.doc)
+            cells = (f"`[{section}]`", f"`{name}`", default, unit, _valid_text(spec, f"{section}.{name}"), spec.doc)
             rows.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
     return "\n".join(rows) + "\n"
 

@@ -156,6 +156,7 @@ class FixedPoint:
     word_length: Literal[16, 32]
     table_layout: Literal["full", "separable"]
     separable_tol: float
+    flash_budget: float  # largest flash of the tables [KiB]
 
 
 @dataclass(frozen=True)
@@ -220,3 +221,7 @@ class Vehicle:
     source: str
     sha256: str
     raw: dict[str, dict[str, Any]] = field(repr=False, default_factory=dict)
+    #: What the loader derived rather than read (one car, one source), for the commands to say.
+    notes: tuple[str, ...] = ()
+    #: [vehicle] plausibility: "off" accepts values outside the plausible ranges (gen.config.plausible).
+    plausibility: Literal["on", "off"] = "on"

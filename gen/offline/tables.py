@@ -23,6 +23,7 @@ import numpy as np
 
 from gen.config import Vehicle
 from gen.errors import SolveError, UserError
+from gen.interrupt import checkpoint
 from gen.offline.model import GAMMA_C, Y1, check_discretisable, gamma_cf
 from gen.offline.optimal import EngagementQP, ProblemSpec, Solution, verify
 
@@ -103,6 +104,7 @@ def sweep(
     for n, (i, j, ge, dg) in enumerate(grid_points(veh)):
         if rebuild:
             qp = EngagementQP(spec)
+        checkpoint("compile" if n == 0 else "solve")  # cvxpy compiles the DPP problem at the first solve
         sol = qp.solve(ge, float(gamma_cf(veh.driveline, ge)) + dg)
         _accept(spec, sol, dg)
         y10[i, j] = sol.y10
@@ -194,12 +196,13 @@ def plot_families(tab: Tables, out_dir: Path) -> dict[str, bytes]:
             ax.plot(tab.t, data[mid, j], label=f"dGamma_c = {dg:g} N m")
         ax.set_xlabel("time since activation t - t0 [s]")
         ax.set_ylabel(ylabel)
-        ax.set_title(f"Optimal trajectories, Gamma_e0 = {tab.gamma_e0[mid]:g} N m ({tab.meta['vehicle']})")
+        ax.set_title(f"Optimal trajectories, Gamma_e0 = {tab.gamma_e0[mid]:g} N m ({tab.meta['vehicle']}, "
+                     f"SHA-256 {tab.meta['vehicle_sha256'][:16]})")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
         fig.tight_layout()
         buf = io.BytesIO()
-        fig.savefig(buf, format="png", metadata={"Software": None})
+        fig.savefig(buf, format="png", metadata={"Software": None, "Title": ax.get_title()})
         plt.close(fig)
         files[name] = buf.getvalue()
     return files

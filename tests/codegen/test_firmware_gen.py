@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.ecu_tools import need
 from helpers.fwfixtures import Built, build_firmware
 
 from gen.codegen.firmware import generate
@@ -79,6 +80,7 @@ def test_c_has_no_float_no_heap_no_recursion_and_bounded_loops(fw_default: Built
 @pytest.mark.parametrize("opts", [{}, {"table_layout": "separable"}, {"word_length": 32},
                                   {"word_length": 32, "table_layout": "separable"}])
 def test_strict_warning_free_build(fw_root: Path, cc: str, opts: dict[str, object]) -> None:
+    need(cc)  # skips with its reason without the compiler (fails in CI), not a FileNotFoundError
     b = build_firmware(fw_root, **opts)
     compile_objects(b.path, fw_root / f"obj-{cc}-{len(opts)}-{sorted(opts.items())!s:.20}", [], cc=cc)
 
@@ -210,9 +212,10 @@ def test_every_recorded_range_fits_its_type(fw_default: Built) -> None:
 
 @pytest.mark.slow
 def test_firmware_cli_prints_design_and_replaces_folder(tmp_path: Path) -> None:
+    from gen.output import write_tree_atomic
+
     out = tmp_path / "fw"
-    out.mkdir()
-    (out / "old.c").write_text("stale")
+    write_tree_atomic(out, {"old.c": b"stale"})  # a previous output of clutchgen: its manifest lists old.c
     res = subprocess.run([*CLUTCHGEN, "firmware", "--out", str(out)], capture_output=True, text=True,
                          cwd=REPO, check=True)
     assert re.search(r"lambda = -?\d", res.stdout) and "k1 =" in res.stdout and "k2 =" in res.stdout
