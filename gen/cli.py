@@ -195,6 +195,49 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_campaign(args: argparse.Namespace) -> int:
+    """Run (or resume) a robustness campaign on Dask into --out; --example prints a small spec."""
+    if args.example:
+        from gen.campaign.spec import EXAMPLE
+
+        print(EXAMPLE, end="")
+        return 0
+    if args.spec is None or args.out is None:
+        raise UserError("clutchgen campaign", "SPEC", "expected SPEC.toml and --out DIR (or --example)")
+    from gen.campaign.spec import load_spec
+
+    spec = load_spec(args.spec)
+    if args.cars is not None:
+        spec = spec.with_cars(args.cars)
+    from gen.campaign.runner import run_campaign
+
+    bar: Any = None
+
+    def start(total: int, done: int) -> None:
+        nonlocal bar
+        if not args.quiet and sys.stdout.isatty():
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, initial=done, desc="campaign", unit="chunk", leave=False)
+
+    try:
+        run = run_campaign(spec, Path(args.out), scheduler=args.scheduler, workers=args.workers,
+                           resume=args.resume, on_start=start, progress=lambda n: bar.update(n) if bar else None)
+    except KeyboardInterrupt:
+        print(f"clutchgen: interrupted; the finished chunks are in {args.out}: continue with --resume",
+              file=sys.stderr)
+        return 130
+    finally:
+        if bar is not None:
+            bar.close()
+    if not args.quiet:
+        n = len(run.computed) * len(spec.strategies) * spec.chunk_cars
+        print(f"{len(spec.variants)} variants x {spec.cars} cars x {len(spec.strategies)} strategies: "
+              f"{len(run.computed)} chunks computed (about {n} launches), {len(run.skipped)} already done, "
+              f"on {run.workers} workers in {run.wall_s:.1f} s; wrote {args.out}/summary/summary.md")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     parser = argparse.ArgumentParser(
@@ -265,6 +308,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", default="report", help="output folder (default: report)")
     p.add_argument("--controller", default="c", metavar="KIND", help="c (default) or python")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("campaign", help="robustness campaign: vehicle variants x dispersed launches on Dask",
+                       description="Launch every variant's cars drawn from the spec's dispersion with each strategy, "
+                       "in chunks on dask.distributed (a local cluster by default), one Parquet partition per "
+                       "finished chunk in DIR/data, then DIR/summary (yields, percentiles, worst cars, plots). "
+                       "The results do not depend on the cluster.")
+    p.add_argument("spec", nargs="?", metavar="SPEC.toml", help="campaign file (see --example)")
+    p.add_argument("--out", metavar="DIR", help="campaign folder (new, empty, or this campaign's with --resume)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="address of a running Dask scheduler (tcp://host:8786), or 'synchronous' for no cluster "
+                   "(default: a local cluster)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="workers of the local cluster (default: one per core)")
+    p.add_argument("--resume", action="store_true", help="continue the campaign in DIR, skipping finished chunks")
+    p.add_argument("--cars", type=int, default=None, metavar="N", help="cars per variant (overrides the spec)")
+    p.add_argument("--example", action="store_true", help="print a small documented SPEC (two variants) and exit")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.set_defaults(func=cmd_campaign)
 
     return parser
 

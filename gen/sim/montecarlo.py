@@ -13,7 +13,19 @@ shaft stiffness k      x 0.85 .. x 1.15 of ``driveline.k``                   pla
 torque estimate error  -10 % .. +10 % of the engine torque                    CAN ``torque_bias``
 CAN delay tau_0        30 .. 50 ms (rounded to the plant step)                CAN ``delay``
 pedal level            20 % .. 100 %, the standard press of every scenario    pedal profile
+clutch wear w          0 (new facings) .. 0 here; a campaign spreads it       friction x
+                       over the facing life, 0 .. 1                           (1 - wear_torque_loss w)
+road slope             0 .. 0 here (rise over run); a campaign may spread it  scenario ``slope``
 =====================  =====================================================  ==================
+
+Clutch wear: as the facings wear thinner the diaphragm spring works further along its
+characteristic, so the clamp load at a given actuator command falls; the torque the
+clutch transmits per command falls with it, by ``wear_torque_loss`` (15 %) at the end of
+the facing life (w = 1), linearly in between. It multiplies the production spread of the
+friction coefficient. Every range is configurable (:class:`Dispersion`, the ``[dispersion]``
+table of a campaign spec); the ranges above are the defaults, those of issue 4, and the
+quantities are drawn in the order of the table, so the new ones leave the earlier draws as
+they were.
 
 The controller is generated for the vehicle's nominal CAN delay (``can.delay``,
 40 ms): its predictor and its torque delay line assume it, while each car's bus
@@ -53,6 +65,14 @@ class Dispersion:
     torque_bias: tuple[float, float] = (-0.10, 0.10)  # [1]
     can_delay: tuple[float, float] = (0.030, 0.050)  # [s]
     pedal: tuple[float, float] = (0.20, 1.00)  # [1]
+    clutch_wear: tuple[float, float] = (0.0, 0.0)  # [1] share of the facing life used
+    slope: tuple[float, float] = (0.0, 0.0)  # [1] rise over run
+    #: Loss of clutch torque per actuator command at the end of the facing life (w = 1) [1].
+    wear_torque_loss: float = 0.15
+
+    def ranges(self) -> dict[str, tuple[float, float]]:
+        """Every dispersed quantity's (low, high), in the order they are drawn."""
+        return {name: getattr(self, name) for name in DRAWN}
 
     def rows(self) -> list[tuple[str, str, str]]:
         """(quantity, range, unit) for documentation and reports."""
@@ -63,7 +83,14 @@ class Dispersion:
             ("engine torque estimate bias", f"{self.torque_bias[0]:+g} .. {self.torque_bias[1]:+g}", "1"),
             ("CAN delay", f"{1e3 * self.can_delay[0]:g} .. {1e3 * self.can_delay[1]:g}", "ms"),
             ("pedal level", f"{self.pedal[0]:g} .. {self.pedal[1]:g}", "1"),
+            ("clutch wear (share of facing life)", f"{self.clutch_wear[0]:g} .. {self.clutch_wear[1]:g}", "1"),
+            ("road slope (rise over run)", f"{self.slope[0]:g} .. {self.slope[1]:g}", "1"),
         ]
+
+
+#: The dispersed quantities, in the order they are drawn (a draw's fields and a spec's keys).
+DRAWN = ("extra_mass", "friction_factor", "stiffness_factor", "torque_bias", "can_delay", "pedal",
+         "clutch_wear", "slope")
 
 
 #: The dispersion of issue 4.
@@ -81,32 +108,41 @@ class Draw:
     torque_bias: np.ndarray
     can_delay: np.ndarray
     pedal: np.ndarray
+    clutch_wear: np.ndarray
+    slope: np.ndarray
+    wear_torque_loss: float  # [1], see Dispersion
 
     @property
     def n(self) -> int:
         """Number of cars."""
         return int(self.pedal.shape[0])
 
+    @property
+    def clutch_friction(self) -> np.ndarray:
+        """Real over calibrated clutch torque per command: production spread times wear [1]."""
+        return self.friction_factor * (1.0 - self.wear_torque_loss * self.clutch_wear)
 
-def draw(n: int, seed: int = 0, dispersion: Dispersion = DISPERSION) -> Draw:
-    """``n`` cars, each quantity uniform over its range, from ``numpy.random.default_rng(seed)``."""
+
+def draw(n: int, seed: int = 0, dispersion: Dispersion = DISPERSION, stream: tuple[int, ...] = ()) -> Draw:
+    """``n`` cars, each quantity uniform over its range, in the order of :data:`DRAWN`.
+
+    The generator is ``numpy.random.default_rng(SeedSequence(seed, spawn_key=stream))``; with
+    no ``stream`` that is ``default_rng(seed)``. A campaign gives every chunk its own stream
+    (variant, chunk index), so a chunk's cars depend on nothing else.
+    """
     if n < 1:
         raise ValueError(f"expected at least one car, got {n}")
-    rng = np.random.default_rng(seed)
-    d = dispersion
-
-    def u(lo_hi: tuple[float, float]) -> np.ndarray:
-        return rng.uniform(lo_hi[0], lo_hi[1], n)
-
-    return Draw(seed, u(d.extra_mass), u(d.friction_factor), u(d.stiffness_factor), u(d.torque_bias),
-                u(d.can_delay), u(d.pedal))
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=stream))
+    values = {name: rng.uniform(lo, hi, n) for name, (lo, hi) in dispersion.ranges().items()}
+    return Draw(seed, **values, wear_torque_loss=dispersion.wear_torque_loss)
 
 
 def fleet_of_draw(veh: Vehicle, dr: Draw) -> Fleet:
     """The fleet of a draw: one car per draw row, all pressing the pedal as every scenario does."""
+    friction = dr.clutch_friction
     scs = [Scenario(f"mc{i}", "Monte Carlo car", press(float(dr.pedal[i])), extra_mass=float(dr.extra_mass[i]),
-                    friction_factor=float(dr.friction_factor[i]), torque_bias=float(dr.torque_bias[i]),
-                    seed=dr.seed) for i in range(dr.n)]
+                    friction_factor=float(friction[i]), torque_bias=float(dr.torque_bias[i]),
+                    slope=float(dr.slope[i]), seed=dr.seed) for i in range(dr.n)]
     fleet = fleet_of(veh, scs)
     plant = replace(fleet.plant, k=veh.driveline.k * dr.stiffness_factor)
     can = replace(fleet.can, delay=dr.can_delay.copy())
@@ -135,7 +171,7 @@ class StrategyStats:
         return self.succeeded / self.n
 
 
-def _percentiles(values: np.ndarray) -> dict[str, float]:
+def percentiles(values: np.ndarray) -> dict[str, float]:
     v = values[np.isfinite(values)]
     if v.size == 0:
         return {f"p{p}": float("nan") for p in PERCENTILES}
@@ -149,10 +185,10 @@ def stats(strategy: str, m: Metrics, wall: float, fallback_phase: int = 4) -> St
         strategy=strategy, n=m.n_cars, succeeded=int(ok.sum()), stalled=int(m.stalled.sum()),
         not_locked=int((~m.locked & ~m.stalled).sum()), fallback=int((m.max_phase == fallback_phase).sum()),
         wall_s=wall,
-        slip_time_s=_percentiles(m.slip_time[ok]),
-        peak_jerk_m_s3=_percentiles(m.peak_jerk[ok]),
-        slip_rate_at_lock_rad_s2=_percentiles(m.slip_rate_at_lock[ok]),
-        dissipated_energy_kj=_percentiles(1e-3 * m.dissipated_energy[ok]),
+        slip_time_s=percentiles(m.slip_time[ok]),
+        peak_jerk_m_s3=percentiles(m.peak_jerk[ok]),
+        slip_rate_at_lock_rad_s2=percentiles(m.slip_rate_at_lock[ok]),
+        dissipated_energy_kj=percentiles(1e-3 * m.dissipated_energy[ok]),
     )
 
 
