@@ -176,7 +176,7 @@ def _distributed(todo: list[tuple[VariantJob, int]], done: Callable[[ChunkResult
     futures: list[Any] = []
     try:
         size = len(client.scheduler_info().get("workers", {}))
-        shipped = {j.name: client.scatter(j, broadcast=False, hash=False) for j, _ in todo}
+        shipped = {j.name: client.scatter(j, broadcast=True, hash=False) for j, _ in todo}
         futures = [client.submit(run_chunk, shipped[j.name], i, pure=False, key=f"chunk-{j.name}-{i:06d}-"
                                  f"{os.getpid()}-{time.monotonic_ns()}") for j, i in todo]
         for fut in as_completed(futures):

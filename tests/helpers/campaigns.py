@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+import pyarrow as pa
+
 from gen.campaign.spec import CampaignSpec, parse_spec
 
 #: Two variants whose firmware differs (J_v), two chunks of three cars each, two strategies.
@@ -55,3 +58,17 @@ def summary(out: Path) -> dict[str, bytes]:
     """Every file of a campaign's summary/ folder."""
     root = out / "summary"
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def same_contents(a: pa.Table, b: pa.Table) -> bool:
+    """Same schema and the same values, column by column (a NaN equals a NaN: a launch without the metric)."""
+    if a.schema != b.schema or a.num_rows != b.num_rows:
+        return False
+    for name in a.column_names:
+        x, y = a.column(name), b.column(name)
+        if pa.types.is_floating(x.type):
+            if not np.array_equal(x.to_numpy(), y.to_numpy(), equal_nan=True):
+                return False
+        elif x.to_pylist() != y.to_pylist():
+            return False
+    return True
