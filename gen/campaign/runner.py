@@ -147,10 +147,10 @@ def run_campaign(spec: CampaignSpec, out: Path, *, scheduler: str | None = None,
 
 
 def _synchronous(todo: list[tuple[VariantJob, int]], done: Callable[[ChunkResult, Any], None]) -> None:
-    import dask
+    from dask.delayed import delayed
 
     for job, index in todo:
-        res = dask.delayed(run_chunk, pure=True)(job, index).compute(scheduler=SYNCHRONOUS)
+        res = delayed(run_chunk, pure=True)(job, index).compute(scheduler=SYNCHRONOUS)
         done(res, None)
 
 
@@ -158,11 +158,12 @@ def _client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     from distributed import Client, LocalCluster
 
     if scheduler is None:
-        cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1, processes=True,
+        n = workers or default_workers()
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,  # type: ignore[no-untyped-call]
                                dashboard_address=None, silence_logs=logging.ERROR)
-        return Client(cluster), cluster
+        return Client(cluster), cluster  # type: ignore[no-untyped-call]
     try:
-        return Client(scheduler, timeout="10s"), None
+        return Client(scheduler, timeout="10s"), None  # type: ignore[no-untyped-call]
     except (OSError, TimeoutError, ValueError) as exc:
         raise UserError("clutchgen campaign", "--scheduler", f"expected a reachable Dask scheduler at "
                         f"{scheduler!r} ({' '.join(str(exc).split())})") from exc
@@ -179,7 +180,7 @@ def _distributed(todo: list[tuple[VariantJob, int]], done: Callable[[ChunkResult
         shipped = {j.name: client.scatter(j, broadcast=True, hash=False) for j, _ in todo}
         futures = [client.submit(run_chunk, shipped[j.name], i, pure=False, key=f"chunk-{j.name}-{i:06d}-"
                                  f"{os.getpid()}-{time.monotonic_ns()}") for j, i in todo]
-        for fut in as_completed(futures):
+        for fut in as_completed(futures):  # type: ignore[no-untyped-call]
             done(fut.result(), client)
         return size
     finally:

@@ -13,6 +13,7 @@ import json
 import math
 import re
 import tomllib
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -134,7 +135,7 @@ def _int(v: Any, where: str, key: str, lo: int, hi: int) -> int:
         raise UserError(where, key, f"expected an integer in {lo} .. {hi}, got {v!r}")
     if not lo <= v <= hi:
         raise UserError(where, key, f"expected an integer in {lo} .. {hi}, got {v}")
-    return v
+    return int(v)
 
 
 def _float(v: Any, where: str, key: str, unit: str) -> float:
@@ -169,7 +170,7 @@ def _dispersion(doc: dict[str, Any], where: str) -> Dispersion:
             raise UserError(where, "dispersion.wear_torque_loss", f"expected a number in [0, 1), got {loss:g}")
         values["wear_torque_loss"] = loss
     d = Dispersion(**{**asdict(DISPERSION), **values})
-    checks = {
+    checks: dict[str, tuple[Callable[[float], bool], str]] = {
         "extra_mass": (lambda lo: lo >= 0.0, "a ballast >= 0 kg"),
         "friction_factor": (lambda lo: lo > 0.0, "factors > 0"),
         "stiffness_factor": (lambda lo: lo > 0.0, "factors > 0"),

@@ -17,9 +17,9 @@ import json
 from typing import Any
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.compute as pc
-import pyarrow.csv as pacsv
+import pyarrow as pa  # type: ignore[import-untyped]
+import pyarrow.compute as pc  # type: ignore[import-untyped]
+import pyarrow.csv as pacsv  # type: ignore[import-untyped]
 
 from gen.campaign.chunks import DRAW_COLUMNS
 from gen.campaign.spec import CampaignSpec
@@ -38,7 +38,7 @@ _RANK = {"stalled": 0, "not_locked": 1, "locked": 2}
 
 
 def _np(t: pa.Table, col: str) -> np.ndarray:
-    return t.column(col).to_numpy(zero_copy_only=False)
+    return np.asarray(t.column(col).to_numpy(zero_copy_only=False))
 
 
 def stats(t: pa.Table, spec: CampaignSpec) -> list[dict[str, Any]]:

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import sys
 import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.campaigns import SMALL, small_spec, write_spec
+from helpers.campaigns import SMALL, partitions, small_spec, write_spec
+from helpers.terminal import run_on_a_terminal
 
 from gen.campaign.chunks import chunk_draw
 from gen.campaign.runner import jobs
@@ -18,6 +20,7 @@ from gen.config import load_vehicle
 from gen.sim.montecarlo import DISPERSION, DRAWN, draw
 
 VEH = load_vehicle()
+CLUTCHGEN = Path(sys.executable).parent / "clutchgen"
 
 
 def run_cli(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
@@ -166,3 +169,14 @@ def test_an_existing_campaign_is_continued_only_with_resume_and_only_if_the_same
     assert status == 0 and "0 chunks computed" in text_out and "2 already done" in text_out
     assert {p: m for p, m in before.items() if "data" in p.parts} == {
         p: p.stat().st_mtime_ns for p in out.rglob("*") if "data" in p.parts}
+
+
+def test_a_progress_bar_over_chunks_on_a_terminal_only(tmp_path: Path) -> None:
+    text = SMALL.replace('["optimal", "standard"]', '["manual"]').replace("duration = 2.0", "duration = 0.3")
+    spec = write_spec(tmp_path, text)
+    args = [str(spec), "--cars", "2", "--scheduler", "synchronous"]
+    status, err = run_on_a_terminal(CLUTCHGEN, "campaign", *args, "--out", str(tmp_path / "a"))
+    assert status == 0 and "campaign" in err and "/2" in err and "chunk" in err, err  # 2 variants x 1 chunk of 3
+    status, err = run_on_a_terminal(CLUTCHGEN, "campaign", *args, "--out", str(tmp_path / "b"), "--quiet")
+    assert status == 0 and err == ""
+    assert partitions(tmp_path / "a") == partitions(tmp_path / "b")
