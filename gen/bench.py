@@ -214,6 +214,58 @@ def _simulator() -> list[str]:
     return lines
 
 
+#: The sign-off campaign of issue 14: 20 variants x 10^5 cars x 3 strategies [launches].
+SIGN_OFF_LAUNCHES = 6_000_000
+#: Cars per chunk of the timed Dask runs, and the two chunk sizes of the per-chunk fit.
+BENCH_CHUNK_CARS = 100
+FIT_CARS = (25, 100)
+
+
+@section("campaign: launches on Dask (issue 14)")
+def _campaign() -> list[str]:
+    import dataclasses
+
+    from gen.campaign.chunks import chunk_table
+    from gen.campaign.runner import jobs, run_campaign
+    from gen.campaign.spec import EXAMPLE, parse_spec
+
+    base = parse_spec(EXAMPLE, "example")
+    one = dataclasses.replace(base, variants=base.variants[:1], chunk_cars=BENCH_CHUNK_CARS)
+    job = jobs(one)[0]
+    chunk_table(dataclasses.replace(job, cars=1, chunk_cars=1), 0)  # compile the C once in this process
+    fit = []
+    for n in FIT_CARS:
+        start = time.perf_counter()
+        chunk_table(dataclasses.replace(job, cars=n, chunk_cars=n), 0)
+        fit.append(time.perf_counter() - start)
+    per_car = (fit[1] - fit[0]) / (FIT_CARS[1] - FIT_CARS[0])  # [s] per car, every strategy
+    fixed = fit[0] - per_car * FIT_CARS[0]  # [s] per chunk
+    k = len(one.strategies)
+    lines = [verdict(f"one chunk of {n} cars x {k} strategies, in process", t) for n, t in zip(FIT_CARS, fit,
+                                                                                               strict=True)]
+    lines += [f"  {'  fit t = a + b n: fixed part a per chunk':<52} {fixed:9.3f} s",
+              f"  {'  marginal part b per launch':<52} {1e3 * per_car / k:9.3f} ms"]
+    rates = {}
+    for workers in (1, 2):
+        spec = one.with_cars(2 * workers * BENCH_CHUNK_CARS)
+        with tempfile.TemporaryDirectory() as tmp:
+            run = run_campaign(spec, Path(tmp) / "c", workers=workers, summarise=False)
+        launches = spec.cars * k
+        rates[workers] = launches / run.compute_s / workers
+        overhead = (run.compute_s * workers - sum(run.chunk_seconds)) / len(run.computed)
+        lines += [verdict(f"{workers} worker(s): {len(run.computed)} chunks, {launches} launches", run.compute_s),
+                  f"  {'  launches per second per core':<52} {rates[workers]:9.2f}",
+                  verdict("  Dask + Parquet overhead per chunk (beyond the task)", overhead),
+                  verdict("  starting the LocalCluster", run.cluster_s)]
+    eff = rates[2] / rates[1]
+    per_machine = 2 * rates[1] * eff  # launches/s of one 2-core machine
+    lines.append(f"  {'scaling efficiency 1 -> 2 workers':<52} {100 * eff:9.1f} %")
+    for n in (1, 10, 50):
+        hours = SIGN_OFF_LAUNCHES / (per_machine * n) / 3600
+        lines.append(f"  {f'projection: 6e6 launches on {n} such 2-core machines':<52} {hours:9.2f} h")
+    return lines
+
+
 def main() -> int:
     """Run every section and print its lines."""
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())

@@ -41,8 +41,10 @@ class CampaignRun:
 
     ``builds``: (host, pid, variant) of every C compilation a worker did for a chunk;
     ``chunk_seconds``: each computed chunk's time inside its task [s]; ``wall_s``: the
-    whole run [s], from the first task submitted to the summary written; ``workers``: the
-    cluster's size when the tasks were submitted (1 for the synchronous scheduler).
+    whole run [s], from the folder checked to the summary written; ``cluster_s``: starting
+    or joining the cluster [s]; ``compute_s``: from the first task submitted to the last
+    partition written [s]; ``workers``: the cluster's size when the tasks were submitted (1
+    for the synchronous scheduler).
     """
 
     out: Path
@@ -52,6 +54,8 @@ class CampaignRun:
     chunk_seconds: list[float] = field(default_factory=list)
     places: dict[tuple[str, int], tuple[str, int]] = field(default_factory=dict)
     wall_s: float = 0.0
+    cluster_s: float = 0.0
+    compute_s: float = 0.0
     workers: int = 0
 
 
@@ -135,9 +139,9 @@ def run_campaign(spec: CampaignSpec, out: Path, *, scheduler: str | None = None,
 
     if scheduler == SYNCHRONOUS:
         _synchronous(todo, done)
-        run.workers = 1
+        run.workers, run.compute_s = 1, time.perf_counter() - start
     elif todo:
-        run.workers = _distributed(todo, done, scheduler, workers)
+        _distributed(todo, done, scheduler, workers, run)
     if summarise:
         from gen.campaign.summary import summary_files
 
@@ -170,19 +174,22 @@ def _client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
 
 
 def _distributed(todo: list[tuple[VariantJob, int]], done: Callable[[ChunkResult, Any], None],
-                 scheduler: str | None, workers: int | None) -> int:
+                 scheduler: str | None, workers: int | None, run: CampaignRun) -> None:
     from distributed import as_completed
 
+    start = time.perf_counter()
     client, cluster = _client(scheduler, workers)
     futures: list[Any] = []
     try:
-        size = len(client.scheduler_info().get("workers", {}))
+        run.workers = len(client.scheduler_info().get("workers", {}))
+        run.cluster_s = time.perf_counter() - start
+        start = time.perf_counter()
         shipped = {j.name: client.scatter(j, broadcast=True, hash=False) for j, _ in todo}
         futures = [client.submit(run_chunk, shipped[j.name], i, pure=False, key=f"chunk-{j.name}-{i:06d}-"
                                  f"{os.getpid()}-{time.monotonic_ns()}") for j, i in todo]
         for fut in as_completed(futures):  # type: ignore[no-untyped-call]
             done(fut.result(), client)
-        return size
+        run.compute_s = time.perf_counter() - start
     finally:
         if futures:
             client.cancel(futures)

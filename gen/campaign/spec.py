@@ -27,9 +27,10 @@ from gen.sim.report import STRATEGIES
 MAX_CARS = 10_000_000
 #: Largest number of cars in one chunk (a chunk is one vectorised fleet held in a worker's memory).
 MAX_CHUNK_CARS = 100_000
-#: Default cars per chunk: past about 100 cars the per-step cost of the vectorised fleet is amortised
-#: (``make bench``, section "campaign").
-CHUNK_CARS = 200
+#: Default cars per chunk. A chunk is one vectorised fleet per strategy, whose cost is a fixed part per
+#: plant step (numpy's per-call overhead, the same for 1 or 1000 cars) plus a small part per car: about
+#: a thousand cars amortise the fixed part (``make bench``, section "campaign").
+CHUNK_CARS = 1000
 
 #: Units of the dispersion keys, for messages.
 _UNITS = {"extra_mass": "kg", "can_delay": "s"}
