@@ -227,7 +227,7 @@ def _campaign() -> list[str]:
 
     from gen.campaign.chunks import chunk_table
     from gen.campaign.runner import jobs, run_campaign
-    from gen.campaign.spec import EXAMPLE, parse_spec
+    from gen.campaign.spec import CHUNK_CARS, EXAMPLE, parse_spec
 
     base = parse_spec(EXAMPLE, "example")
     one = dataclasses.replace(base, variants=base.variants[:1], chunk_cars=BENCH_CHUNK_CARS)
@@ -245,23 +245,27 @@ def _campaign() -> list[str]:
                                                                                                strict=True)]
     lines += [f"  {'  fit t = a + b n: fixed part a per chunk':<52} {fixed:9.3f} s",
               f"  {'  marginal part b per launch':<52} {1e3 * per_car / k:9.3f} ms"]
-    rates = {}
+    rates, overheads = {}, {}
     for workers in (1, 2):
         spec = one.with_cars(2 * workers * BENCH_CHUNK_CARS)
         with tempfile.TemporaryDirectory() as tmp:
             run = run_campaign(spec, Path(tmp) / "c", workers=workers, summarise=False)
         launches = spec.cars * k
         rates[workers] = launches / run.compute_s / workers
-        overhead = (run.compute_s * workers - sum(run.chunk_seconds)) / len(run.computed)
+        overhead = overheads[workers] = (run.compute_s * workers - sum(run.chunk_seconds)) / len(run.computed)
         lines += [verdict(f"{workers} worker(s): {len(run.computed)} chunks, {launches} launches", run.compute_s),
                   f"  {'  launches per second per core':<52} {rates[workers]:9.2f}",
                   verdict("  Dask + Parquet overhead per chunk (beyond the task)", overhead),
                   verdict("  starting the LocalCluster", run.cluster_s)]
     eff = rates[2] / rates[1]
-    per_machine = 2 * rates[1] * eff  # launches/s of one 2-core machine
     lines.append(f"  {'scaling efficiency 1 -> 2 workers':<52} {100 * eff:9.1f} %")
+    # The sign-off in chunks of the default size: each costs the fitted a + b n plus the Dask overhead,
+    # and the chunks spread over every core of N machines at the measured efficiency.
+    chunk = fixed + per_car * CHUNK_CARS + overheads[1]
+    chunks = SIGN_OFF_LAUNCHES / (k * CHUNK_CARS)
+    lines.append(f"  {f'one chunk of {CHUNK_CARS} cars x {k} (fit + overhead)':<52} {chunk:9.3f} s")
     for n in (1, 10, 50):
-        hours = SIGN_OFF_LAUNCHES / (per_machine * n) / 3600
+        hours = chunks * chunk / (2 * n * eff) / 3600
         lines.append(f"  {f'projection: 6e6 launches on {n} such 2-core machines':<52} {hours:9.2f} h")
     return lines
 

@@ -1,12 +1,13 @@
 """Running a campaign on dask.distributed: a LocalCluster sized to the machine, or an existing scheduler.
 
-The client generates each variant's firmware once, checks and marks the output
-folder, ships one :class:`~gen.campaign.chunks.VariantJob` per variant to the
-cluster (``scatter``), submits one task per chunk not yet in the folder and writes
-each partition as its chunk completes, in whatever order that is. Dask reschedules
-the chunks of a lost worker; an interrupted run leaves every finished partition in
-place for ``--resume``. The summary is built from the partitions alone, so a resumed
-campaign and an uninterrupted one end with the same files.
+The client generates each variant's firmware once, checks the output folder (and
+marks it as a campaign's once the cluster is reached), ships one
+:class:`~gen.campaign.chunks.VariantJob` per variant to every worker (``scatter``),
+submits one task per chunk not yet in the folder and writes each partition as its
+chunk completes, in whatever order that is. Dask reschedules the chunks of a lost
+worker; an interrupted run leaves every finished partition in place for
+``--resume``. The summary is built from the partitions alone, so a resumed campaign
+and an uninterrupted one end with the same files.
 
 ``scheduler="synchronous"`` runs every chunk in this process with Dask's synchronous
 scheduler, in chunk order: the reference the cluster runs are compared with.
@@ -116,7 +117,8 @@ def run_campaign(spec: CampaignSpec, out: Path, *, scheduler: str | None = None,
                         "cluster's own workers run")
     out = Path(out)
     js = jobs(spec)
-    store.prepare(out, identity(spec, js), resume)
+    ident = identity(spec, js)
+    store.check(out, ident, resume)
     sizes = {j.name: j.n_chunks for j in js}
     run = CampaignRun(out)
     run.skipped = store.finished(out, sizes)
@@ -137,11 +139,13 @@ def run_campaign(spec: CampaignSpec, out: Path, *, scheduler: str | None = None,
         if on_chunk is not None:
             on_chunk(res, client)
 
-    if scheduler == SYNCHRONOUS:
+    if scheduler == SYNCHRONOUS or not todo:
+        store.mark(out, ident)
         _synchronous(todo, done)
         run.workers, run.compute_s = 1, time.perf_counter() - start
-    elif todo:
-        _distributed(todo, done, scheduler, workers, run)
+    else:
+        # The folder is made only once the cluster is there: an unreachable scheduler writes nothing.
+        _distributed(todo, done, scheduler, workers, run, lambda: store.mark(out, ident))
     if summarise:
         from gen.campaign.summary import summary_files
 
@@ -174,7 +178,8 @@ def _client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
 
 
 def _distributed(todo: list[tuple[VariantJob, int]], done: Callable[[ChunkResult, Any], None],
-                 scheduler: str | None, workers: int | None, run: CampaignRun) -> None:
+                 scheduler: str | None, workers: int | None, run: CampaignRun,
+                 begin: Callable[[], None]) -> None:
     from distributed import as_completed
 
     start = time.perf_counter()
@@ -183,6 +188,7 @@ def _distributed(todo: list[tuple[VariantJob, int]], done: Callable[[ChunkResult
     try:
         run.workers = len(client.scheduler_info().get("workers", {}))
         run.cluster_s = time.perf_counter() - start
+        begin()
         start = time.perf_counter()
         shipped = {j.name: client.scatter(j, broadcast=True, hash=False) for j, _ in todo}
         futures = [client.submit(run_chunk, shipped[j.name], i, pure=False, key=f"chunk-{j.name}-{i:06d}-"

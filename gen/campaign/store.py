@@ -43,11 +43,11 @@ def identity_json(identity: dict[str, Any]) -> bytes:
     return (json.dumps(identity, indent=2, sort_keys=True) + "\n").encode()
 
 
-def prepare(out: Path, identity: dict[str, Any], resume: bool) -> None:
-    """Check that ``out`` may hold this campaign, before any work; create it and its marker if new.
+def check(out: Path, identity: dict[str, Any], resume: bool) -> bool:
+    """Check, writing nothing, that ``out`` may hold this campaign; True if it holds it already.
 
-    Raises UserError (nothing written) for a file, a folder of other files, another
-    campaign, or an existing campaign without ``--resume``.
+    Raises UserError for a file, a folder of other files, another campaign, or an
+    existing campaign without ``--resume``.
     """
     out = Path(out)
     where = str(out)
@@ -68,12 +68,19 @@ def prepare(out: Path, identity: dict[str, Any], resume: bool) -> None:
         if found != json.loads(identity_json(identity)):
             raise UserError(where, "--resume", "holds another campaign (its spec, vehicles or generated firmware "
                             "differ): resume it with its own spec, or name a new folder")
-        return
+        return True
     if out.is_dir() and any(out.iterdir()):
         raise UserError(where, "--out", "expected a new or empty folder, or a campaign folder (campaign.json); "
                         "it holds other files, which clutchgen does not overwrite")
-    out.mkdir(exist_ok=True)
-    write_file_atomic(marker, identity_json(identity))
+    return False
+
+
+def mark(out: Path, identity: dict[str, Any]) -> None:
+    """Make ``out`` (checked by :func:`check`) a campaign folder: create it and write campaign.json."""
+    out = Path(out)
+    if not (out / MARKER).is_file():
+        out.mkdir(exist_ok=True)
+        write_file_atomic(out / MARKER, identity_json(identity))
 
 
 def finished(out: Path, variants: dict[str, int]) -> set[tuple[str, int]]:

@@ -180,3 +180,14 @@ def test_a_progress_bar_over_chunks_on_a_terminal_only(tmp_path: Path) -> None:
     status, err = run_on_a_terminal(CLUTCHGEN, "campaign", *args, "--out", str(tmp_path / "b"), "--quiet")
     assert status == 0 and err == ""
     assert partitions(tmp_path / "a") == partitions(tmp_path / "b")
+
+
+def test_an_unreachable_scheduler_is_a_one_line_error_and_writes_nothing(tmp_path: Path,
+                                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    """Port 1 of this host has no scheduler (connections are refused); the folder is made only once one answers."""
+    spec = write_spec(tmp_path, SMALL.replace('["optimal", "standard"]', '["manual"]'))
+    status, _, err = run_cli(capsys, "campaign", str(spec), "--out", str(tmp_path / "o"), "--scheduler",
+                             "tcp://127.0.0.1:1")
+    assert status == 2 and "--scheduler: expected a reachable Dask scheduler at 'tcp://127.0.0.1:1'" in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["spec.toml"]
