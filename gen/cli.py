@@ -231,9 +231,10 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     if not args.quiet:
-        n = len(run.computed) * len(spec.strategies) * spec.chunk_cars
+        cars = sum(min(spec.chunk_cars, spec.cars - i * spec.chunk_cars) for _, i in run.computed)
         print(f"{len(spec.variants)} variants x {spec.cars} cars x {len(spec.strategies)} strategies: "
-              f"{len(run.computed)} chunks computed (about {n} launches), {len(run.skipped)} already done, "
+              f"{len(run.computed)} chunks computed ({cars * len(spec.strategies)} launches), "
+              f"{len(run.skipped)} already done, "
               f"on {run.workers} workers in {run.wall_s:.1f} s; wrote {args.out}/summary/summary.md")
     return 0
 

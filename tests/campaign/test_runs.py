@@ -111,7 +111,7 @@ def test_an_interrupted_campaign_resumed_equals_an_uninterrupted_one_and_recompu
     assert len(done) == 2 and not (out / "summary").exists()  # no summary until the campaign is complete
     status, text, err = _cli(capsys, "campaign", str(spec_file), "--out", str(out), "--resume",
                              "--scheduler", "synchronous")
-    assert status == 0 and err == "" and "2 chunks computed" in text and "2 already done" in text
+    assert status == 0 and err == "" and "2 chunks computed (12 launches)" in text and "2 already done" in text
     # The finished partitions were neither rewritten nor replaced (same inode, same modification time).
     assert {p: (p.stat().st_ino, p.stat().st_mtime_ns) for p in done} == done
     assert partitions(out) == partitions(ref)
