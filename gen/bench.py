@@ -217,7 +217,7 @@ def _simulator() -> list[str]:
 #: The sign-off campaign of issue 14: 20 variants x 10^5 cars x 3 strategies [launches].
 SIGN_OFF_LAUNCHES = 6_000_000
 #: Cars per chunk of the timed Dask runs, and the two chunk sizes of the per-chunk fit.
-BENCH_CHUNK_CARS = 100
+BENCH_CHUNK_CARS = 50
 FIT_CARS = (25, 100)
 
 
@@ -233,34 +233,39 @@ def _campaign() -> list[str]:
     one = dataclasses.replace(base, variants=base.variants[:1], chunk_cars=BENCH_CHUNK_CARS)
     job = jobs(one)[0]
     chunk_table(dataclasses.replace(job, cars=1, chunk_cars=1), 0)  # compile the C once in this process
-    fit = []
+    fit, cpu = [], []
     for n in FIT_CARS:
-        start = time.perf_counter()
+        start, cpu0 = time.perf_counter(), time.process_time()
         chunk_table(dataclasses.replace(job, cars=n, chunk_cars=n), 0)
         fit.append(time.perf_counter() - start)
-    per_car = (fit[1] - fit[0]) / (FIT_CARS[1] - FIT_CARS[0])  # [s] per car, every strategy
-    fixed = fit[0] - per_car * FIT_CARS[0]  # [s] per chunk
+        cpu.append(time.process_time() - cpu0)
+    # The fit is on CPU time: on a shared machine the wall time measures the other users too.
+    per_car = (cpu[1] - cpu[0]) / (FIT_CARS[1] - FIT_CARS[0])  # [s] per car, every strategy
+    fixed = cpu[0] - per_car * FIT_CARS[0]  # [s] per chunk
     k = len(one.strategies)
-    lines = [verdict(f"one chunk of {n} cars x {k} strategies, in process", t) for n, t in zip(FIT_CARS, fit,
-                                                                                               strict=True)]
-    lines += [f"  {'  fit t = a + b n: fixed part a per chunk':<52} {fixed:9.3f} s",
+    lines = [verdict(f"one chunk of {n} cars x {k} strategies: wall (CPU {c:.3f} s)", t)
+             for n, t, c in zip(FIT_CARS, fit, cpu, strict=True)]
+    lines += [f"  {'  fit CPU = a + b n: fixed part a per chunk':<52} {fixed:9.3f} s",
               f"  {'  marginal part b per launch':<52} {1e3 * per_car / k:9.3f} ms"]
-    rates, overheads = {}, {}
+    rates, cpu_rates, overheads = {}, {}, {}
     for workers in (1, 2):
         spec = one.with_cars(2 * workers * BENCH_CHUNK_CARS)
         with tempfile.TemporaryDirectory() as tmp:
             run = run_campaign(spec, Path(tmp) / "c", workers=workers, summarise=False)
         launches = spec.cars * k
         rates[workers] = launches / run.compute_s / workers
+        cpu_rates[workers] = launches / sum(run.chunk_cpu_seconds)
         overhead = overheads[workers] = (run.compute_s * workers - sum(run.chunk_seconds)) / len(run.computed)
         lines += [verdict(f"{workers} worker(s): {len(run.computed)} chunks, {launches} launches", run.compute_s),
-                  f"  {'  launches per second per core':<52} {rates[workers]:9.2f}",
+                  f"  {'  launches per second per core (wall)':<52} {rates[workers]:9.2f}",
+                  f"  {'  launches per CPU second in the tasks':<52} {cpu_rates[workers]:9.2f}",
                   verdict("  Dask + Parquet overhead per chunk (beyond the task)", overhead),
                   verdict("  starting the LocalCluster", run.cluster_s)]
-    eff = rates[2] / rates[1]
-    lines.append(f"  {'scaling efficiency 1 -> 2 workers':<52} {100 * eff:9.1f} %")
-    # The sign-off in chunks of the default size: each costs the fitted a + b n plus the Dask overhead,
-    # and the chunks spread over every core of N machines at the measured efficiency.
+    eff = cpu_rates[2] / cpu_rates[1]  # what two workers cost each other (memory, caches), load aside
+    lines += [f"  {'scaling efficiency 1 -> 2 workers, wall':<52} {100 * rates[2] / rates[1]:9.1f} %",
+              f"  {'scaling efficiency 1 -> 2 workers, CPU':<52} {100 * eff:9.1f} %"]
+    # The sign-off in chunks of the default size on dedicated cores: each costs the fitted CPU a + b n plus
+    # the Dask overhead, and the chunks spread over every core of N machines at the measured efficiency.
     chunk = fixed + per_car * CHUNK_CARS + overheads[1]
     chunks = SIGN_OFF_LAUNCHES / (k * CHUNK_CARS)
     lines.append(f"  {f'one chunk of {CHUNK_CARS} cars x {k} (fit + overhead)':<52} {chunk:9.3f} s")

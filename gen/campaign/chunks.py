@@ -117,7 +117,8 @@ def chunk_draw(job: VariantJob, index: int) -> Draw:
 
 @dataclass(frozen=True)
 class ChunkResult:
-    """A finished chunk: its Parquet bytes, where it ran, whether that worker compiled the C for it, its time [s]."""
+    """A finished chunk: its Parquet bytes, where it ran, whether that worker compiled the C for it, its wall
+    time and the CPU time of its process [s] (the second is what a loaded machine does not inflate)."""
 
     variant: str
     index: int
@@ -126,6 +127,7 @@ class ChunkResult:
     pid: int
     built: bool
     seconds: float
+    cpu_seconds: float
 
 
 #: This process's compiled optimal controllers, by firmware hash.
@@ -217,10 +219,11 @@ def to_parquet(table: pa.Table) -> bytes:
 
 def run_chunk(job: VariantJob, index: int) -> ChunkResult:
     """The Dask task: one chunk of one variant, as Parquet bytes."""
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     table, built = chunk_table(job, index)
-    return ChunkResult(job.name, index, to_parquet(table), socket.gethostname(), os.getpid(), built,
-                       time.perf_counter() - start)
+    data = to_parquet(table)
+    return ChunkResult(job.name, index, data, socket.gethostname(), os.getpid(), built,
+                       time.perf_counter() - start, time.process_time() - cpu)
 
 
 __all__ = ["COLUMNS", "DRAWN", "SCHEMA", "STATUSES", "ChunkResult", "VariantJob", "chunk_draw", "chunk_table",

@@ -41,11 +41,12 @@ class CampaignRun:
     """What one run did: the chunks it computed (in completion order) and skipped, and the workers' work.
 
     ``builds``: (host, pid, variant) of every C compilation a worker did for a chunk;
-    ``chunk_seconds``: each computed chunk's time inside its task [s]; ``wall_s``: the
-    whole run [s], from the folder checked to the summary written; ``cluster_s``: starting
-    or joining the cluster [s]; ``compute_s``: from the first task submitted to the last
-    partition written [s]; ``workers``: the cluster's size when the tasks were submitted (1
-    for the synchronous scheduler).
+    ``places``: (host, pid) that computed each chunk; ``chunk_seconds``,
+    ``chunk_cpu_seconds``: each computed chunk's wall and CPU time inside its task [s];
+    ``wall_s``: the whole run [s], from the folder checked to the summary written;
+    ``cluster_s``: starting or joining the cluster [s]; ``compute_s``: from the first task
+    submitted to the last partition written [s]; ``workers``: the cluster's size when the
+    tasks were submitted (1 for the synchronous scheduler).
     """
 
     out: Path
@@ -53,6 +54,7 @@ class CampaignRun:
     skipped: set[tuple[str, int]] = field(default_factory=set)
     builds: list[tuple[str, int, str]] = field(default_factory=list)
     chunk_seconds: list[float] = field(default_factory=list)
+    chunk_cpu_seconds: list[float] = field(default_factory=list)
     places: dict[tuple[str, int], tuple[str, int]] = field(default_factory=dict)
     wall_s: float = 0.0
     cluster_s: float = 0.0
@@ -131,6 +133,7 @@ def run_campaign(spec: CampaignSpec, out: Path, *, scheduler: str | None = None,
         store.write_partition(out, res.variant, res.index, res.parquet)
         run.computed.append((res.variant, res.index))
         run.chunk_seconds.append(res.seconds)
+        run.chunk_cpu_seconds.append(res.cpu_seconds)
         run.places[(res.variant, res.index)] = (res.host, res.pid)
         if res.built:
             run.builds.append((res.host, res.pid, res.variant))

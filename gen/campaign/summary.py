@@ -27,12 +27,12 @@ from gen.sim.montecarlo import PERCENTILES, percentiles
 
 #: Cars listed per variant in worst.csv and summary.md.
 WORST = 10
-#: Summarised quantities: (column, label with unit, scale, format).
+#: Summarised quantities: (column, key in summary.json, label with unit, scale from the column, format).
 QUANTITIES = (
-    ("slip_time_s", "slip time [s]", 1.0, "{:.3f}"),
-    ("peak_jerk_m_s3", "peak jerk [m/s^3]", 1.0, "{:.1f}"),
-    ("slip_rate_at_lock_rad_s2", "dy1/dt at lock [rad/s^2]", 1.0, "{:.0f}"),
-    ("dissipated_energy_j", "energy [kJ]", 1e-3, "{:.2f}"),
+    ("slip_time_s", "slip_time_s", "slip time [s]", 1.0, "{:.3f}"),
+    ("peak_jerk_m_s3", "peak_jerk_m_s3", "peak jerk [m/s^3]", 1.0, "{:.1f}"),
+    ("slip_rate_at_lock_rad_s2", "slip_rate_at_lock_rad_s2", "dy1/dt at lock [rad/s^2]", 1.0, "{:.0f}"),
+    ("dissipated_energy_j", "dissipated_energy_kj", "energy [kJ]", 1e-3, "{:.2f}"),
 )
 _RANK = {"stalled": 0, "not_locked": 1, "locked": 2}
 
@@ -55,8 +55,8 @@ def stats(t: pa.Table, spec: CampaignSpec) -> list[dict[str, Any]]:
                 "fallback": int(_np(rows, "fallback").sum()),
                 "yield": float(ok.mean()) if rows.num_rows else float("nan"),
             }
-            for col, _, scale, _ in QUANTITIES:
-                rec[col] = {k: x * scale for k, x in percentiles(_np(rows, col)[ok]).items()}
+            for col, key, _, scale, _ in QUANTITIES:
+                rec[key] = {k: x * scale for k, x in percentiles(_np(rows, col)[ok]).items()}
             out.append(rec)
     return out
 
@@ -80,7 +80,7 @@ def _cell(x: float, fmt: str) -> str:
 def summary_markdown(spec: CampaignSpec, recs: list[dict[str, Any]], bad: pa.Table) -> str:
     """summary.md: the campaign, one table of every variant x strategy, the worst cars, the plots."""
     pct = " / ".join(f"p{p}" for p in PERCENTILES)
-    head = ["variant", "strategy", "yield", "stalled", "not locked", "fallback", *(f"{q[1]} {pct}" for q in QUANTITIES)]
+    head = ["variant", "strategy", "yield", "stalled", "not locked", "fallback", *(f"{q[2]} {pct}" for q in QUANTITIES)]
     lines = [f"# Campaign: {len(spec.variants)} variants x {spec.cars} cars x {len(spec.strategies)} strategies",
              "", f"Seed {spec.seed}, chunks of {spec.chunk_cars} cars, {spec.duration:g} s per launch. Yield: locked "
              "without stall by the end of the run; percentiles over those cars.", "",
@@ -91,7 +91,7 @@ def summary_markdown(spec: CampaignSpec, recs: list[dict[str, Any]], bad: pa.Tab
     for r in recs:
         cells = [r["variant"], r["strategy"], f"{100 * r['yield']:.1f} % ({r['succeeded']}/{r['cars']})",
                  str(r["stalled"]), str(r["not_locked"]), str(r["fallback"])]
-        cells += [" / ".join(_cell(x, fmt) for x in r[col].values()) for col, _, _, fmt in QUANTITIES]
+        cells += [" / ".join(_cell(x, fmt) for x in r[key].values()) for _, key, _, _, fmt in QUANTITIES]
         lines.append("| " + " | ".join(cells) + " |")
     draws = list(DRAW_COLUMNS.values())
     cols = ["variant", "car", "status", "peak_jerk_m_s3", "slip_time_s", *draws]
@@ -111,8 +111,8 @@ def plot(t: pa.Table, spec: CampaignSpec, variant: str) -> bytes:
     for s in spec.strategies:
         rows = t.filter(pc.and_(pc.and_(pc.equal(t["variant"], variant), pc.equal(t["strategy"], s)),
                                 t["success"]))
-        samples[s] = {q: _np(rows, q) for q, _, _, _ in QUANTITIES[:3]}
-    labels = {q: label for q, label, _, _ in QUANTITIES[:3]}
+        samples[s] = {q: _np(rows, q) for q, _, _, _, _ in QUANTITIES[:3]}
+    labels = {q: label for q, _, label, _, _ in QUANTITIES[:3]}
     return histograms(samples, labels, title=f"campaign: {variant}, {spec.cars} cars, seed {spec.seed}")
 
 

@@ -50,6 +50,21 @@ def test_every_car_and_strategy_is_a_row_of_its_chunk(reference: tuple[Path, Cam
         assert set(part.column("chunk").to_pylist()) == {chunk}
         assert set(part.column("car").to_pylist()) == set(range(3 * chunk, 3 * chunk + 3))
         assert {part.column("variant")[0].as_py()} == {path.parent.name.split("=")[1]}
+    # The summary restates the rows: yield and percentiles over the successful cars (numpy's linear percentile).
+    doc = json.loads((out / "summary" / "summary.json").read_text())
+    rows = table.to_pylist()
+    for rec in doc["summary"]:
+        mine = [r for r in rows if r["variant"] == rec["variant"] and r["strategy"] == rec["strategy"]]
+        ok = [r for r in mine if r["status"] == "locked"]
+        assert rec["cars"] == 6 and rec["succeeded"] == len(ok) and rec["yield"] == len(ok) / 6
+        assert rec["not_locked"] == sum(r["status"] == "not_locked" for r in mine)
+        if ok:
+            slip = [r["slip_time_s"] for r in ok]
+            assert rec["slip_time_s"]["p50"] == pytest.approx(float(np.median(slip)), rel=1e-12)
+            energy = [r["dissipated_energy_j"] / 1e3 for r in ok]
+            assert rec["dissipated_energy_kj"]["p95"] == pytest.approx(float(np.percentile(energy, 95)), rel=1e-12)
+    assert {(r["variant"], r["strategy"]) for r in doc["summary"]} == {(v, s) for v in SIZES
+                                                                       for s in ("optimal", "standard")}
 
 
 @pytest.mark.parametrize("workers", [1, 2])
