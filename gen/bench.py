@@ -218,7 +218,7 @@ def _simulator() -> list[str]:
 SIGN_OFF_LAUNCHES = 6_000_000
 #: Cars per chunk of the timed Dask runs, and the two chunk sizes of the per-chunk fit.
 BENCH_CHUNK_CARS = 50
-FIT_CARS = (25, 100)
+FIT_CARS = (100, 1000)
 
 
 @section("campaign: launches on Dask (issue 14)")
