@@ -36,6 +36,7 @@ import numpy as np
 import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
+from gen.codegen.spectypes import Spec
 from gen.config import Vehicle
 from gen.sim.hil import FIRMWARE_CACHE, CController, firmware_dir
 from gen.sim.metrics import Metrics
@@ -88,7 +89,7 @@ class VariantJob:
     name: str
     vehicle: Vehicle
     c_files: dict[str, bytes]
-    fw_spec: dict[str, Any] | None
+    fw_spec: Spec | None
     fw_sha256: str
     seed: int
     cars: int
