@@ -265,6 +265,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
               f"{len(run.computed)} chunks computed ({cars * len(spec.strategies)} launches), "
               f"{len(run.skipped)} already done, "
               f"on {run.workers} workers in {run.wall_s:.1f} s; wrote {args.out}/summary/summary.md")
+    return 0
+
 
 def cmd_fmu(args: argparse.Namespace) -> int:
     """Generate the firmware and pack it as an FMI 2.0 co-simulation FMU (sources and a linux64 binary)."""
