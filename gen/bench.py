@@ -275,6 +275,7 @@ def _campaign() -> list[str]:
         lines.append(f"  {f'projection: 6e6 launches on {n} such 2-core machines':<52} {hours:9.2f} h")
     return lines
 
+
 #: Simulated time of the FMU benchmark's launch [s] (issue 13).
 FMU_LAUNCH_S = 4.0
 
