@@ -215,6 +215,67 @@ def _simulator() -> list[str]:
     return lines
 
 
+#: The sign-off campaign of issue 14: 20 variants x 10^5 cars x 3 strategies [launches].
+SIGN_OFF_LAUNCHES = 6_000_000
+#: Cars per chunk of the timed Dask runs, and the two chunk sizes of the per-chunk fit.
+BENCH_CHUNK_CARS = 50
+FIT_CARS = (100, 1000)
+
+
+@section("campaign: launches on Dask (issue 14)")
+def _campaign() -> list[str]:
+    import dataclasses
+
+    from gen.campaign.chunks import chunk_table
+    from gen.campaign.runner import jobs, run_campaign
+    from gen.campaign.spec import CHUNK_CARS, EXAMPLE, parse_spec
+
+    base = parse_spec(EXAMPLE, "example")
+    one = dataclasses.replace(base, variants=base.variants[:1], chunk_cars=BENCH_CHUNK_CARS)
+    job = jobs(one)[0]
+    chunk_table(dataclasses.replace(job, cars=1, chunk_cars=1), 0)  # compile the C once in this process
+    fit, cpu = [], []
+    for n in FIT_CARS:
+        start, cpu0 = time.perf_counter(), time.process_time()
+        chunk_table(dataclasses.replace(job, cars=n, chunk_cars=n), 0)
+        fit.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - cpu0)
+    # The fit is on CPU time: on a shared machine the wall time measures the other users too.
+    per_car = (cpu[1] - cpu[0]) / (FIT_CARS[1] - FIT_CARS[0])  # [s] per car, every strategy
+    fixed = cpu[0] - per_car * FIT_CARS[0]  # [s] per chunk
+    k = len(one.strategies)
+    lines = [verdict(f"one chunk of {n} cars x {k} strategies: wall (CPU {c:.3f} s)", t)
+             for n, t, c in zip(FIT_CARS, fit, cpu, strict=True)]
+    lines += [f"  {'  fit CPU = a + b n: fixed part a per chunk':<52} {fixed:9.3f} s",
+              f"  {'  marginal part b per launch':<52} {1e3 * per_car / k:9.3f} ms"]
+    rates, cpu_rates, overheads = {}, {}, {}
+    for workers in (1, 2):
+        spec = one.with_cars(2 * workers * BENCH_CHUNK_CARS)
+        with tempfile.TemporaryDirectory() as tmp:
+            run = run_campaign(spec, Path(tmp) / "c", workers=workers, summarise=False)
+        launches = spec.cars * k
+        rates[workers] = launches / run.compute_s / workers
+        cpu_rates[workers] = launches / sum(run.chunk_cpu_seconds)
+        overhead = overheads[workers] = (run.compute_s * workers - sum(run.chunk_seconds)) / len(run.computed)
+        lines += [verdict(f"{workers} worker(s): {len(run.computed)} chunks, {launches} launches", run.compute_s),
+                  f"  {'  launches per second per core (wall)':<52} {rates[workers]:9.2f}",
+                  f"  {'  launches per CPU second in the tasks':<52} {cpu_rates[workers]:9.2f}",
+                  verdict("  Dask + Parquet overhead per chunk (beyond the task)", overhead),
+                  verdict("  starting the LocalCluster", run.cluster_s)]
+    eff = cpu_rates[2] / cpu_rates[1]  # what two workers cost each other (memory, caches), load aside
+    lines += [f"  {'scaling efficiency 1 -> 2 workers, wall':<52} {100 * rates[2] / rates[1]:9.1f} %",
+              f"  {'scaling efficiency 1 -> 2 workers, CPU':<52} {100 * eff:9.1f} %"]
+    # The sign-off in chunks of the default size on dedicated cores: each costs the fitted CPU a + b n plus
+    # the Dask overhead, and the chunks spread over every core of N machines at the measured efficiency.
+    chunk = fixed + per_car * CHUNK_CARS + overheads[1]
+    chunks = SIGN_OFF_LAUNCHES / (k * CHUNK_CARS)
+    lines.append(f"  {f'one chunk of {CHUNK_CARS} cars x {k} (fit + overhead)':<52} {chunk:9.3f} s")
+    for n in (1, 10, 50):
+        hours = chunks * chunk / (2 * n * eff) / 3600
+        lines.append(f"  {f'projection: 6e6 launches on {n} such 2-core machines':<52} {hours:9.2f} h")
+    return lines
+
+
 #: Simulated time of the FMU benchmark's launch [s] (issue 13).
 FMU_LAUNCH_S = 4.0
 
