@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: firmware test bench lint clean
+.PHONY: firmware test bench lint clean tools
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -12,10 +12,21 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# The system tools of the tool-bound checks (compilers, analysers, prover, fuzzing runtimes); needs root.
+# Without them those checks skip with their reason (outside CI), and `make test` ends by counting them.
+TOOLS_APT := build-essential python3-venv python3-dev \
+	gcc-arm-none-eabi libnewlib-arm-none-eabi \
+	cppcheck clang valgrind frama-c-base \
+	libclang-rt-14-dev llvm-14
+
+tools:
+	DEBIAN_FRONTEND=noninteractive apt-get update -qq
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(TOOLS_APT) >/dev/null
+
 firmware: $(STAMP)
 	$(BIN)/clutchgen firmware --out firmware
 
-test: $(STAMP)
+test: lint
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
@@ -26,7 +37,7 @@ bench: $(STAMP)
 dist: firmware
 	$(BIN)/python -m gen.checks.dist firmware dist
 
-# The generated C under hostile input (README, "Robustness"): the long libFuzzer pass under
+# The generated C under hostile input (docs/robustness.md): the long libFuzzer pass under
 # ASan + UBSan (at least 10^6 controller steps), its corpus through the integer twin with the
 # declared ranges checked, and source coverage; then the Frama-C Eva proof from any state.
 .PHONY: fuzz prove
@@ -36,8 +47,12 @@ fuzz: $(STAMP)
 prove: $(STAMP)
 	$(BIN)/python -m gen.checks.robust prove --fw firmware --out build/prove
 
+# ruff over the package and the tests, mypy --strict over gen/ ([tool.mypy] in pyproject.toml),
+# and the pipeline's layer contract (import-linter).
 lint: $(STAMP)
 	$(BIN)/ruff check gen tests
+	$(BIN)/mypy --strict gen
+	$(BIN)/lint-imports
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

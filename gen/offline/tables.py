@@ -16,12 +16,14 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
 
 from gen.config import Vehicle
 from gen.errors import SolveError, UserError
+from gen.interrupt import checkpoint
 from gen.offline.model import GAMMA_C, Y1, check_discretisable, gamma_cf
 from gen.offline.optimal import EngagementQP, ProblemSpec, Solution, verify
 
@@ -43,7 +45,7 @@ class Tables:
     @property
     def shape(self) -> tuple[int, int, int]:
         """(n_e, n_c, N)."""
-        return self.gamma_c_opt.shape  # type: ignore[return-value]
+        return self.gamma_c_opt.shape
 
 
 @dataclass(frozen=True)
@@ -102,6 +104,7 @@ def sweep(
     for n, (i, j, ge, dg) in enumerate(grid_points(veh)):
         if rebuild:
             qp = EngagementQP(spec)
+        checkpoint("compile" if n == 0 else "solve")  # cvxpy compiles the DPP problem at the first solve
         sol = qp.solve(ge, float(gamma_cf(veh.driveline, ge)) + dg)
         _accept(spec, sol, dg)
         y10[i, j] = sol.y10
@@ -149,7 +152,7 @@ def metadata(veh: Vehicle) -> dict[str, str]:
 def to_npz_bytes(tab: Tables) -> bytes:
     """The tables as the bytes of an .npz archive (deterministic: no timestamps inside)."""
     buf = io.BytesIO()
-    arrays = {
+    arrays: dict[str, Any] = {
         "t": tab.t,
         "gamma_e0": tab.gamma_e0,
         "dgamma_c": tab.dgamma_c,
@@ -193,12 +196,13 @@ def plot_families(tab: Tables, out_dir: Path) -> dict[str, bytes]:
             ax.plot(tab.t, data[mid, j], label=f"dGamma_c = {dg:g} N m")
         ax.set_xlabel("time since activation t - t0 [s]")
         ax.set_ylabel(ylabel)
-        ax.set_title(f"Optimal trajectories, Gamma_e0 = {tab.gamma_e0[mid]:g} N m ({tab.meta['vehicle']})")
+        ax.set_title(f"Optimal trajectories, Gamma_e0 = {tab.gamma_e0[mid]:g} N m ({tab.meta['vehicle']}, "
+                     f"SHA-256 {tab.meta['vehicle_sha256'][:16]})")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
         fig.tight_layout()
         buf = io.BytesIO()
-        fig.savefig(buf, format="png", metadata={"Software": None})
+        fig.savefig(buf, format="png", metadata={"Software": None, "Title": ax.get_title()})
         plt.close(fig)
         files[name] = buf.getvalue()
     return files

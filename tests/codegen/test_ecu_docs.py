@@ -38,6 +38,7 @@ def _readme(b: Built) -> str:
 
 # --------------------------------------------------------------------------- README
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_readme_signals_agree_with_interface_json(variants: dict[str, Built], variant: str) -> None:
     b = variants[variant]
@@ -59,6 +60,7 @@ def test_readme_signals_agree_with_interface_json(variants: dict[str, Built], va
             assert math.isclose(s["raw_max"] * s["lsb"] + s["offset"], s["max"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_readme_tables_axes_and_phases_agree_with_interface_json(variants: dict[str, Built], variant: str) -> None:
     b = variants[variant]
@@ -83,9 +85,9 @@ def test_readme_tables_axes_and_phases_agree_with_interface_json(variants: dict[
     assert phases == doc["phases"]
     header = b.fw.files["clutch_ctrl.h"].decode()
     for name, value in doc["phases"].items():
-        assert re.search(rf"#define CLUTCH_PHASE_{name.upper()} \(\(uint8_t\){value}U\)", header)
+        assert re.search(rf"#define CLUTCH_PHASE_{name.upper()}\s+\(\(uint8_t\){value}U\)", header)
     assert f"every **{doc['period_s']} s**" in readme
-    period_us = re.search(r"#define CLUTCH_CTRL_PERIOD_US \((\d+)U\)", header)
+    period_us = re.search(r"#define CLUTCH_CTRL_PERIOD_US\s+\((\d+)U\)", header)
     assert period_us is not None and f"`CLUTCH_CTRL_PERIOD_US` = {period_us.group(1)} us" in readme
     assert math.isclose(int(period_us.group(1)) * 1e-6, doc["period_s"])
     memory = {r["what"]: r["bytes"] for r in markdown_table(readme, "## Memory")}
@@ -103,18 +105,35 @@ def test_readme_lists_every_file_and_the_host_sizeof(fw_default: Built) -> None:
         assert call in readme
 
 
-def test_top_readme_has_the_measured_figures() -> None:
-    """The project README's firmware section carries the ECU figures (python -m gen.checks.ecu --readme README.md)."""
-    from gen.checks.ecu import README_BEGIN, README_END
+def test_firmware_doc_has_the_measured_figures() -> None:
+    """docs/firmware-and-formats.md carries the ECU figures in its checks section (gen.checks.ecu --readme)."""
+    from gen.checks.ecu import MEASURED_DOC, README_BEGIN, README_END
 
-    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
-    assert README_BEGIN in text and README_END in text
+    text = (Path(__file__).resolve().parents[2] / MEASURED_DOC).read_text()
+    assert text.count(README_BEGIN) == 1 and text.count(README_END) == 1
     block = text.split(README_BEGIN, 1)[1].split(README_END, 1)[0]
-    firmware = text.split("## Fixed-point C firmware", 1)[1].split("\n## ", 1)[0]
-    assert block in firmware, "the measured block must sit in the firmware section"
+    checked = text.split("## How the C is checked", 1)[1].split("\n## ", 1)[0]
+    assert block in checked, "the measured block must sit in the section on how the C is checked"
     assert "### Measured on the ECU build" in block
     for what in ("Flash (.text + .rodata)", "sizeof", "Worst stack path", "Instructions of one", "MISRA"):
         assert what in block
+
+
+def test_measured_block_writer_replaces_or_appends(tmp_path: Path) -> None:
+    """update_readme swaps the block between the markers and keeps the rest; without markers it appends."""
+    from gen.checks.ecu import README_BEGIN, README_END, update_readme
+
+    block = f"{README_BEGIN}\n\nnew figures\n\n{README_END}\n"
+    doc = tmp_path / "doc.md"
+    doc.write_text(f"# Doc\n\n## How\n\n{README_BEGIN}\nold figures\n{README_END}\n\n## After\n")
+    update_readme(doc, block)
+    assert doc.read_text() == f"# Doc\n\n## How\n\n{block}\n## After\n"
+    update_readme(doc, block)
+    assert doc.read_text() == f"# Doc\n\n## How\n\n{block}\n## After\n", "a second run changes nothing"
+    bare = tmp_path / "bare.md"
+    bare.write_text("# Bare\n\ntext\n")
+    update_readme(bare, block)
+    assert bare.read_text() == f"# Bare\n\ntext\n\n{block}"
 
 
 # --------------------------------------------------------------------------- A2L
@@ -129,6 +148,7 @@ def a2l(variants: dict[str, Built], tmp_path_factory: pytest.TempPathFactory) ->
     return sessions
 
 
+@pytest.mark.slow
 def test_a2l_parses_without_error(variants: dict[str, Built], capfd: pytest.CaptureFixture[str]) -> None:
     """pya2ldb logs (it does not raise) syntax errors: its C++ parser writes them to the console."""
     pya2l = need_module("pya2l", "pya2ldb")
@@ -157,6 +177,7 @@ def _c_initialiser(tables_c: str, c_name: str) -> list[int]:
     return [int(x) for x in re.findall(r"-?\d+", m.group(1))]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_a2l_characteristics_agree_with_interface_json(a2l: dict[str, Any], variants: dict[str, Built],
                                                        variant: str) -> None:
@@ -202,6 +223,7 @@ def test_a2l_characteristics_agree_with_interface_json(a2l: dict[str, Any], vari
             assert flat.tolist() == raw.ravel().tolist()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_a2l_measurements_agree_with_interface_json(a2l: dict[str, Any], variants: dict[str, Built],
                                                     variant: str) -> None:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.ecu_tools import need
 from helpers.fwfixtures import Built, build_firmware
 
 from gen.codegen.firmware import generate
@@ -74,14 +75,17 @@ def test_c_has_no_float_no_heap_no_recursion_and_bounded_loops(fw_default: Built
         assert not re.search(rf"\b{name}\s*\(", body), f"{name} is recursive"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cc", ["gcc", "clang"])
 @pytest.mark.parametrize("opts", [{}, {"table_layout": "separable"}, {"word_length": 32},
                                   {"word_length": 32, "table_layout": "separable"}])
 def test_strict_warning_free_build(fw_root: Path, cc: str, opts: dict[str, object]) -> None:
+    need(cc)  # skips with its reason without the compiler (fails in CI), not a FileNotFoundError
     b = build_firmware(fw_root, **opts)
     compile_objects(b.path, fw_root / f"obj-{cc}-{len(opts)}-{sorted(opts.items())!s:.20}", [], cc=cc)
 
 
+@pytest.mark.slow
 def test_table_memory_matches_the_paper(fw_root: Path, fw_default: Built) -> None:
     """Paper: 4320 samples of 32 bits per trajectory table, 2 x 17,280 bytes; the 16-bit default half that."""
     b32 = build_firmware(fw_root, word_length=32)
@@ -98,6 +102,7 @@ def test_table_memory_matches_the_paper(fw_root: Path, fw_default: Built) -> Non
             assert vmax <= hi and 2 * vmax * (1 + 1e-9) > hi / 2
 
 
+@pytest.mark.slow
 def test_separable_layout_is_smaller_and_agrees_with_full(fw_root: Path, fw_default: Built) -> None:
     sep = build_firmware(fw_root, table_layout="separable")
     assert sep.spec["table_bytes"] < fw_default.spec["table_bytes"] / 20
@@ -121,6 +126,7 @@ def test_separable_layout_is_smaller_and_agrees_with_full(fw_root: Path, fw_defa
         assert abs(full_c.interp_y10(a) - sep_c.interp_y10(b)) / 2**fs <= 0.02
 
 
+@pytest.mark.slow
 def test_separable_refused_when_a_rate_limit_breaks_homogeneity(tmp_path: Path) -> None:
     vehicle = tmp_path / "limited.toml"
     vehicle.write_text("[optimal]\nu_max = 80.0\n[fixedpoint]\ntable_layout = \"separable\"\n")
@@ -204,10 +210,12 @@ def test_every_recorded_range_fits_its_type(fw_default: Built) -> None:
         assert f"## {block}" in md
 
 
+@pytest.mark.slow
 def test_firmware_cli_prints_design_and_replaces_folder(tmp_path: Path) -> None:
+    from gen.output import write_tree_atomic
+
     out = tmp_path / "fw"
-    out.mkdir()
-    (out / "old.c").write_text("stale")
+    write_tree_atomic(out, {"old.c": b"stale"})  # a previous output of clutchgen: its manifest lists old.c
     res = subprocess.run([*CLUTCHGEN, "firmware", "--out", str(out)], capture_output=True, text=True,
                          cwd=REPO, check=True)
     assert re.search(r"lambda = -?\d", res.stdout) and "k1 =" in res.stdout and "k2 =" in res.stdout

@@ -12,6 +12,7 @@ and is run through the real console script, as a user would.
 from __future__ import annotations
 
 import hashlib
+import os
 import re
 import subprocess
 import tomllib
@@ -19,22 +20,41 @@ from pathlib import Path
 
 import pytest
 
-from gen.config import SCHEMA, default_vehicle_path, load_vehicle, schema_markdown, with_overrides
+from gen.config import (
+    FIRMWARE_SECTIONS,
+    KEY_TABLE_DOC,
+    SCHEMA,
+    TABLES_SECTIONS,
+    default_vehicle_path,
+    load_vehicle,
+    schema_markdown,
+    with_overrides,
+    with_schema_table,
+)
 from gen.errors import UserError
 
 REPO = Path(__file__).resolve().parents[2]
+#: The packaged reference vehicle: the source of every test (a clone needs nothing beside it).
+REFERENCE = REPO / "gen" / "config" / "reference.toml"
+#: The project's shared copy, compared when it sits beside the repository (required with CI=true).
 SHARED_REFERENCE = REPO.parent / "shared" / "vehicles" / "reference.toml"
 BAD = Path(__file__).resolve().parent / "bad_vehicles"
 CLUTCHGEN = REPO / ".venv" / "bin" / "clutchgen"
 BAD_FILES = sorted(BAD.glob("*.toml"))
 
 
-def run_tables(vehicle: Path, out: Path) -> subprocess.CompletedProcess[str]:
-    """``clutchgen tables --vehicle F --out OUT`` as a user runs it."""
-    return subprocess.run(
-        [str(CLUTCHGEN), "tables", "--vehicle", str(vehicle), "--out", str(out)],
-        capture_output=True, text=True, timeout=120, check=False,
-    )
+def run_tables(vehicle: Path, out: Path, key: str = "-") -> subprocess.CompletedProcess[str]:
+    """The command that reads the section of ``key``, as a user runs it: ``clutchgen tables --vehicle F --out
+    OUT``, or ``firmware`` for the controller's sections, or ``simulate --plot OUT`` for the simulator's."""
+    section = key.split(".")[0]
+    if key == "-" or section in TABLES_SECTIONS:
+        args = ["tables", "--out", str(out)]
+    elif section in FIRMWARE_SECTIONS:
+        args = ["firmware", "--out", str(out)]
+    else:
+        args = ["simulate", "--scenario", "nominal_p40", "--strategy", "standard", "--plot", str(out)]
+    return subprocess.run([str(CLUTCHGEN), *args, "--vehicle", str(vehicle)],
+                          capture_output=True, text=True, timeout=300, check=False)
 
 
 def expectation(path: Path) -> tuple[str, str]:
@@ -70,7 +90,7 @@ def test_there_are_enough_bad_vehicles() -> None:
 def test_bad_vehicle_is_one_line_exit_2_and_writes_nothing(vehicle: Path, tmp_path: Path) -> None:
     key, expect = expectation(vehicle)
     out = tmp_path / "tables.npz"
-    assert_user_error(run_tables(vehicle, out), vehicle, out, key, expect)
+    assert_user_error(run_tables(vehicle, out, key), vehicle, out, key, expect)
 
 
 def test_missing_file(tmp_path: Path) -> None:
@@ -97,16 +117,24 @@ def test_bad_file_leaves_an_existing_output_untouched(tmp_path: Path) -> None:
 
 
 def test_packaged_reference_is_byte_identical_to_shared() -> None:
-    assert SHARED_REFERENCE.is_file(), f"shared/ must be a sibling of the repository: {SHARED_REFERENCE}"
+    if not SHARED_REFERENCE.is_file():
+        why = f"no shared folder beside the repository ({SHARED_REFERENCE})"
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"CI: {why}")
+        pytest.skip(why)
     assert default_vehicle_path().read_bytes() == SHARED_REFERENCE.read_bytes()
-    assert (REPO / "gen" / "config" / "reference.toml").read_bytes() == SHARED_REFERENCE.read_bytes()
+    assert REFERENCE.read_bytes() == SHARED_REFERENCE.read_bytes()
+
+
+def test_packaged_reference_is_the_default() -> None:
+    assert default_vehicle_path().read_bytes() == REFERENCE.read_bytes()
 
 
 def test_reference_accepted_exactly_as_is() -> None:
-    doc = tomllib.loads(SHARED_REFERENCE.read_text(encoding="utf-8"))
-    veh = load_vehicle(SHARED_REFERENCE)
+    doc = tomllib.loads(REFERENCE.read_text(encoding="utf-8"))
+    veh = load_vehicle(REFERENCE)
     assert veh.name == doc["vehicle"]["name"] == "reference"
-    assert veh.sha256 == hashlib.sha256(SHARED_REFERENCE.read_bytes()).hexdigest()
+    assert veh.sha256 == hashlib.sha256(REFERENCE.read_bytes()).hexdigest()
     # Every value the file gives is the value loaded, unchanged.
     for section, keys in doc.items():
         for key, value in keys.items():
@@ -116,7 +144,7 @@ def test_reference_accepted_exactly_as_is() -> None:
 
 
 def test_default_vehicle_is_the_reference() -> None:
-    assert load_vehicle(None).raw == load_vehicle(SHARED_REFERENCE).raw
+    assert load_vehicle(None).raw == load_vehicle(REFERENCE).raw
 
 
 def test_empty_file_yields_the_documented_defaults(tmp_path: Path) -> None:
@@ -131,7 +159,7 @@ def test_empty_file_yields_the_documented_defaults(tmp_path: Path) -> None:
             assert veh.raw[section][key] == spec.default, f"{section}.{key}"
     assert veh.optimal.u_max is None  # no rate limit unless asked for
     # The reference file sets a subset of the keys, all at their documented defaults.
-    ref = tomllib.loads(SHARED_REFERENCE.read_text(encoding="utf-8"))
+    ref = tomllib.loads(REFERENCE.read_text(encoding="utf-8"))
     for section, keys in ref.items():
         for key, value in keys.items():
             if (section, key) != ("vehicle", "name"):
@@ -187,18 +215,30 @@ def test_error_line_format() -> None:
     assert err.line() == "clutchgen: error: car.toml: driveline.k: expected a positive number, got -1"
 
 
-# --------------------------------------------------------------------------- README key table
+# --------------------------------------------------------------------------- key table of docs/configuration.md
 
 
-def readme_key_table() -> str:
-    text = (REPO / "README.md").read_text(encoding="utf-8")
+def doc_key_table() -> str:
+    text = (REPO / KEY_TABLE_DOC).read_text(encoding="utf-8")
     m = re.search(r"<!-- config-table:begin -->\n(.*?)<!-- config-table:end -->", text, re.S)
-    assert m, "README.md lacks the config-table markers"
+    assert m, f"{KEY_TABLE_DOC} lacks the config-table markers"
     return m.group(1)
 
 
-def test_readme_key_table_is_the_schema() -> None:
-    assert readme_key_table() == schema_markdown()
+def test_doc_key_table_is_the_schema() -> None:
+    assert doc_key_table() == schema_markdown()
+
+
+def test_schema_table_writer_touches_only_the_block() -> None:
+    """with_schema_table replaces what lies between the markers and keeps the rest byte for byte."""
+    doc = "# head\n\ntext\n<!-- config-table:begin -->\nstale | row\n<!-- config-table:end -->\n\ntail\n"
+    new = with_schema_table(doc)
+    assert new.startswith("# head\n\ntext\n<!-- config-table:begin -->\n")
+    assert new.endswith("<!-- config-table:end -->\n\ntail\n")
+    assert "stale" not in new and schema_markdown() in new
+    assert with_schema_table(new) == new
+    with pytest.raises(ValueError):
+        with_schema_table("# no markers\n")
 
 
 def test_schema_table_lists_every_key() -> None:

@@ -130,9 +130,7 @@ def _with_step(step: float):
     host-in-the-loop issue's bound); the convergence check needs 1 ms too, so the section is replaced directly."""
     from dataclasses import replace
 
-    from gen.config import Section
-
-    return replace(VEH, plant=Section({**VEH.plant.values, "step": step}))
+    return replace(VEH, plant=replace(VEH.plant, step=step))
 
 
 def test_momentum_balance():
@@ -241,6 +239,7 @@ def test_a_gentle_clutch_at_idle_is_carried_by_the_governor():
 # --------------------------------------------------------------------------- vectorisation
 
 
+@pytest.mark.slow
 def test_vectorised_cars_match_single_car_runs():
     """Car i of a dispersed fleet gives the same launch as car i alone (elementwise arithmetic)."""
     scen = [SCENARIOS["nominal_p20"], SCENARIOS["ballast_400kg"], SCENARIOS["friction_plus20"],

@@ -52,12 +52,14 @@ def test_simulate_prints_every_metric_with_its_unit(capsys: pytest.CaptureFixtur
             assert line.endswith(unit), line
 
 
+@pytest.mark.slow
 def test_simulate_json_of_the_optimal_c_controller(capsys: pytest.CaptureFixture[str]) -> None:
     """The JSON carries every metric; the predicted synchronisation is activation + horizon (section 3.4)."""
     status, out, _ = run_cli(capsys, "simulate", "--scenario", "nominal_p60", "--strategy", "optimal", "--json")
     assert status == 0
     doc = json.loads(out)
     assert doc["scenario"] == "nominal_p60" and doc["strategy"] == "optimal" and doc["controller"] == "c"
+    assert doc["vehicle"] == {"name": VEH.name, "sha256": VEH.sha256}
     m = doc["metrics"]
     assert set(m) == set(METRIC_UNITS) == set(doc["units"])
     assert m["locked"] is True and m["stalled"] is False and m["max_phase"] >= 3
@@ -65,6 +67,7 @@ def test_simulate_json_of_the_optimal_c_controller(capsys: pytest.CaptureFixture
     assert m["slip_time"] == pytest.approx(m["t_lock"] - m["t_engage"])
 
 
+@pytest.mark.slow
 def test_simulate_python_controller_runs_the_same_launch(capsys: pytest.CaptureFixture[str]) -> None:
     """The float reference and the C launch the nominal car alike: the activation instants (decided on
     the same plant within the formats' rounding) are at most one task apart."""
@@ -94,6 +97,7 @@ def test_simulate_refuses_unknown_names_in_one_line_listing_the_valid_ones(
         assert re.search(rf"\b{name}\b", err), name
 
 
+@pytest.mark.slow
 def test_simulate_plot_writes_the_five_figures_deterministically(tmp_path: Path,
                                                                   capsys: pytest.CaptureFixture[str]) -> None:
     """Figures 1 to 5 as PNG, without a tIME chunk or a Software tag; rendering the same run again gives
@@ -104,7 +108,9 @@ def test_simulate_plot_writes_the_five_figures_deterministically(tmp_path: Path,
     status, _, _ = run_cli(capsys, "simulate", "--scenario", "ballast_400kg", "--strategy", "optimal",
                            "--plot", str(out))
     assert status == 0
-    got = {p.name: p.read_bytes() for p in sorted(out.iterdir())}
+    got = {p.name: p.read_bytes() for p in sorted(out.iterdir()) if p.name != "manifest.json"}
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert sorted(manifest["files"]) == sorted(got) and manifest["vehicle"]["sha256"] == VEH.sha256
     assert sorted(got) == [
         "fig1_speeds_optimal_vs_standard.png", "fig2_engine_speed_estimate.png", "fig3_optimal_phase_detail.png",
         "fig4_slip_vs_optimal_trajectory.png", "fig5_torques.png"]
@@ -114,6 +120,8 @@ def test_simulate_plot_writes_the_five_figures_deterministically(tmp_path: Path,
         kinds = png_chunks(data)
         assert kinds[0] == b"IHDR" and kinds[-1] == b"IEND" and b"tIME" not in kinds
         assert b"Software" not in data and b"matplotlib" not in data
+        # The title (and the PNG's Title text) names the vehicle and its SHA-256.
+        assert f"{VEH.name}, SHA-256 {VEH.sha256[:16]}".encode() in data
 
 
 def test_simulate_plot_into_a_missing_folder_is_refused_before_any_work(tmp_path: Path,
@@ -159,6 +167,7 @@ def test_fleet_of_a_draw_applies_every_dispersed_quantity() -> None:
     assert np.allclose(fleet.pedal_values[-1], dr.pedal)
 
 
+@pytest.mark.slow
 def test_montecarlo_writes_its_outputs_and_is_reproducible(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     files = []
     for k in range(2):
@@ -170,7 +179,12 @@ def test_montecarlo_writes_its_outputs_and_is_reproducible(tmp_path: Path, capsy
         assert "| optimal |" in text and "| standard |" in text and "| manual |" in text
         files.append(out)
     a, b = files
-    assert sorted(p.name for p in a.iterdir()) == ["cars.csv", "histograms.png", "montecarlo.md", "summary.json"]
+    assert sorted(p.name for p in a.iterdir()) == ["cars.csv", "histograms.png", "manifest.json", "montecarlo.md",
+                                                  "summary.json"]
+    veh = load_vehicle(None)
+    assert f"SHA-256 `{veh.sha256}`" in (a / "montecarlo.md").read_text()
+    assert json.loads((a / "summary.json").read_text())["vehicle"] == {"name": veh.name, "sha256": veh.sha256}
+    assert (a / "cars.csv").read_text().splitlines()[1].endswith(f",{veh.name},{veh.sha256}")
     assert (a / "cars.csv").read_bytes() == (b / "cars.csv").read_bytes()
     assert (a / "histograms.png").read_bytes() == (b / "histograms.png").read_bytes()
     doc = json.loads((a / "summary.json").read_text())
@@ -195,6 +209,7 @@ def test_montecarlo_refuses_a_non_positive_count_or_duration(capsys: pytest.Capt
     assert DURATION_S == mc.DURATION  # the parser's default is the module's
 
 
+@pytest.mark.slow
 def test_montecarlo_progress_bar_on_a_terminal_only() -> None:
     status, err = run_on_a_terminal(CLUTCHGEN, "montecarlo", "--n", "3", "--duration", "1.5")
     assert status == 0 and "3 cars" in err and "/3" in err
@@ -205,6 +220,7 @@ def test_montecarlo_progress_bar_on_a_terminal_only() -> None:
 # --------------------------------------------------------------------------- report
 
 
+@pytest.mark.slow
 def test_report_writes_the_matrix_table_and_every_figure(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """One Markdown table, a row per scenario and strategy (14 x 3), and the five figures of every scenario;
     no progress bar without a terminal."""
