@@ -303,7 +303,8 @@ def test_infeasible_vehicle_names_the_grid_point_and_writes_nothing(tmp_path: Pa
     # Gamma_c must fall by dGamma_c >= 5 N m in 0.6 s: impossible with |u| <= 1 N m/s, so the
     # very first grid point (Gamma_e0 = 30 N m, dGamma_c = 5 N m) fails.
     vehicle = tmp_path / "slow_actuator.toml"
-    vehicle.write_text("[optimal]\nu_max = 1.0\n", encoding="utf-8")
+    # 1 N m/s is no real actuator (plausible from 10 N m/s): the file says so to reach the QP.
+    vehicle.write_text("[vehicle]\nplausibility = \"off\"\n[optimal]\nu_max = 1.0\n", encoding="utf-8")
     out = tmp_path / "tables.npz"
     proc = run_tables(vehicle, out)
     assert proc.returncode == 2, proc.stderr
