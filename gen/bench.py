@@ -336,6 +336,31 @@ def _fmu() -> list[str]:
     ]
 
 
+@section("mutation (the last `make mutate`, from build/)")
+def _mutation() -> list[str]:
+    import json
+
+    curated = Path("build") / "mutation.json"
+    mutmut = Path("build") / "mutants" / "mutmut-cicd-stats.json"
+    lines = []
+    if curated.is_file():
+        d = json.loads(curated.read_text())
+        survivors = [k for k, (status, _) in d["results"].items() if status != "killed"]
+        lines.append(f"  curated mutants killed: {d['killed']}/{d['total']}"
+                     + (f" (not killed: {', '.join(survivors)})" if survivors else ""))
+    else:
+        lines.append("  curated mutants: not measured here (run make mutate)")
+    if mutmut.is_file():
+        s = json.loads(mutmut.read_text())
+        tested = int(s["total"]) - int(s.get("skipped", 0))
+        killed = int(s["killed"]) + int(s.get("timeout", 0))
+        score = 100.0 * killed / max(tested, 1)
+        lines.append(f"  mutmut (model, design, quantise): {killed}/{tested} killed, {score:.1f} %")
+    else:
+        lines.append("  mutmut: not measured here (run make mutate)")
+    return lines
+
+
 def main() -> int:
     """Run every section and print its lines."""
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())

@@ -80,6 +80,8 @@ def scratch_copy(dst: Path) -> None:
         (dst / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(REPO / name, dst / name)
     (dst / "gen" / "templates").symlink_to(dst / "templates", target_is_directory=True)
+    # the tests that run the console script find it where make put it; it imports gen from PYTHONPATH
+    (dst / ".venv").symlink_to(REPO / ".venv", target_is_directory=True)
 
 
 def _env(root: Path) -> dict[str, str]:
