@@ -213,7 +213,7 @@ def _variant(i: int, v: Any, spec_path: Path, where: str) -> Variant:
         if section not in raw:
             raise UserError(where, f"{key}.overrides.{section}", f"unknown section (expected one of {', '.join(raw)})")
         raw[section].update(keys)
-    raw["vehicle"] = {"name": name}
+    raw["vehicle"] = {**raw["vehicle"], "name": name}  # the variant's name; its other [vehicle] keys kept
     # The variant's vehicle is validated like a file; its errors name the spec and the variant.
     veh = vehicle_from_dict(raw, f"{where} ({key} {name!r})", base.sha256, name)
     return Variant(name, veh, base.source, {s: dict(t) for s, t in overrides.items()})

@@ -155,6 +155,8 @@ pedal = [0.2, 0.3]
 slope = [0.3, 0.3]
 [[variant]]
 name = "worn"
+[variant.overrides.vehicle]
+plausibility = "off"          # a clutch worn to 2 % of its friction is no plausible car: on purpose
 [variant.overrides.plant]
 friction_scale = 0.02
 [[variant]]
