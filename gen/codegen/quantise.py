@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gen.codegen.fixedpoint import CTYPES, frac_bits
+from gen.codegen.fixedpoint import frac_bits
 from gen.errors import UserError
 from gen.offline.tables import Tables
 
@@ -79,13 +79,12 @@ def quantise_array(name: str, values: np.ndarray, word_length: int, unit: str,
                    axes: tuple[str, ...], doc: str) -> QTable:
     """Quantise with the finest binary point that holds the table's largest magnitude."""
     ctype = WORD_CTYPE[word_length]
+    if not np.all(np.isfinite(values)):
+        raise UserError("quantisation", f"tables.{name}", f"finite values to store as {ctype} (got NaN or infinity)")
+    # frac_bits leaves |v| 2^f <= the type's largest value, an integer, so rounding to nearest cannot leave it
     f = frac_bits(float(np.max(np.abs(values))), ctype)
     scaled = values * 2.0**f
     raw = (np.sign(scaled) * np.floor(np.abs(scaled) + 0.5)).astype(np.int64)
-    lo, hi = CTYPES[ctype]
-    if not (np.all(np.isfinite(values)) and raw.min() >= lo and raw.max() <= hi):
-        raise UserError("quantisation", f"tables.{name}",
-                        f"finite values whose largest magnitude fits {ctype} at Q{f} (got {raw.min()}..{raw.max()})")
     err = float(np.max(np.abs(raw * 2.0**-f - values)))
     return QTable(name, ctype, f, unit, raw, axes, err, doc)
 

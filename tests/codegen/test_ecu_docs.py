@@ -119,6 +119,26 @@ def test_firmware_doc_has_the_measured_figures() -> None:
         assert what in block
 
 
+@pytest.mark.slow
+def test_firmware_doc_figures_are_regenerated_numbers(fw_default: Built, tmp_path: Path) -> None:
+    """Every number of docs/firmware-and-formats.md's measured block (sizes, frames, stack paths, instruction
+    counts, findings, tool versions) equals the one a fresh measurement of the committed firmware/ gives; the
+    prose around them may change, the figures may not go stale."""
+    from helpers.ecu_tools import need
+
+    from gen.checks.ecu import MEASURED_DOC, README_BEGIN, README_END, readme_block
+
+    for tool in ("arm-none-eabi-gcc", "valgrind", "cppcheck", "clang"):
+        need(tool)
+    repo = Path(__file__).resolve().parents[2]
+    text = (repo / MEASURED_DOC).read_text()
+    doc = text.split(README_BEGIN, 1)[1].split(README_END, 1)[0]
+    fresh = readme_block(repo / "firmware", tmp_path, fw_default.spec, fw_default.fw.vehicle)
+    fresh = fresh.split(README_BEGIN, 1)[1].split(README_END, 1)[0]
+    pattern = r"-?\d+(?:\.\d+)*"
+    assert re.findall(pattern, doc) == re.findall(pattern, fresh)
+
+
 def test_measured_block_writer_replaces_or_appends(tmp_path: Path) -> None:
     """update_readme swaps the block between the markers and keeps the rest; without markers it appends."""
     from gen.checks.ecu import README_BEGIN, README_END, update_readme

@@ -114,3 +114,123 @@ def test_each_table_is_named_typed_and_documented_as_its_key() -> None:
         qt = quantise_tables(tab, 16, layout, 1e-4, "v")
         for key, t in qt.tables.items():
             assert t.name == key and t.unit == units[key] and t.doc and t.axes
+
+
+def _bent(which: str, bend: float) -> Tables:
+    """Separable tables with a non-separable bend (quadratic in dGamma_c) in one table only."""
+    import dataclasses
+
+    tab = _tables(2.03, S_C, S_Y1, 0.77)
+    dg2 = tab.dgamma_c**2
+    if which == "y10":
+        return dataclasses.replace(tab, y10=tab.y10 + bend * dg2[None, :])
+    if which == "gamma_c_opt":
+        return dataclasses.replace(tab, gamma_c_opt=tab.gamma_c_opt + bend * dg2[None, :, None] * S_C[None, None, :])
+    return dataclasses.replace(tab, y1_opt=tab.y1_opt + bend * dg2[None, :, None] * S_Y1[None, None, :])
+
+
+def _scaled(tab: Tables, k: float) -> Tables:
+    return Tables(t=tab.t, gamma_e0=tab.gamma_e0 * k, dgamma_c=tab.dgamma_c * k, y10=tab.y10 * k,
+                  gamma_c_opt=tab.gamma_c_opt * k, y1_opt=tab.y1_opt * k, u_opt=tab.u_opt,
+                  gamma_cf=tab.gamma_cf * k, meta={})
+
+
+@pytest.mark.parametrize("which", ["y10", "gamma_c_opt", "y1_opt"])
+def test_the_separable_deviation_is_relative(which: str) -> None:
+    """The deviation is relative: every table and axis times k (a change of units of the torques) leaves it
+    unchanged, and a bend in any one table alone is seen. Independently of the fit: the bend b dGamma_c^2
+    (times the shape) is not in the span of dGamma_c, so its deviation is at least the least-squares
+    residual of dGamma_c^2 on dGamma_c, relative to the table's largest magnitude."""
+    tab = _bent(which, 0.01)
+    _, rel = separable_fit(tab)
+    _, rel_k = separable_fit(_scaled(tab, 7.0))
+    assert rel_k == pytest.approx(rel, rel=1e-9)
+    dg = tab.dgamma_c
+    resid = dg**2 - dg * float(dg @ dg**2) / float(dg @ dg)
+    shape = {"y10": 1.0, "gamma_c_opt": float(np.max(np.abs(S_C))), "y1_opt": float(np.max(np.abs(S_Y1)))}[which]
+    table = {"y10": tab.y10, "gamma_c_opt": tab.gamma_c_opt - tab.gamma_cf[:, None, None], "y1_opt": tab.y1_opt}
+    floor = 0.01 * float(np.max(np.abs(resid))) * shape / float(np.max(np.abs(table[which])))
+    assert rel >= floor * (1 - 1e-9) and rel < 1.0
+
+
+def test_the_tolerance_is_inclusive_and_the_refusal_names_file_and_key() -> None:
+    """Tables that deviate by exactly tol are separable to tol (allowed); above it, one line naming the vehicle
+    file, the key and both figures."""
+    tab = _bent("y1_opt", 0.01)
+    _, rel = separable_fit(tab)
+    ok = quantise_tables(tab, 16, "separable", rel, "veh.toml")
+    assert ok.layout == "separable" and ok.separable_error == rel and ok.word_length == 16
+    with pytest.raises(UserError) as exc:
+        quantise_tables(tab, 32, "separable", rel / 2, "veh.toml")
+    assert str(exc.value) == (f"clutchgen: error: veh.toml: fixedpoint.table_layout: 'separable' needs tables "
+                              f"separable to {rel / 2:g} (relative), these deviate by {rel:.3g}; use 'full'")
+
+
+@pytest.mark.parametrize("word_length", [16, 32])
+def test_the_result_records_layout_word_and_deviation(word_length: int) -> None:
+    tab = _bent("y10", 0.01)
+    _, rel = separable_fit(tab)
+    for layout in ("full", "separable"):
+        qt = quantise_tables(tab, word_length, layout, 1.0, "v")
+        assert (qt.layout, qt.word_length, qt.separable_error) == (layout, word_length, rel)
+
+
+def test_each_table_axis_is_a_dimension_of_its_array() -> None:
+    """The axes name the Tables fields that index the array, in order (``one`` for a single element), so that
+    the A2L and the docs describe the stored shape."""
+    tab = _tables(2.03, S_C, S_Y1, 0.77)
+    for layout in ("full", "separable"):
+        for t in quantise_tables(tab, 16, layout, 1e-4, "v").tables.values():
+            assert len(t.axes) == t.raw.ndim
+            for axis, n in zip(t.axes, t.raw.shape, strict=True):
+                assert n == (1 if axis == "one" else len(getattr(tab, axis))), (t.name, axis)
+
+
+def test_each_doc_is_a_phrase_in_the_papers_symbols() -> None:
+    """A doc is the lower-case phrase that follows the table's name in the header and the A2L, and writes the
+    paper's symbols with their case (Gamma for a torque, y for a slip)."""
+    tab = _tables(2.03, S_C, S_Y1, 0.77)
+    symbols = {"y10": ("y10(Gamma_e0, dGamma_c)",), "gamma_c_opt": ("Gamma_c*(t)",), "y1_opt": ("y1*(t)",),
+               "s_y10": ("dGamma_c",), "s_c": ("Gamma_c*(t) - Gamma_cf", "dGamma_c"), "s_y1": ("y1*(t)", "dGamma_c")}
+    for layout in ("full", "separable"):
+        for key, t in quantise_tables(tab, 16, layout, 1e-4, "v").tables.items():
+            assert t.doc[0] in "abcdefghijklmnopqrstuvwxyz(" and t.doc[-1] in "abcdefghijklmnopqrstuvwxyz_)", t.doc
+            assert t.doc == t.doc.strip()
+            for sym in symbols[key]:
+                assert sym in t.doc, (key, sym)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_table_is_one_line_naming_the_table(bad: float) -> None:
+    """A NaN or an infinity in a table (a failed solve that slipped through) is refused with the project's
+    one-line error naming the table, never a ValueError from the binary-point search."""
+    with pytest.raises(UserError) as exc:
+        quantise_array("y1_opt", np.array([1.0, bad, -2.0]), 16, "rad/s", ("t",), "d")
+    assert str(exc.value) == ("clutchgen: error: quantisation: tables.y1_opt: finite values to store as int16_t "
+                              "(got NaN or infinity)")
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-1e6, 1e6, allow_nan=False), min_size=1, max_size=12), st.sampled_from([16, 32]))
+def test_stored_integers_and_reported_error_are_exact(values: list[float], word_length: int) -> None:
+    """raw is an int64 array; max_error is max |raw 2^-f - v| in exact rationals, at most half an lsb."""
+    t = quantise_array("x", np.array(values), word_length, "u", ("t",), "d")
+    assert t.raw.dtype == np.int64
+    exact = max(abs(Fraction(int(r)) / Fraction(2) ** t.frac - Fraction(v)) for r, v in zip(t.raw, values, strict=True))
+    assert t.max_error == pytest.approx(float(exact), rel=1e-12, abs=1e-300)
+    assert Fraction(t.max_error) <= Fraction(1, 2) * Fraction(2) ** -t.frac * (1 + Fraction(1, 10**9))
+
+
+@pytest.mark.parametrize("word_length", [16, 32])
+def test_the_largest_value_of_the_word_is_stored_at_q0(word_length: int) -> None:
+    """A table whose largest magnitude is exactly the type's largest integer fits at Q0, that integer."""
+    hi = CTYPES[WORD_CTYPE[word_length]][1]
+    t = quantise_array("x", np.array([float(hi), -1.0]), word_length, "u", ("t",), "d")
+    assert t.frac == 0 and t.raw.tolist() == [hi, -1] and t.max_error == 0.0
+
+
+def test_physical_values_are_the_integers_times_the_lsb() -> None:
+    """physical() = raw 2^-f, element by element, exactly (a power-of-two scaling is exact in binary)."""
+    t = quantise_array("x", np.array([0.3, -1.7, 2.49]), 16, "u", ("t",), "d")
+    assert t.lsb == 2.0**-t.frac
+    assert t.physical().tolist() == [float(Fraction(int(r), 2**t.frac)) for r in t.raw]

@@ -30,7 +30,9 @@ def _variant() -> Vehicle:
 VEHICLES = {"reference": load_vehicle, "variant": _variant}
 
 
-@pytest.fixture(params=sorted(VEHICLES), scope="module")
+# Function scope on purpose: mutmut maps each test to the functions it calls, and a design computed once
+# per module would be charged to the first test only (design() costs a 2x2 expm).
+@pytest.fixture(params=sorted(VEHICLES))
 def car(request: pytest.FixtureRequest) -> tuple[Vehicle, ControllerDesign]:
     veh = VEHICLES[request.param]()
     return veh, design(veh)
@@ -62,6 +64,22 @@ def test_the_pole_minimises_the_papers_bound(car: tuple[Vehicle, ControllerDesig
     best = lams[np.argmin([observer_bound(veh.driveline.J_e, float(x), o.a, o.b) for x in lams])]
     assert o.lam == pytest.approx(float(best), rel=2e-3)
     assert o.a == pytest.approx(float(np.hypot(veh.observer.torque_error, veh.observer.u_max)))
+
+
+def test_observer_bound_constants_are_the_papers(car: tuple[Vehicle, ControllerDesign]) -> None:
+    """Theorem 1 for the double pole (the paper's text): gamma_1 = -1 / (J_e lambda), gamma_2 = -4 lambda, with
+    a = |[Gamma_e_tilde, u_max]| and b the speed noise level; in exact rationals from the pole."""
+    veh, d = car
+    o = d.observer
+    lam, J_e = Fraction(o.lam), Fraction(veh.driveline.J_e)
+    assert o.gamma1 == pytest.approx(float(-1 / (J_e * lam)), rel=1e-12)
+    assert o.gamma2 == pytest.approx(float(-4 * lam), rel=1e-12)
+    assert o.b == veh.observer.speed_noise
+    te, um = Fraction(veh.observer.torque_error), Fraction(veh.observer.u_max)
+    assert Fraction(o.a) ** 2 == pytest.approx(te**2 + um**2, rel=1e-12)
+    # the design's continuous error matrix is Theorem 1's, built from the gains
+    E = np.array([[-o.k1, -1.0 / veh.driveline.J_e], [o.k2, 0.0]])
+    np.testing.assert_allclose(o.F, E, rtol=1e-15)
 
 
 def test_observer_discretisation_matches_an_ode_solve(car: tuple[Vehicle, ControllerDesign]) -> None:
@@ -157,3 +175,18 @@ def test_launch_table_slopes_in_the_spec(car: tuple[Vehicle, ControllerDesign]) 
             slope = Fraction(slopes[i], 2 ** (ft - 15 + shift))  # N m per unit pedal
             want = Fraction(ys[i + 1] - ys[i]) / (Fraction(ps[i + 1]) - Fraction(ps[i]))
             assert abs(slope - want) <= Fraction(1, 2 ** (ft - 15 + shift)), (key, i)
+
+
+def test_the_pole_is_limited_by_lambda_max() -> None:
+    """A lambda_max below the unconstrained optimum sqrt(a / (4 J_e b)) (where d/dlambda of
+    a / (J_e |lambda|) + 4 |lambda| b vanishes) is where the pole sits; above it, the optimum."""
+    veh = load_vehicle()
+    ob = veh.observer
+    best = (Fraction(ob.torque_error) ** 2 + Fraction(ob.u_max) ** 2) / (4 * Fraction(veh.driveline.J_e)
+                                                                      * Fraction(ob.speed_noise)) ** 2
+    # |lambda*|^2 = a / (4 J_e b) and a^2 = te^2 + um^2, so |lambda*|^4 = a^2 / (4 J_e b)^2
+    lam_star = float(best) ** 0.25
+    limited = with_overrides(veh, "observer", lambda_max=lam_star / 2)
+    assert design(limited).observer.lam == pytest.approx(-lam_star / 2, rel=1e-12)
+    free = with_overrides(veh, "observer", lambda_max=lam_star * 2)
+    assert design(free).observer.lam == pytest.approx(-lam_star, rel=1e-12)

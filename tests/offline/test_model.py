@@ -219,4 +219,5 @@ def test_a_model_that_overflows_is_refused_quietly() -> None:
         with pytest.raises(UserError) as exc:
             check_discretisable(bad)
     text = str(exc.value)
-    assert "driveline" in text and "finite" in text and f"{veh.optimal.dt:g} s" in text
+    assert text.startswith(f"clutchgen: error: {veh.source}: driveline: expected inertias, stiffness and damping")
+    assert "finite" in text and f"{veh.optimal.dt:g} s" in text

@@ -501,3 +501,84 @@ def test_closed_loop_energy_balance_with_the_c_controller(matrix: Matrix) -> Non
     assert np.all(e.clutch_loss > 0.0) and np.all(e.damping_loss >= 0.0)
     # The dissipation metric is the clutch's friction work of the budget.
     assert np.allclose(matrix.optimal.metrics.dissipated_energy, e.clutch_loss, rtol=1e-12)
+
+
+# --------------------------------------------------------------------------- the documented figures
+
+
+def _doc_section(title: str) -> str:
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "simulation.md").read_text()
+    return text.split(title, 1)[1].split("\n## ", 1)[0]
+
+
+def test_the_documented_nominal_table_is_the_runs(matrix: Matrix) -> None:
+    """docs/simulation.md's "Measured" table of the nominal launches, number by number, regenerated from this
+    run of the C controller and the two baselines (rounded as the table prints them: 2, 0 and 1 decimals)."""
+    import re
+
+    rows = {}
+    for line in _doc_section("## Measured (reference vehicle, C controller)").splitlines():
+        m = re.match(r"\|\s*(\d+) %\s*\|(.*)\|\s*$", line)
+        if m:
+            rows[int(m.group(1))] = [float(x) for x in re.findall(r"-?\d+(?:\.\d+)?", m.group(2))]
+    assert sorted(rows) == [round(100 * lv) for lv in NOMINAL_PEDALS]
+    strategies = ("optimal", "standard", "manual")
+    for pct, got in rows.items():
+        ms = [matrix.metrics(s, f"nominal_p{pct}") for s in strategies]
+        want = ([float(f"{m['slip_time']:.2f}") for m in ms] + [float(f"{m['slip_rate_at_lock']:.0f}") for m in ms]
+                + [float(f"{m['peak_jerk']:.1f}") for m in ms])
+        assert got == pytest.approx(want, abs=1e-9), (pct, got, want)
+
+
+def _span(values: list[float], spec: str) -> tuple[float, float]:
+    return float(spec.format(min(values))), float(spec.format(max(values)))
+
+
+def test_the_documented_matrix_ranges_are_the_runs(matrix: Matrix) -> None:
+    """The ranges docs/simulation.md states over the matrix (energy, y2 oscillation, lowest engine speed, RMS of
+    y1 - y1* in phase 2, how early and late the lock-up comes), regenerated from this run and compared as
+    numbers at the precision the text prints them."""
+    import re
+
+    text = " ".join(_doc_section("## Measured (reference vehicle, C controller)").split())
+    opt = [matrix.metrics("optimal", n) for n in NAMES]
+    std = [matrix.metrics("standard", n) for n in NAMES if matrix.metrics("standard", n)["locked"]]
+    man = [matrix.metrics("manual", n) for n in NAMES]
+
+    def span_of(pattern: str) -> tuple[float, float]:
+        m = re.search(pattern, text)
+        assert m is not None, pattern
+        return float(m.group(1)), float(m.group(2))
+
+    def one_decimal_or_int(v: float) -> str:
+        return "{:.0f}" if v >= 10 else "{:.1f}"
+
+    def doc_span(values: list[float]) -> tuple[float, float]:
+        lo, hi = min(values), max(values)
+        return float(one_decimal_or_int(lo).format(lo)), float(one_decimal_or_int(hi).format(hi))
+
+    lowest = min(range(len(NAMES)), key=lambda i: opt[i]["min_engine_speed"])
+    m = re.search(r"lowest engine speed (\d+(?:\.\d+)?) rad/s \(`(\w+)`\)", text)
+    assert m is not None
+    early = [-1e3 * m["sync_error"] for m in opt if m["sync_error"] < 0]
+    late = [1e3 * m["sync_error"] for m in opt if m["sync_error"] >= 0]
+    checks = [
+        ("energy", span_of(r"energy (\d+(?:\.\d+)?)-(\d+(?:\.\d+)?) kJ"),
+         doc_span([m["dissipated_energy"] / 1e3 for m in opt])),
+        ("standard energy", span_of(r"\(standard (\d+(?:\.\d+)?)-(\d+(?:\.\d+)?) kJ\)"),
+         doc_span([m["dissipated_energy"] / 1e3 for m in std])),
+        ("y2", span_of(r"lock-up (\d+(?:\.\d+)?)-(\d+(?:\.\d+)?) rad/s peak to peak"),
+         doc_span([m["oscillation"] for m in opt])),
+        ("manual y2", span_of(r"\(manual (\d+(?:\.\d+)?)-(\d+(?:\.\d+)?)\)"),
+         doc_span([m["oscillation"] for m in man])),
+        ("lowest engine speed", (float(m.group(1)), m.group(2)),
+         (float(f"{opt[lowest]['min_engine_speed']:.1f}"), NAMES[lowest])),
+        ("RMS", span_of(r"in phase 2 (\d+(?:\.\d+)?)-(\d+(?:\.\d+)?) rad/s"),
+         doc_span([m["y1_rms"] for m in opt])),
+        ("early", span_of(r"lock-up (\d+) to (\d+) ms before"), _span(early, "{:.0f}")),
+        ("late", span_of(r"(\d+) to (\d+) ms after it"), _span(late, "{:.0f}")),
+    ]
+    wrong = [c for c in checks if c[1] != c[2]]
+    assert not wrong, wrong
