@@ -34,6 +34,7 @@ import cvxpy as cp
 import numpy as np
 
 from gen.config import DrivelineParams
+from gen.errors import ToolError
 from gen.offline.model import (
     GAMMA_C,
     GAMMA_E,
@@ -132,7 +133,9 @@ class EngagementQP:
         self.gamma_e0 = cp.Parameter(name="gamma_e0")
         self.gamma_c0 = cp.Parameter(name="gamma_c0")
         self.problem, self.xs, self.us = self._build()
-        assert self.problem.is_dpp()
+        if not self.problem.is_dpp():
+            raise ToolError("cvxpy", "the QP is not DPP in (Gamma_e0, Gamma_c0): every grid point would be "
+                            "canonicalised anew")
 
     def _build(self) -> tuple[cp.Problem, cp.Variable, cp.Variable]:
         spec, sc = self.spec, self.scale

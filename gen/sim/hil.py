@@ -18,6 +18,7 @@ import numpy as np
 from gen.codegen.firmware import Firmware, generate
 from gen.codegen.spectypes import Signal, Spec
 from gen.config import Vehicle
+from gen.errors import UserError
 from gen.offline.design import ControllerDesign
 from gen.offline.tables import Tables
 from gen.output import write_tree_atomic
@@ -60,6 +61,7 @@ class CController(_FleetHooks):
     """The generated clutch_ctrl_step, one instance per car, stepped in one batched call."""
 
     def __init__(self, fw_dir: str | Path, spec: Spec, build_dir: str | Path | None = None) -> None:
+        self.fw_dir = Path(fw_dir)
         self.ffi, self.lib = load(fw_dir, build_dir=build_dir)
         self.spec = spec
         self.sig = {s["name"]: s for s in spec["inputs"] + spec["outputs"]}
@@ -82,7 +84,10 @@ class CController(_FleetHooks):
         out_dtype = np.dtype({"names": [f[0] for f in out_fields], "formats": [f[1] for f in out_fields],
                               "offsets": [ffi.offsetof("clutch_ctrl_out_t", f[0]) for f in out_fields],
                               "itemsize": ffi.sizeof("clutch_ctrl_out_t")})
-        assert in_dtype.itemsize == ffi.sizeof("clutch_ctrl_in_t")
+        if in_dtype.itemsize != ffi.sizeof("clutch_ctrl_in_t"):
+            raise UserError(str(self.fw_dir / "clutch_ctrl.h"), "clutch_ctrl_in_t",
+                            f"expected the {len(INPUTS)} int16_t inputs {', '.join(INPUTS)} "
+                            f"({in_dtype.itemsize} bytes), got {ffi.sizeof('clutch_ctrl_in_t')} bytes")
         self.in_view = np.frombuffer(ffi.buffer(self.inp), dtype=in_dtype)
         self.out_view = np.frombuffer(ffi.buffer(self.out), dtype=out_dtype)
         self.steps = 0

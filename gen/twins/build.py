@@ -20,6 +20,7 @@ from typing import Any
 import cffi
 
 from gen.codegen.toolchain import CDEF, STRICT_FLAGS
+from gen.errors import ToolError
 
 #: Test-harness helpers compiled into the cffi module only (not part of the firmware).
 SIZEOF_SHIM = """#include <stddef.h>
@@ -101,7 +102,8 @@ def _import(name: str, path: Path) -> ModuleType:
     if name in sys.modules:
         return sys.modules[name]
     spec = importlib.util.spec_from_file_location(name, path)
-    assert spec is not None and spec.loader is not None
+    if spec is None or spec.loader is None:
+        raise ToolError("cffi", f"{path} is not a loadable extension module")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     sys.modules[name] = mod

@@ -47,3 +47,20 @@ def test_a_back_edge_breaks_the_contract(tmp_path: Path) -> None:
     res = subprocess.run([str(Path(sys.executable).parent / "lint-imports"), "--no-cache"], cwd=tmp_path,
                          capture_output=True, text=True, check=False, env={"PYTHONPATH": str(tmp_path)})
     assert res.returncode != 0 and "gen.config is not allowed to import gen.sim" in res.stdout, res.stdout
+
+
+def test_no_production_check_is_a_bare_assert() -> None:
+    """A check that can fire raises gen.errors' one-line errors; `python -O` strips asserts and an assert
+    prints a traceback. The only asserts left in gen/ narrow a type for mypy (isinstance) on values the code
+    itself built, which cannot fail."""
+    import ast
+
+    bad = []
+    for path in sorted((REPO / "gen").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Assert):
+                t = node.test
+                narrowing = isinstance(t, ast.Call) and isinstance(t.func, ast.Name) and t.func.id == "isinstance"
+                if not narrowing:
+                    bad.append(f"{path.relative_to(REPO)}:{node.lineno}")
+    assert not bad, bad
