@@ -341,7 +341,7 @@ def _mutation() -> list[str]:
     import json
 
     curated = Path("build") / "mutation.json"
-    mutmut = Path("build") / "mutants" / "mutmut-cicd-stats.json"
+    mutmut = Path("build") / "mutmut-score.json"  # written by tests/mutation/mutmut_score.py
     lines = []
     if curated.is_file():
         d = json.loads(curated.read_text())
@@ -352,10 +352,9 @@ def _mutation() -> list[str]:
         lines.append("  curated mutants: not measured here (run make mutate)")
     if mutmut.is_file():
         s = json.loads(mutmut.read_text())
-        tested = int(s["total"]) - int(s.get("skipped", 0))
-        killed = int(s["killed"]) + int(s.get("timeout", 0))
-        score = 100.0 * killed / max(tested, 1)
-        lines.append(f"  mutmut (model, design, quantise): {killed}/{tested} killed, {score:.1f} %")
+        lines.append(f"  mutmut (model, design, quantise): {s['killed']}/{s['tested']} killed, {s['score']:.1f} % "
+                     f"({s['equivalent']} equivalent mutants excluded; target 90 %)"
+                     + (f"; unexplained survivors: {', '.join(s['survivors'])}" if s["survivors"] else ""))
     else:
         lines.append("  mutmut: not measured here (run make mutate)")
     return lines

@@ -31,8 +31,13 @@ def main() -> int:
     tested = int(stats["total"]) - int(stats.get("skipped", 0)) - len(eq_names & set(survivors))
     killed = int(stats["killed"]) + int(stats.get("timeout", 0))
     score = 100.0 * killed / max(tested, 1)
+    excluded = len(eq_names & set(survivors))
     print(f"mutmut score: {killed}/{tested} = {score:.1f} % (model, design, quantise; "
-          f"{len(eq_names & set(survivors))} equivalent mutants excluded, listed in tests/mutation/equivalent.toml)")
+          f"{excluded} equivalent mutants excluded, listed in tests/mutation/equivalent.toml)")
+    # what `make bench` prints (gen/bench.py reads it; the score is computed here only)
+    (stats_path.parent.parent / "mutmut-score.json").write_text(json.dumps(
+        {"killed": killed, "tested": tested, "equivalent": excluded, "score": round(score, 1),
+         "survivors": unexplained}, indent=1) + "\n")
     for s in unexplained:
         print(f"  survived: {s}")
     return 0 if score >= TARGET else 1
