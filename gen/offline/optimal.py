@@ -134,8 +134,8 @@ class EngagementQP:
         self.gamma_c0 = cp.Parameter(name="gamma_c0")
         self.problem, self.xs, self.us = self._build()
         if not self.problem.is_dpp():
-            raise ToolError("cvxpy", "the QP is not DPP in (Gamma_e0, Gamma_c0): every grid point would be "
-                            "canonicalised anew")
+            raise ToolError(tool="cvxpy", problem="the QP is not DPP in (Gamma_e0, Gamma_c0): every grid point "
+                            "would be canonicalised anew")
 
     def _build(self) -> tuple[cp.Problem, cp.Variable, cp.Variable]:
         spec, sc = self.spec, self.scale

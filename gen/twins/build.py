@@ -103,7 +103,7 @@ def _import(name: str, path: Path) -> ModuleType:
         return sys.modules[name]
     spec = importlib.util.spec_from_file_location(name, path)
     if spec is None or spec.loader is None:
-        raise ToolError("cffi", f"{path} is not a loadable extension module")
+        raise ToolError(tool="cffi", problem=f"{path} is not a loadable extension module")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     sys.modules[name] = mod
