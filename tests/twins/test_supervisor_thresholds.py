@@ -199,3 +199,18 @@ def test_fallback_starts_below_the_stall_guard(fw_default: Built, delta: int, fa
     inp["gearbox_speed"] = 0
     _, out = step_both(b, t, inp)
     assert (out["phase"] == _phase(b, "fallback")) == fallback
+
+
+@pytest.mark.parametrize("before,fallback", [(-1, False), (0, True)])
+def test_open_loop_gives_up_after_its_timeout(fw_default: Built, before: int, fallback: bool) -> None:
+    """The open loop lasts open_loop_timeout / T periods (from the vehicle file, not the spec's constant):
+    the step that would make it one period longer leaves for the fallback, the one before stays. The engine
+    runs at 150 rad/s (far above the stall guard), the gearbox stands still (no lock-up) and the clutch
+    estimate is nil (no activation), so the timeout is the only comparison that can fire."""
+    b = fw_default
+    veh = b.fw.vehicle
+    periods = round(veh.controller.open_loop_timeout / veh.controller.period)
+    s, inp = _launch_state(b, q(0.6, 15), clutch=40.0, gamma_c_hat=0.0, w=150.0)
+    s.k = periods + before
+    _, out = step_both(b, s, inp)
+    assert out["phase"] == _phase(b, "fallback" if fallback else "open_loop")
