@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: firmware test bench lint clean
+.PHONY: firmware test bench check lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -19,22 +19,26 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
-	$(BIN)/python -m gen.bench
+	$(BIN)/clutchgen bench
+
+# The ECU hand-off checks of firmware/: cross builds, stack, MISRA, clang --analyze.
+check: $(STAMP)
+	$(BIN)/clutchgen check firmware
 
 # A reproducible tarball of the regenerated firmware/ with SHA256SUMS, into dist/.
 .PHONY: dist
 dist: firmware
-	$(BIN)/python -m gen.checks.dist firmware dist
+	$(BIN)/clutchgen dist firmware --out dist
 
 # The generated C under hostile input (README, "Robustness"): the long libFuzzer pass under
 # ASan + UBSan (at least 10^6 controller steps), its corpus through the integer twin with the
 # declared ranges checked, and source coverage; then the Frama-C Eva proof from any state.
 .PHONY: fuzz prove
 fuzz: $(STAMP)
-	$(BIN)/python -m gen.checks.robust fuzz --fw firmware --out build/fuzz --time 120 --min-steps 1000000
+	$(BIN)/clutchgen fuzz firmware --out build/fuzz --time 120 --min-steps 1000000
 
 prove: $(STAMP)
-	$(BIN)/python -m gen.checks.robust prove --fw firmware --out build/prove
+	$(BIN)/clutchgen prove firmware --out build/prove
 
 lint: $(STAMP)
 	$(BIN)/ruff check gen tests

@@ -1,4 +1,4 @@
-"""``make bench`` (``python -m gen.bench``): timings of the pipeline against their targets.
+"""``make bench`` (``clutchgen bench``): timings of the pipeline against their targets.
 
 A benchmark, not a test: it prints, it never fails the build. It is a list of
 sections, :data:`SECTIONS`, each a ``(name, callable)`` whose callable returns
@@ -143,8 +143,9 @@ def _firmware() -> list[str]:
 
 @section("clutch_ctrl_step instructions per phase (valgrind callgrind, host build)")
 def _step_instructions() -> list[str]:
-    from gen.checks import ecu
+    from gen.checks import cost
     from gen.codegen.firmware import generate
+    from gen.codegen.toolchain import STRICT_FLAGS
     from gen.config import load_vehicle
     from gen.output import write_tree_atomic
 
@@ -155,11 +156,11 @@ def _step_instructions() -> list[str]:
     fw = generate(veh)
     with tempfile.TemporaryDirectory(prefix="clutchgen-bench-") as tmp:
         write_tree_atomic(Path(tmp) / "firmware", fw.files)
-        steps = ecu.callgrind_steps(Path(tmp) / "firmware", Path(tmp) / "work", fw.spec, veh)
-    pedals = ecu.launches_text()
-    head = [f"  gcc {' '.join(ecu.STRICT_FLAGS)}, x86-64 instructions counted inside clutch_ctrl_step",
+        steps = cost.callgrind_steps(Path(tmp) / "firmware", Path(tmp) / "work", fw.spec, veh)
+    pedals = cost.launches_text()
+    head = [f"  gcc {' '.join(STRICT_FLAGS)}, x86-64 instructions counted inside clutch_ctrl_step",
             f"  scripted standing starts at {pedals} ({len(steps)} steps, one callgrind dump per call)"]
-    return head + ecu.cost_lines(steps, fw.spec["phases"])
+    return head + cost.cost_lines(steps)
 
 
 #: Simulator targets [s] (issue 4): the whole report matrix, and 1000 Monte Carlo cars.
@@ -214,21 +215,17 @@ def _simulator() -> list[str]:
     return lines
 
 
-def main() -> int:
-    """Run every section and print its lines."""
+def run_all(say: Callable[[str], None]) -> int:
+    """Run every section and pass its lines to say (``clutchgen bench`` prints them); returns 0."""
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
-    print(f"clutchgen bench: python {sys.version.split()[0]}, {os.cpu_count()} CPUs, load average {load}")
-    print("(a busy machine inflates the times: compare the best run with the median)")
+    say(f"clutchgen bench: python {sys.version.split()[0]}, {os.cpu_count()} CPUs, load average {load}")
+    say("(a busy machine inflates the times: compare the best run with the median)")
     for name, fn in SECTIONS:
-        print(f"\n{name}")
+        say(f"\n{name}")
         try:
             lines = fn()
         except Exception as exc:  # a broken section must not hide the others
             lines = [f"  ERROR: {type(exc).__name__}: {exc}"]
         for line in lines:
-            print(line, flush=True)
+            say(line)
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,4 +1,4 @@
-"""``make dist``: the firmware folder as a reproducible tarball with a SHA-256 manifest.
+"""``make dist`` (``clutchgen dist``): the firmware folder as a reproducible tarball with a SHA-256 manifest.
 
 The archive holds one top folder, ``clutch-firmware-<vehicle>-<version>/``
 (read from the folder's manifest.json), with every file of the firmware
@@ -15,9 +15,7 @@ import gzip
 import hashlib
 import io
 import json
-import sys
 import tarfile
-from collections.abc import Sequence
 from pathlib import Path
 
 from gen.errors import UserError
@@ -92,21 +90,3 @@ def make_dist(fw_dir: Path, out_dir: Path) -> Path:
     path = out_dir / f"{top}.tar.gz"
     write_file_atomic(path, data)
     return path
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """python -m gen.checks.dist [FIRMWARE_DIR [OUT_DIR]] (defaults: firmware, dist)."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    fw_dir = Path(args[0]) if args else Path("firmware")
-    out_dir = Path(args[1]) if len(args) > 1 else Path("dist")
-    try:
-        path = make_dist(fw_dir, out_dir)
-    except UserError as exc:
-        print(exc.line(), file=sys.stderr)
-        return 2
-    print(f"{path}  sha256 {hashlib.sha256(path.read_bytes()).hexdigest()}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -42,14 +42,20 @@ def apply_options(veh: Vehicle, word_length: int | None, layout: str | None) -> 
     return with_overrides(veh, "fixedpoint", **values) if values else veh
 
 
-def generate(veh: Vehicle, progress: Callable[[int], None] | None = None,
-             tables: Tables | None = None) -> Firmware:
-    """Run the pipeline for one vehicle; raises UserError or SolveError on bad input."""
+def design_spec(veh: Vehicle, progress: Callable[[int], None] | None = None, tables: Tables | None = None
+                ) -> tuple[Tables, QuantisedTables, ControllerDesign, dict[str, Any]]:
+    """The pipeline up to the spec: tables (solved unless given), quantised tables, design, spec."""
     tab = tables if tables is not None else sweep(veh, progress=progress)[0]
     fp = veh.fixedpoint
     qt = quantise_tables(tab, fp.word_length, fp.table_layout, fp.separable_tol, veh.source)
     des = design(veh)
-    spec = build_spec(veh, des, qt, version("clutchgen"), tab.meta)
+    return tab, qt, des, build_spec(veh, des, qt, version("clutchgen"), tab.meta)
+
+
+def generate(veh: Vehicle, progress: Callable[[int], None] | None = None,
+             tables: Tables | None = None) -> Firmware:
+    """Run the pipeline for one vehicle; raises UserError or SolveError on bad input."""
+    tab, qt, des, spec = design_spec(veh, progress, tables)
     files = render_c(spec)
     files["interface.json"] = interface_json(spec).encode()
     files["clutch_ranges.md"] = ranges_markdown(spec).encode()

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from gen.codegen.render import context, environment
-from gen.codegen.toolchain import CPPCHECK_PLATFORM, STRICT_FLAGS, TARGETS, struct_layout
+from gen.codegen.toolchain import CPPCHECK_PLATFORM, STRICT_FLAGS, STRICT_WARNINGS, TARGETS, struct_layout
 
 #: The documents this module renders, in the order of the README's file list.
 HANDOFF_FILES = ("README.md", "clutch.a2l", "DEVIATIONS.md")
@@ -155,7 +155,7 @@ def handoff_context(spec: dict[str, Any], file_names: list[str]) -> dict[str, An
     ctx["file_list"] = [(n, FILE_DOCS.get(n, "")) for n in sorted(file_names)]
     ctx["allowed_symbols"] = ALLOWED_SYMBOLS
     ctx["targets"] = {name: " ".join(flags) for name, flags in TARGETS.items()}
-    ctx["strict_flags"] = " ".join(f for f in STRICT_FLAGS if f != "-O2")
+    ctx["strict_flags"] = " ".join(STRICT_WARNINGS)
     ctx["host_flags"] = " ".join(STRICT_FLAGS)
     ctx["deviations"] = load_deviations()
     ctx["cppcheck_platform"] = CPPCHECK_PLATFORM

@@ -3,7 +3,7 @@
 jinja2 is set up as CVXPYgen does (StrictUndefined, trim_blocks,
 lstrip_blocks, keep_trailing_newline); every template in ``templates/`` is
 named after its output (``clutch_interp.c.j2`` renders ``clutch_interp.c``).
-Nothing here writes to disk: :func:`render_firmware` returns {file name: bytes}.
+Nothing here writes to disk: :func:`render_c` returns {file name: bytes}.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from typing import Any
 import jinja2
 
 from gen.codegen.fixedpoint import CTYPES
+from gen.codegen.layout import BY_NAME
 
 #: The templates: package data ``gen.templates`` (the repository's top-level ``templates/``).
 TEMPLATE_DIR = Path(str(resources.files("gen.templates")))
@@ -74,6 +75,7 @@ def context(spec: dict[str, Any]) -> dict[str, Any]:
     ctx["fmt"] = {k: _Fmt(v) for k, v in spec["fmt"].items()}
     ctx["cdef"] = _cdef(spec["consts"])
     ctx["t_step_cells"] = spec["design"]["t_step_cells"]
+    ctx["structs"] = BY_NAME
     return ctx
 
 
@@ -82,6 +84,14 @@ def render_c(spec: dict[str, Any]) -> dict[str, bytes]:
     env = environment()
     ctx = context(spec)
     return {name: env.get_template(f"c/{name}.j2").render(ctx).encode() for name in C_TEMPLATES}
+
+
+def render_harness(name: str, **ctx: Any) -> str:
+    """A template of ``templates/harness/`` (test drivers, harness headers, cffi glue) with ctx.
+
+    The template receives its own path as ``template``, which its banner names.
+    """
+    return environment().get_template(f"harness/{name}").render(ctx, template=f"harness/{name}")
 
 
 #: The C functions whose intermediates each block of the range table lists.

@@ -29,14 +29,13 @@ from typing import Any
 import numpy as np
 
 from gen.codegen.fixedpoint import CTYPES, Fmt, RangeTable, frac_bits, q
+from gen.codegen.layout import INPUTS, OUTPUTS, Phase, Signal, phases
 from gen.codegen.quantise import QuantisedTables
 from gen.config import Vehicle
 from gen.errors import UserError
 from gen.offline.design import ControllerDesign
 from gen.offline.model import gamma_cf
 
-#: Phases of a launch, the values of the output ``phase``.
-PHASES = {"idle": 0, "open_loop": 1, "optimal": 2, "locked": 3, "fallback": 4}
 #: Q15 weights and pedal, Q14 friction correction.
 WEIGHT_FRAC = 15
 KCORR_FRAC = 14
@@ -107,32 +106,24 @@ def _signal(name: str, ctype: str, frac: int, unit: str, lo: float, hi: float, d
 
 
 def interface_signals(d: ControllerDesign) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """Inputs and outputs of clutch_ctrl_step with their raw formats and physical ranges."""
-    fs = frac_bits(d.speed_max, "int16_t")
-    ft = frac_bits(d.torque_max, "int16_t")
-    inputs = [
-        _signal("pedal", "int16_t", WEIGHT_FRAC, "1", 0.0, 1.0, "throttle pedal position"),
-        _signal("engine_speed_can", "int16_t", fs, "rad/s", 0.0, d.speed_max,
-                "engine speed as last received on CAN"),
-        _signal("engine_torque_can", "int16_t", ft, "N m", -d.torque_max, d.torque_max,
-                "engine ECU's engine torque estimate"),
-        _signal("gearbox_speed", "int16_t", fs, "rad/s", -d.speed_max, d.speed_max,
-                "gearbox input speed measured by the gearbox unit"),
-    ]
-    outputs = [
-        _signal("clutch_torque_cmd", "int16_t", ft, "N m", 0.0, d.clamp_torque, "clutch torque command"),
-        _signal("engine_torque_cmd", "int16_t", ft, "N m", 0.0, d.torque_max, "engine torque request"),
-        _signal("engine_speed_pred", "int16_t", fs, "rad/s", -d.speed_max, d.speed_max,
-                "delay-free engine speed estimate omega_hat(t)"),
-        _signal("clutch_torque_est", "int16_t", ft, "N m", -d.torque_max, d.torque_max,
-                "observer's clutch torque estimate Gamma_c_hat(t - tau_0)"),
-        _signal("slip_ref", "int16_t", fs, "rad/s", 0.0, d.speed_max,
-                "optimal slip y1*(t) being tracked (0 outside phase 2)"),
-        {"name": "phase", "ctype": "uint8_t", "frac": 0, "lsb": 1, "lsb_text": "1", "offset": 0,
-         "unit": "", "min": 0, "max": 4, "raw_min": 0, "raw_max": 4,
-         "doc": "0 idle, 1 open loop, 2 optimal, 3 locked, 4 fallback (conventional strategy)"},
-    ]
-    return inputs, outputs
+    """Inputs and outputs of clutch_ctrl_step (:data:`gen.codegen.layout.INPUTS` / ``OUTPUTS``) with their
+    raw formats and physical ranges."""
+    frac = {"weight": WEIGHT_FRAC, "speed": frac_bits(d.speed_max, "int16_t"),
+            "torque": frac_bits(d.torque_max, "int16_t")}
+    bound = {"0": 0.0, "1": 1.0, "speed_max": d.speed_max, "torque_max": d.torque_max,
+             "clamp_torque": d.clamp_torque}
+
+    def value(name: str) -> float:
+        return -bound[name[1:]] if name.startswith("-") else bound[name]
+
+    def signal(s: Signal) -> dict[str, Any]:
+        if s.quantity == "phase":
+            top = max(Phase)
+            return {"name": s.name, "ctype": s.ctype, "frac": 0, "lsb": 1, "lsb_text": "1", "offset": 0,
+                    "unit": s.unit, "min": 0, "max": int(top), "raw_min": 0, "raw_max": int(top), "doc": s.doc}
+        return _signal(s.name, s.ctype, frac[s.quantity], s.unit, value(s.lo), value(s.hi), s.doc)
+
+    return [signal(s) for s in INPUTS], [signal(s) for s in OUTPUTS]
 
 
 def _c_init(raw: np.ndarray, indent: int = 0) -> str:
@@ -385,7 +376,7 @@ def _build_spec(veh: Vehicle, d: ControllerDesign, qt: QuantisedTables, version:
         "period_us": round(d.period * 1e6),
         "inputs": inputs,
         "outputs": outputs,
-        "phases": dict(PHASES),
+        "phases": phases(),
         "layout": qt.layout,
         "word_length": qt.word_length,
         "table_bytes": qt.nbytes,

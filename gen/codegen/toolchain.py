@@ -1,48 +1,37 @@
-"""The toolchain facts of the generated C, in one place: warning flags, targets, the API structs' layout.
+"""The toolchain facts of the generated C, in one place: flags, targets, the cffi declarations, compile and run.
 
 Every build of a generated folder (the cffi host build in :mod:`gen.twins.build`,
-the target builds and analysers in :mod:`gen.checks`) and every document that
-states them (the ECU README) take them from here.
+the target builds, analysers and harnesses in :mod:`gen.checks`) and every
+document that states them (the ECU README) take them from here.
+
+One warning set, :data:`STRICT_WARNINGS`, for every build of the firmware; the
+optimisation is what differs, and is stated once per kind of build: the host
+builds (cffi, callgrind) add :data:`HOST_OPT`, the targets optimise for size
+(:data:`ARM_COMMON`), and each harness build chooses its own for its
+instrumentation (:mod:`gen.checks.harness`).
 """
 
 from __future__ import annotations
 
+import os
+import subprocess
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
-#: Flags of the host build: the ECU build's strictness, warnings as errors.
-STRICT_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wsign-conversion",
-                "-Wshadow", "-Werror", "-O2"]
+from gen.codegen import layout
+from gen.codegen.render import render_harness
 
-CDEF = """
-typedef struct { uint16_t ie; uint16_t ic; int32_t we; int32_t wc; int32_t dg; int32_t gcf; } clutch_cell_t;
-typedef struct { int32_t omega_hat; int32_t gamma_c_hat; } clutch_observer_t;
-typedef struct { int16_t line[%(delay)d]; uint16_t head; } clutch_delay_t;
-typedef struct {
-    int16_t pedal; int16_t engine_speed_can; int16_t engine_torque_can; int16_t gearbox_speed;
-} clutch_ctrl_in_t;
-typedef struct {
-    int16_t clutch_torque_cmd; int16_t engine_torque_cmd; int16_t engine_speed_pred;
-    int16_t clutch_torque_est; int16_t slip_ref; uint8_t phase;
-} clutch_ctrl_out_t;
-typedef struct {
-    clutch_observer_t obs; clutch_delay_t delay; clutch_cell_t cell;
-    int32_t clutch_cmd; int32_t engine_cmd; int32_t gamma_e0; int32_t k_corr; int32_t slip_ref;
-    uint16_t k; uint8_t phase;
-} clutch_ctrl_t;
-void clutch_interp_cell(int32_t gamma_e0, int32_t dgamma_c, clutch_cell_t *cell);
-int32_t clutch_interp_y10(const clutch_cell_t *cell);
-void clutch_interp_traj(const clutch_cell_t *cell, uint16_t k, int32_t *gamma_c_ref, int32_t *y1_ref);
-void clutch_observer_init(clutch_observer_t *o);
-void clutch_observer_step(clutch_observer_t *o, int32_t omega_bar, int32_t gamma_e_bar);
-void clutch_delay_init(clutch_delay_t *d);
-int16_t clutch_delay_push(clutch_delay_t *d, int16_t gamma_e_raw);
-int32_t clutch_predict(const clutch_observer_t *o, int32_t gamma_e_bar_delayed);
-int32_t clutch_stab(int32_t y1, int32_t y1_ref);
-void clutch_ctrl_init(clutch_ctrl_t *c);
-void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_out_t *out);
-size_t clutch_sizeof_ctrl(void);
-void clutch_ctrl_step_batch(size_t n, clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_out_t *out);
-"""
+#: The C standard and the warning set of every build of the firmware; warnings are errors.
+STRICT_WARNINGS = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wsign-conversion",
+                   "-Wshadow", "-Werror"]
+#: Optimisation of the host builds (the cffi module, the callgrind measurement).
+HOST_OPT = "-O2"
+#: Flags of the host build: the ECU build's strictness at the host's optimisation.
+STRICT_FLAGS = [*STRICT_WARNINGS, HOST_OPT]
+#: Warnings of the test harnesses' own C (drivers, fuzz and replay harnesses), not of the firmware.
+HARNESS_WARN = ["-std=c99", "-Wall", "-Wextra", "-Werror"]
 
 #: Flags shared by both targets (besides the strict warning set).
 ARM_COMMON = ["-mthumb", "-mfloat-abi=soft", "-Os", "-ffunction-sections"]
@@ -57,15 +46,102 @@ ANALYSIS_FLAGS = ["-fstack-usage", "-fcallgraph-info=su"]
 CPPCHECK_PLATFORM = "arm32-wchar_t4"
 
 
-
 def strict_target_flags(target: str) -> list[str]:
-    """The compile flags of a target: the host's strict set minus -O2, then the target's."""
-    return [f for f in STRICT_FLAGS if f != "-O2"] + TARGETS[target]
+    """The compile flags of a target: the strict warning set, then the target's machine and -Os."""
+    return [*STRICT_WARNINGS, *TARGETS[target]]
 
+
+# --------------------------------------------------------------------------- sources, running, compiling
+
+
+def c_sources(fw_dir: Path) -> list[Path]:
+    """The generated .c files of a firmware folder, in name order."""
+    return sorted(Path(fw_dir).glob("*.c"))
+
+
+def c_files(fw_dir: Path) -> list[Path]:
+    """The generated .c and .h files of a firmware folder, in name order."""
+    return sorted(Path(fw_dir).glob("*.[ch]"))
+
+
+class ToolError(RuntimeError):
+    """An external tool (compiler, analyser) failed on the generated C."""
+
+
+def run(cmd: Sequence[str | Path], cwd: Path | None = None,
+        env: Mapping[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """Run a tool with the C locale, capturing its text output; never raises for its exit status."""
+    full = dict(os.environ if env is None else env, LC_ALL="C")
+    return subprocess.run([str(c) for c in cmd], capture_output=True, text=True, check=False, cwd=cwd, env=full)
+
+
+def checked(cmd: Sequence[str | Path], cwd: Path | None = None,
+            env: Mapping[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """:func:`run`, raising ToolError (with the end of its output) unless the tool exits with 0."""
+    res = run(cmd, cwd, env)
+    if res.returncode != 0:
+        tail = res.stderr[-4000:] + res.stdout[-2000:]
+        raise ToolError(f"{' '.join(map(str, cmd))} failed ({res.returncode}):\n{tail}")
+    return res
+
+
+@dataclass(frozen=True)
+class Compiled:
+    """One object file and the compiler's diagnostics."""
+
+    source: Path
+    obj: Path
+    diagnostics: str
+
+
+def compile_objects(cc: str, flags: Sequence[str], sources: Sequence[Path], obj_dir: Path, *,
+                    include: Sequence[Path] = (), cwd: Path | None = None, prefix: str = "") -> list[Compiled]:
+    """Compile each source into obj_dir/<prefix><stem>.o; ToolError when one does not compile.
+
+    With cwd, every source is compiled from that folder by its file name (gcc then
+    titles call graphs and stack frames 'file.c:name', whatever the folder's path).
+    """
+    obj_dir = Path(obj_dir).resolve()
+    obj_dir.mkdir(parents=True, exist_ok=True)
+    incs = [a for d in include for a in ("-I", str(d))]
+    out = []
+    for src in sources:
+        obj = obj_dir / f"{prefix}{src.stem}.o"
+        name = src.name if cwd is not None else str(src)
+        res = run([cc, *flags, *incs, "-c", name, "-o", str(obj)], cwd=cwd)
+        if res.returncode != 0:
+            raise ToolError(f"{cc} {' '.join(flags)}: {src.name} does not compile:\n{res.stderr}")
+        out.append(Compiled(src, obj, res.stderr))
+    return out
+
+
+def compile_firmware(fw_dir: Path, obj_dir: Path, extra: Sequence[str] = (), cc: str = "gcc") -> list[Path]:
+    """Every generated .c with the host's strict flags (warnings are errors) and extra, into obj_dir."""
+    fw_dir = Path(fw_dir).resolve()
+    return [c.obj for c in compile_objects(cc, [*STRICT_FLAGS, *extra], c_sources(fw_dir), obj_dir,
+                                           include=[fw_dir])]
+
+
+# --------------------------------------------------------------------------- the cffi declarations
+
+
+def cdef(delay_steps: int | None = None) -> str:
+    """The cffi declarations of the generated API, from :mod:`gen.codegen.layout`.
+
+    The delay line's length is delay_steps (ABI mode needs the number), or '...'
+    for an API-mode build, where the C compiler completes it from the header.
+    """
+    length = "..." if delay_steps is None else str(max(delay_steps, 1))
+    return render_harness("cffi.cdef.j2", structs=layout.STRUCTS, inputs=layout.INPUTS, outputs=layout.OUTPUTS,
+                          in_struct=layout.IN_STRUCT, out_struct=layout.OUT_STRUCT, length=length)
+
+
+#: The structs whose size, alignment and offsets :func:`struct_layout` reports.
+LAYOUT_STRUCTS = (layout.CTRL.name, layout.IN_STRUCT, layout.OUT_STRUCT)
 
 
 def struct_layout(delay_steps: int) -> dict[str, Any]:
-    """Sizes and field offsets of the API structs, from the cffi declarations of :mod:`gen.twins.build`.
+    """Sizes and field offsets of the API structs, from the cffi declarations of :func:`cdef`.
 
     cffi lays the declared structs out by the C rules of the host ABI, which
     for these members (int16/int32/uint8/uint16 only) are those of AAPCS too;
@@ -75,9 +151,9 @@ def struct_layout(delay_steps: int) -> dict[str, Any]:
     import cffi
 
     ffi = cffi.FFI()
-    ffi.cdef(CDEF % {"delay": delay_steps})
+    ffi.cdef(cdef(delay_steps))
     out: dict[str, Any] = {}
-    for ctype in ("clutch_ctrl_t", "clutch_ctrl_in_t", "clutch_ctrl_out_t"):
+    for ctype in LAYOUT_STRUCTS:
         fields = ffi.typeof(ctype).fields
         out[ctype] = {
             "sizeof": ffi.sizeof(ctype),

@@ -601,11 +601,3 @@ def with_schema_table(readme: str) -> str:
     if not sep or not sep2:
         raise ValueError("README lacks the config-table markers")
     return head + README_TABLE_BEGIN + schema_markdown() + README_TABLE_END + tail
-
-
-if __name__ == "__main__":  # python -m gen.config README.md: regenerate the README's key table
-    import sys
-
-    for name in sys.argv[1:]:
-        readme = Path(name)
-        readme.write_text(with_schema_table(readme.read_text(encoding="utf-8")), encoding="utf-8")

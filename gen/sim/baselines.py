@@ -31,8 +31,9 @@ from collections.abc import Callable
 
 import numpy as np
 
+from gen.codegen.layout import Phase
 from gen.config import Vehicle
-from gen.sim.simulate import PHASE_IDLE, PHASE_LOCKED, PHASE_OPEN_LOOP, Controller
+from gen.sim.simulate import Controller
 
 #: Slip under which the baselines take the clutch as synchronised [rad/s].
 LOCK_SLIP = 0.0
@@ -56,7 +57,7 @@ class OpenLoopLaunch:
 
     def reset(self, n_cars: int) -> None:
         """Every car idle with the clutch open."""
-        self.phase = np.full(n_cars, PHASE_IDLE, dtype=np.int64)
+        self.phase = np.full(n_cars, Phase.IDLE, dtype=np.int64)
         self.clutch = np.zeros(n_cars)
 
     def engine_torque(self, pedal: np.ndarray) -> np.ndarray:
@@ -72,15 +73,15 @@ class OpenLoopLaunch:
         """One task (see :class:`~gen.sim.simulate.Controller`); the torque estimate is not used."""
         pedal = np.asarray(pedal, dtype=float)
         phase = self.phase
-        phase = np.where((phase == PHASE_IDLE) & (pedal >= self.pedal_on), PHASE_OPEN_LOOP, phase)
+        phase = np.where((phase == Phase.IDLE) & (pedal >= self.pedal_on), Phase.OPEN_LOOP, phase)
         synced = (engine_speed_can - gearbox_speed) <= self.lock_slip
-        phase = np.where((phase == PHASE_OPEN_LOOP) & synced, PHASE_LOCKED, phase)
+        phase = np.where((phase == Phase.OPEN_LOOP) & synced, Phase.LOCKED, phase)
         ramp = self.clutch_rate * self.period
         towards = self.clutch + np.clip(self.clutch_target(pedal) - self.clutch, -ramp, ramp)
         closing = np.minimum(self.clutch + self.close_rate * self.period,
                              np.maximum(self.clamp_torque, self.clutch))
-        clutch = np.select([phase == PHASE_OPEN_LOOP, phase == PHASE_LOCKED], [towards, closing], 0.0)
-        engine = np.where(phase == PHASE_IDLE, 0.0, self.engine_torque(pedal))
+        clutch = np.select([phase == Phase.OPEN_LOOP, phase == Phase.LOCKED], [towards, closing], 0.0)
+        engine = np.where(phase == Phase.IDLE, 0.0, self.engine_torque(pedal))
         self.phase, self.clutch = phase, clutch
         return clutch.copy(), engine, phase.copy()
 

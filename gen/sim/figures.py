@@ -26,10 +26,11 @@ from typing import Any
 
 import numpy as np
 
+from gen.codegen.layout import Phase
+
 Car = Mapping[str, np.ndarray]
 
 #: Phase of the optimal trajectory in the controller's phase output.
-PHASE_OPTIMAL = 2
 #: Size of every figure [inch] and its resolution [dot per inch].
 FIGSIZE = (7.0, 4.2)
 DPI = 100
@@ -55,7 +56,7 @@ def png(fig: Any) -> bytes:
 
 def optimal_window(car: Car) -> tuple[float, float] | None:
     """(first, last) time [s] of the controller's phase 2 (optimal trajectory); None when never reached."""
-    idx = np.flatnonzero(np.asarray(car["phase"]) == PHASE_OPTIMAL)
+    idx = np.flatnonzero(np.asarray(car["phase"]) == Phase.OPTIMAL)
     if idx.size == 0:
         return None
     t = car["t"]

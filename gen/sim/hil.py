@@ -16,12 +16,13 @@ from typing import Any
 import numpy as np
 
 from gen.codegen.firmware import Firmware, generate
+from gen.codegen.layout import Phase
 from gen.config import Vehicle
 from gen.offline.design import ControllerDesign
 from gen.offline.tables import Tables
 from gen.output import write_tree_atomic
 from gen.twins.build import load
-from gen.twins.reference import PHASE_OPTIMAL, ReferenceController
+from gen.twins.reference import ReferenceController
 
 INPUTS = ("pedal", "engine_speed_can", "engine_torque_can", "gearbox_speed")
 
@@ -44,12 +45,12 @@ class _FleetHooks:
     def _record(self, phys: dict[str, np.ndarray],
                 phase: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         self.outputs = phys
-        just = (phase == PHASE_OPTIMAL) & np.isnan(self.t_activation)
+        just = (phase == Phase.OPTIMAL) & np.isnan(self.t_activation)
         # The switch happens in this period; the trajectory's t = 0 is the next one.
         self.t_activation[just] = (self.steps + 1) * self.period
         # y1*(t) exists from t_0 on: the switch period itself carries no trajectory sample (its slip_ref
         # output is 0, which is not a reference and must not enter the tracking error).
-        started = (phase == PHASE_OPTIMAL) & (self.steps * self.period >= self.t_activation - 0.5 * self.period)
+        started = (phase == Phase.OPTIMAL) & (self.steps * self.period >= self.t_activation - 0.5 * self.period)
         self.y1_ref = np.where(started, phys["slip_ref"], np.nan)
         self.steps += 1
         return phys["clutch_torque_cmd"], phys["engine_torque_cmd"], phase

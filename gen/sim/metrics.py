@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from gen.codegen.layout import Phase
 from gen.sim.plant import W_G, W_V, PlantState, StepInfo
 
 #: Clutch torque above which the clutch counts as transmitting [N m].
@@ -37,7 +38,6 @@ ENGAGE_TORQUE = 1.0
 #: Length of the comfort window after lock-up [s].
 WINDOW = 1.0
 #: Controller phase of the optimal trajectory (where y1_ref is compared).
-PHASE_OPTIMAL = 2
 
 
 @dataclass(frozen=True)
@@ -139,7 +139,7 @@ class MetricsRecorder:
         if y1_ref is None:
             return
         ref = np.asarray(y1_ref, dtype=float)
-        use = (np.asarray(phase) == PHASE_OPTIMAL) & np.isfinite(ref)
+        use = (np.asarray(phase) == Phase.OPTIMAL) & np.isfinite(ref)
         self._err2 += np.where(use, (y1 - np.where(use, ref, 0.0)) ** 2, 0.0)
         self._count += use
 

@@ -47,7 +47,6 @@ from gen.sim.can import CanBus, CanParams, can_params
 from gen.sim.metrics import WINDOW, Metrics, MetricsRecorder
 
 #: Controller phases: idle (pedal up), open-loop launch tables, optimal trajectory, locked.
-PHASE_IDLE, PHASE_OPEN_LOOP, PHASE_OPTIMAL, PHASE_LOCKED = 0, 1, 2, 3
 #: Pedal press of every scenario: at rest until PRESS_START, at its level from PRESS_END [s].
 PRESS_START, PRESS_END = 0.10, 0.20
 
@@ -418,7 +417,7 @@ def run_scenario(controller: Controller, veh: Vehicle, scenario: str | Scenario,
 
 
 __all__ = [
-    "CONTROLLER_CHANNELS", "PHASE_IDLE", "PHASE_LOCKED", "PHASE_OPEN_LOOP", "PHASE_OPTIMAL", "SCENARIOS",
+    "CONTROLLER_CHANNELS", "SCENARIOS",
     "TRACE_CHANNELS",
     "Controller", "Fleet", "Scenario", "SimResult", "Trace", "fleet_for", "run_scenario", "simulate",
 ]

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -19,55 +18,21 @@ from typing import Any
 
 import cffi
 
-from gen.codegen.toolchain import CDEF, STRICT_FLAGS
+from gen.codegen.render import render_harness
+from gen.codegen.toolchain import STRICT_FLAGS, c_files, cdef, compile_firmware
 
-#: Test-harness helpers compiled into the cffi module only (not part of the firmware).
-SIZEOF_SHIM = """#include <stddef.h>
-size_t clutch_sizeof_ctrl(void) { return sizeof(clutch_ctrl_t); }
-void clutch_ctrl_step_batch(size_t n, clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_out_t *out)
-{
-    size_t i;
-    for (i = 0; i < n; i++) {
-        clutch_ctrl_step(&c[i], &in[i], &out[i]);
-    }
-}
-"""
+#: The test-harness helpers compiled into the cffi module only (not part of the firmware).
+SHIM_TEMPLATE = "cffi_shim.c.j2"
 
 
-def _sources(fw_dir: Path) -> list[Path]:
-    return sorted(fw_dir.glob("*.c"))
-
-
-def _digest(fw_dir: Path, extra: list[str]) -> str:
+def _digest(fw_dir: Path, extra: list[str], declarations: str, shim: str) -> str:
     h = hashlib.sha256()
-    for p in sorted(fw_dir.glob("*.[ch]")):
+    for p in c_files(fw_dir):
         h.update(p.name.encode())
         h.update(p.read_bytes())
     h.update(" ".join(STRICT_FLAGS + extra).encode())
-    h.update((CDEF + SIZEOF_SHIM).encode())
+    h.update((declarations + shim).encode())
     return h.hexdigest()[:16]
-
-
-def delay_length(fw_dir: Path) -> int:
-    """CLUTCH_DELAY_STEPS as generated (the cdef must match the header)."""
-    for line in (fw_dir / "clutch_predictor.h").read_text().splitlines():
-        if line.startswith("#define CLUTCH_DELAY_STEPS"):
-            return int(line.split("(")[1].split("U")[0])
-    raise ValueError("CLUTCH_DELAY_STEPS not found")
-
-
-def compile_objects(fw_dir: Path, obj_dir: Path, extra: list[str], cc: str = "gcc") -> list[Path]:
-    """Compile every generated .c with the strict flags (warnings are errors) into obj_dir."""
-    obj_dir.mkdir(parents=True, exist_ok=True)
-    objects = []
-    for src in _sources(fw_dir):
-        obj = obj_dir / (src.stem + ".o")
-        cmd = [cc, *STRICT_FLAGS, "-fPIC", *extra, "-I", str(fw_dir), "-c", str(src), "-o", str(obj)]
-        res = subprocess.run(cmd, capture_output=True, text=True, check=False)
-        if res.returncode != 0:
-            raise RuntimeError(f"{cc} failed on {src.name}:\n{res.stderr}")
-        objects.append(obj)
-    return objects
 
 
 def load(fw_dir: str | Path, build_dir: str | Path | None = None,
@@ -75,17 +40,19 @@ def load(fw_dir: str | Path, build_dir: str | Path | None = None,
     """Compile (or reuse) the firmware in fw_dir and return (ffi, lib)."""
     fw_dir = Path(fw_dir).resolve()
     extra = list(extra_flags or [])
-    name = f"_clutch_{_digest(fw_dir, extra)}"
+    declarations, shim = cdef(), render_harness(SHIM_TEMPLATE)
+    name = f"_clutch_{_digest(fw_dir, extra, declarations, shim)}"
     out = Path(build_dir) if build_dir is not None else Path(tempfile.gettempdir()) / "clutchgen-build"
     out.mkdir(parents=True, exist_ok=True)
     existing = sorted(out.glob(f"{name}.*.so")) + sorted(out.glob(f"{name}.so"))
     if not existing:
         ffi = cffi.FFI()
-        ffi.cdef(CDEF % {"delay": delay_length(fw_dir)})
-        objects = compile_objects(fw_dir, out / name, extra)
+        # The delay line's length is left to the C compiler ('...'): nothing is read back from the headers.
+        ffi.cdef(declarations)
+        objects = compile_firmware(fw_dir, out / name, ["-fPIC", *extra])
         ffi.set_source(
             name,
-            '#include "clutch_ctrl.h"\n#include "clutch_stab.h"\n' + SIZEOF_SHIM,
+            shim,
             include_dirs=[str(fw_dir)],
             extra_objects=[str(o) for o in objects],
             extra_compile_args=extra,

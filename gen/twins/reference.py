@@ -11,11 +11,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gen.codegen.layout import Phase
 from gen.config import Vehicle
 from gen.offline.design import ControllerDesign
 from gen.offline.tables import Tables
-
-PHASE_IDLE, PHASE_OPEN_LOOP, PHASE_OPTIMAL, PHASE_LOCKED, PHASE_FALLBACK = 0, 1, 2, 3, 4
 
 
 def axis_pos(x: float, lo: float, step: float, n: int) -> tuple[int, float]:
@@ -130,7 +129,7 @@ class FloatCtrl:
     k_corr: float = 1.0
     slip_ref: float = 0.0
     k: int = 0
-    phase: int = PHASE_IDLE
+    phase: int = Phase.IDLE
 
 
 class ReferenceController:
@@ -160,7 +159,7 @@ class ReferenceController:
             gamma_e_bar = s.line.pop(0)
         else:
             gamma_e_bar = engine_torque_can
-        if s.phase == PHASE_IDLE and s.clutch_cmd == 0.0:
+        if s.phase == Phase.IDLE and s.clutch_cmd == 0.0:
             # Clutch open: Gamma_c = 0 and the delayed engine speed is the measurement.
             s.obs.omega_hat, s.obs.gamma_c_hat = engine_speed_can, 0.0
         observer_step(d, s.obs, engine_speed_can, gamma_e_bar)
@@ -169,11 +168,11 @@ class ReferenceController:
         s.slip_ref = 0.0
         self.omega_pred = omega_pred
         released = pedal < d.pedal_on
-        if s.phase in (PHASE_OPEN_LOOP, PHASE_FALLBACK) and released:
+        if s.phase in (Phase.OPEN_LOOP, Phase.FALLBACK) and released:
             self._idle(pedal, y1)
         else:
-            {PHASE_OPEN_LOOP: self._open_loop, PHASE_OPTIMAL: self._optimal, PHASE_LOCKED: self._locked_p,
-             PHASE_FALLBACK: self._fallback, PHASE_IDLE: self._idle}[s.phase](pedal, y1)
+            {Phase.OPEN_LOOP: self._open_loop, Phase.OPTIMAL: self._optimal, Phase.LOCKED: self._locked_p,
+             Phase.FALLBACK: self._fallback, Phase.IDLE: self._idle}[s.phase](pedal, y1)
         return {
             "clutch_torque_cmd": s.clutch_cmd, "engine_torque_cmd": s.engine_cmd,
             "engine_speed_pred": omega_pred, "clutch_torque_est": s.obs.gamma_c_hat,
@@ -186,7 +185,7 @@ class ReferenceController:
             s.k = 0
             self._open_loop(pedal, y1)
         else:
-            s.phase = PHASE_IDLE
+            s.phase = Phase.IDLE
             s.engine_cmd = 0.0
             s.clutch_cmd = toward(s.clutch_cmd, 0.0, d.clutch_rate * d.period)
 
@@ -195,7 +194,7 @@ class ReferenceController:
         gamma_e = self.launch(pedal, d.launch_engine)
         target = self.launch(pedal, d.launch_clutch)
         dg = s.obs.gamma_c_hat - d.cf_ratio * gamma_e
-        s.phase = PHASE_OPEN_LOOP
+        s.phase = Phase.OPEN_LOOP
         s.engine_cmd = gamma_e
         s.clutch_cmd = toward(s.clutch_cmd, target, d.clutch_rate * d.period)
         s.k += 1
@@ -211,7 +210,7 @@ class ReferenceController:
                 est = s.obs.gamma_c_hat
                 s.k_corr = d.k_corr_max if est <= 0 else float(np.clip(s.clutch_cmd / est, d.k_corr_min, d.k_corr_max))
                 s.k = 0
-                s.phase = PHASE_OPTIMAL  # the trajectory starts with the next period
+                s.phase = Phase.OPTIMAL  # the trajectory starts with the next period
 
     def _optimal(self, pedal: float, y1: float) -> None:
         s, d = self.state, self.d
@@ -231,7 +230,7 @@ class ReferenceController:
     def _fallback(self, pedal: float, y1: float) -> None:
         """Phase 4: back off under the stall guard, close slowly above it plus the margin, hold between."""
         s, d = self.state, self.d
-        s.phase = PHASE_FALLBACK
+        s.phase = Phase.FALLBACK
         gamma_e = self.launch(pedal, d.launch_engine)
         s.engine_cmd = gamma_e
         if self.omega_pred < d.stall_guard:
@@ -246,7 +245,7 @@ class ReferenceController:
 
     def _locked(self, pedal: float) -> None:
         s, d = self.state, self.d
-        s.phase = PHASE_LOCKED
+        s.phase = Phase.LOCKED
         s.clutch_cmd = toward(s.clutch_cmd, d.clamp_torque, d.close_rate * d.period)
         request = self.launch(pedal, d.launch_engine) if pedal >= d.pedal_on else 0.0
         s.engine_cmd = toward(s.engine_cmd, request, d.clutch_rate * d.period)

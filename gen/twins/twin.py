@@ -9,10 +9,13 @@ reference (:mod:`gen.twins.reference`) within bounds derived from the formats.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
+from gen.codegen import layout
 from gen.codegen.fixedpoint import sat, shr_rnd
+from gen.codegen.layout import Phase
 
 INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
 W_ONE = 1 << 15
@@ -74,7 +77,50 @@ class Ctrl:
     k_corr: int = 0
     slip_ref: int = 0
     k: int = 0
-    phase: int = 0
+    phase: int = Phase.IDLE
+
+
+#: The twin dataclass of each struct of :mod:`gen.codegen.layout` (their fields are the layout's, in order).
+TWIN_OF: dict[str, type[Any]] = {layout.CELL.name: Cell, layout.OBSERVER.name: Observer,
+                                 layout.DELAY.name: Delay, layout.CTRL.name: Ctrl}
+_LAYOUT_OF = {cls: layout.BY_NAME[name] for name, cls in TWIN_OF.items()}
+T = TypeVar("T")
+
+
+def flatten(obj: Any) -> list[int]:
+    """Every integer of a twin struct in the C struct's declaration order (nested structs, arrays expanded)."""
+    out: list[int] = []
+    for f in _LAYOUT_OF[type(obj)].fields:
+        v = getattr(obj, f.name)
+        if f.ctype in TWIN_OF:
+            out += flatten(v)
+        elif f.length is not None:
+            out += [int(x) for x in v]
+        else:
+            out.append(int(v))
+    return out
+
+
+def unflatten(cls: type[T], values: Sequence[int], line_length: int) -> T:
+    """The twin struct of class cls from :func:`flatten`'s list; every array holds line_length values."""
+    obj, rest = _take(cls, list(values), line_length)
+    if rest:
+        raise ValueError(f"{len(rest)} values left over after a {cls.__name__}")
+    return obj  # type: ignore[no-any-return]
+
+
+def _take(cls: type[Any], vals: list[int], n: int) -> tuple[Any, list[int]]:
+    kw: dict[str, Any] = {}
+    for f in _LAYOUT_OF[cls].fields:
+        if f.ctype in TWIN_OF:
+            kw[f.name], vals = _take(TWIN_OF[f.ctype], vals, n)
+        elif f.length is not None:
+            kw[f.name], vals = list(vals[:n]), vals[n:]
+        else:
+            if not vals:
+                raise ValueError(f"too few values for {cls.__name__}.{f.name}")
+            kw[f.name], vals = vals[0], vals[1:]
+    return cls(**kw), vals
 
 
 class Twin:
@@ -91,7 +137,6 @@ class Twin:
         self.delay_steps = spec["design"]["delay_steps"]
         self.sig = {s["name"]: s for s in spec["inputs"] + spec["outputs"]}
         self.launch = spec["launch"]
-        self.phases = spec["phases"]
 
     # ------------------------------------------------------------------ interp
     @staticmethod
@@ -212,7 +257,7 @@ class Twin:
     def ctrl_init(self) -> Ctrl:
         """Twin of clutch_ctrl_init."""
         return Ctrl(obs=Observer(), delay=self.delay_init(), cell=Cell(), k_corr=self.c["KCORR_ONE"],
-                    phase=self.phases["idle"])
+                    phase=Phase.IDLE)
 
     def launch_lookup(self, pedal: int, key: str) -> int:
         """Twin of launch_lookup over the 'engine' or 'clutch' table."""
@@ -245,7 +290,7 @@ class Twin:
 
     def _locked(self, s: Ctrl, pedal: int) -> None:
         c = self.c
-        s.phase = self.phases["locked"]
+        s.phase = Phase.LOCKED
         s.clutch_cmd = self.toward(s.clutch_cmd, c["CLAMP_TORQUE"], c["CLOSE_STEP"])
         request = self.launch_lookup(pedal, "engine") if pedal >= c["PEDAL_ON"] else 0
         s.engine_cmd = self.toward(s.engine_cmd, request, c["CLUTCH_STEP"])
@@ -253,7 +298,7 @@ class Twin:
     def _fallback(self, s: Ctrl, pedal: int, y1: int, omega_pred: int) -> None:
         c = self.c
         gamma_e = self.launch_lookup(pedal, "engine")
-        s.phase = self.phases["fallback"]
+        s.phase = Phase.FALLBACK
         s.engine_cmd = gamma_e
         if omega_pred < c["STALL_GUARD"]:
             target = cf_gain(gamma_e, c["FALLBACK_RATIO"], c["FALLBACK_RATIO_SHIFT"])
@@ -269,7 +314,7 @@ class Twin:
         target = self.launch_lookup(pedal, "clutch")
         gamma_c_hat = sat(s.obs.gamma_c_hat, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
         dg = gamma_c_hat - cf_gain(gamma_e, c["CF_RATIO"], c["CF_RATIO_SHIFT"])
-        s.phase = self.phases["open_loop"]
+        s.phase = Phase.OPEN_LOOP
         s.engine_cmd = gamma_e
         s.clutch_cmd = self.toward(s.clutch_cmd, target, c["CLUTCH_STEP"])
         s.k = min(s.k + 1, 0xFFFF)
@@ -284,7 +329,7 @@ class Twin:
                 s.gamma_e0 = gamma_e
                 s.k_corr = self.k_corr_of(s.clutch_cmd, gamma_c_hat)
                 s.k = 0
-                s.phase = self.phases["optimal"]
+                s.phase = Phase.OPTIMAL
 
     def _optimal(self, s: Ctrl, pedal: int, y1: int, omega_pred: int) -> None:
         c = self.c
@@ -308,7 +353,7 @@ class Twin:
             s.k = 0
             self._open_loop(s, pedal, y1, omega_pred)
         else:
-            s.phase = self.phases["idle"]
+            s.phase = Phase.IDLE
             s.engine_cmd = 0
             s.clutch_cmd = self.toward(s.clutch_cmd, 0, c["CLUTCH_STEP"])
 
@@ -328,7 +373,7 @@ class Twin:
         gamma_e_raw = self._input("engine_torque_can", inp["engine_torque_can"])
         omega_g = self._input("gearbox_speed", inp["gearbox_speed"]) * c["IN_SPEED_SCALE"]
         gamma_e_bar = self.delay_push(s.delay, gamma_e_raw) * c["IN_TORQUE_SCALE"]
-        if s.phase == self.phases["idle"] and s.clutch_cmd == 0:
+        if s.phase == Phase.IDLE and s.clutch_cmd == 0:
             s.obs.omega_hat, s.obs.gamma_c_hat = omega_bar, 0
         self.observer_step(s.obs, omega_bar, gamma_e_bar)
         omega_pred = self.predict(s.obs, gamma_e_bar)
@@ -336,15 +381,14 @@ class Twin:
         s.clutch_cmd = sat(s.clutch_cmd, 0, c["CLAMP_TORQUE"])
         s.engine_cmd = sat(s.engine_cmd, 0, c["ENGINE_CMD_MAX"])
         s.slip_ref = 0
-        ph = self.phases
         released = pedal < c["PEDAL_ON"]
-        if s.phase == ph["open_loop"]:
+        if s.phase == Phase.OPEN_LOOP:
             (self._idle if released else self._open_loop)(s, pedal, y1, omega_pred)
-        elif s.phase == ph["optimal"]:
+        elif s.phase == Phase.OPTIMAL:
             self._optimal(s, pedal, y1, omega_pred)
-        elif s.phase == ph["locked"]:
+        elif s.phase == Phase.LOCKED:
             self._locked(s, pedal)
-        elif s.phase == ph["fallback"]:
+        elif s.phase == Phase.FALLBACK:
             if released:
                 self._idle(s, pedal, y1, omega_pred)
             else:
@@ -358,5 +402,5 @@ class Twin:
             "engine_speed_pred": self._output("engine_speed_pred", omega_pred, ss),
             "clutch_torque_est": self._output("clutch_torque_est", s.obs.gamma_c_hat, ts),
             "slip_ref": self._output("slip_ref", s.slip_ref, ss),
-            "phase": s.phase,
+            "phase": int(s.phase),
         }

@@ -2,7 +2,7 @@
  * libFuzzer harness for the generated clutch controller (issue 6).
  *
  * Built with clang -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
- * against the generated sources of one firmware folder (gen/checks/robust.py). The
+ * against the generated sources of one firmware folder (gen/checks/harness.py). The
  * fuzz bytes are a program for the harness:
  *
  *   byte 0          flags: bit 0 set = the state starts as raw bytes taken from
@@ -25,7 +25,7 @@
  * interface.json (fuzz_limits.h, generated from it) and the state against the
  * invariants every step restores; any violation abort()s, like a sanitizer
  * finding. With -DCLUTCH_FUZZ_TRACE every call and its results are written to
- * a text trace that gen/checks/robust.py replays through the integer twin.
+ * a text trace that gen/checks/replay.py replays through the integer twin.
  */
 #include <stdarg.h>
 #include <stddef.h>
@@ -81,26 +81,21 @@ static void trace_nop(const char *fmt, ...)
 #define TRACE(...) trace_nop(__VA_ARGS__)
 #endif
 
-/* The state's fields in the trace's order (see gen/checks/robust.py), visited by f. */
-#define STATE_FIELDS(c, f, g) \
-    f((long)(c)->obs.omega_hat) f((long)(c)->obs.gamma_c_hat) \
-    for (i = 0U; i < CLUTCH_DELAY_STEPS; i++) { f((long)(c)->delay.line[i]) } \
-    g((unsigned long)(c)->delay.head) g((unsigned long)(c)->cell.ie) g((unsigned long)(c)->cell.ic) \
-    f((long)(c)->cell.we) f((long)(c)->cell.wc) f((long)(c)->cell.dg) f((long)(c)->cell.gcf) \
-    f((long)(c)->clutch_cmd) f((long)(c)->engine_cmd) f((long)(c)->gamma_e0) f((long)(c)->k_corr) \
-    f((long)(c)->slip_ref) g((unsigned long)(c)->k) g((unsigned long)(c)->phase)
+/* The state's members in memory order (CLUTCH_FIELDS_clutch_ctrl_t of fuzz_limits.h, generated from
+ * gen/codegen/layout.py), as the trace lists them: signed members as %ld, unsigned as %lu. */
+#define TR_S(m) TRACE(" %ld", (long)tr_p->m);
+#define TR_U(m) TRACE(" %lu", (unsigned long)tr_p->m);
+#define TR_AS(m, n) for (i = 0U; i < (n); i++) { TRACE(" %ld", (long)tr_p->m[i]); }
+#define TR_AU(m, n) for (i = 0U; i < (n); i++) { TRACE(" %lu", (unsigned long)tr_p->m[i]); }
 
 static void trace_state(const char *tag, const clutch_ctrl_t *c)
 {
 #ifdef CLUTCH_FUZZ_TRACE
+    const clutch_ctrl_t *tr_p = c;
     unsigned i;
-#define TR_S(v) TRACE(" %ld", v);
-#define TR_U(v) TRACE(" %lu", v);
     TRACE("%s", tag);
-    STATE_FIELDS(c, TR_S, TR_U)
+    CLUTCH_FIELDS_clutch_ctrl_t(TR_S, TR_U, TR_AS, TR_AU)
     TRACE("\n");
-#undef TR_S
-#undef TR_U
 #else
     (void)tag;
     (void)c;
@@ -108,16 +103,20 @@ static void trace_state(const char *tag, const clutch_ctrl_t *c)
 }
 
 #ifdef CLUTCH_FUZZ_TRACE
-/* A 64-bit FNV-style digest of the state's fields, traced after every step. */
+/* A 64-bit FNV-style digest of the state's members, traced after every step. */
 static unsigned long long state_digest(const clutch_ctrl_t *c)
 {
     unsigned long long h = 14695981039346656037ULL;
     unsigned i;
-#define DG_S(v) h = (h ^ (unsigned long long)(long long)(v)) * 1099511628211ULL;
-#define DG_U(v) h = (h ^ (unsigned long long)(v)) * 1099511628211ULL;
-    STATE_FIELDS(c, DG_S, DG_U)
+#define DG_S(m) h = (h ^ (unsigned long long)(long long)c->m) * 1099511628211ULL;
+#define DG_U(m) h = (h ^ (unsigned long long)c->m) * 1099511628211ULL;
+#define DG_AS(m, n) for (i = 0U; i < (n); i++) { DG_S(m[i]) }
+#define DG_AU(m, n) for (i = 0U; i < (n); i++) { DG_U(m[i]) }
+    CLUTCH_FIELDS_clutch_ctrl_t(DG_S, DG_U, DG_AS, DG_AU)
 #undef DG_S
 #undef DG_U
+#undef DG_AS
+#undef DG_AU
     return h;
 }
 #endif
@@ -438,15 +437,12 @@ static int ref_ready;
 static int same_state(const clutch_ctrl_t *a, const clutch_ctrl_t *b)
 {
     unsigned i;
-    int same = a->obs.omega_hat == b->obs.omega_hat && a->obs.gamma_c_hat == b->obs.gamma_c_hat
-        && a->delay.head == b->delay.head && a->cell.ie == b->cell.ie && a->cell.ic == b->cell.ic
-        && a->cell.we == b->cell.we && a->cell.wc == b->cell.wc && a->cell.dg == b->cell.dg
-        && a->cell.gcf == b->cell.gcf && a->clutch_cmd == b->clutch_cmd && a->engine_cmd == b->engine_cmd
-        && a->gamma_e0 == b->gamma_e0 && a->k_corr == b->k_corr && a->slip_ref == b->slip_ref
-        && a->k == b->k && a->phase == b->phase;
-    for (i = 0U; i < CLUTCH_DELAY_STEPS; i++) {
-        same = same && a->delay.line[i] == b->delay.line[i];
-    }
+    int same = 1;
+#define SAME(m) same = same && a->m == b->m;
+#define SAME_A(m, n) for (i = 0U; i < (n); i++) { SAME(m[i]) }
+    CLUTCH_FIELDS_clutch_ctrl_t(SAME, SAME, SAME_A, SAME_A)
+#undef SAME
+#undef SAME_A
     return same;
 }
 
@@ -514,9 +510,11 @@ static void block_call(rd_t *r)
     clutch_cell_t cell;
     clutch_observer_t obs;
     clutch_delay_t dl;
+    const clutch_cell_t *tr_p = &cell;
     int32_t a;
     int32_t b;
     unsigned i;
+    (void)tr_p;
     n_blocks++;
     switch (which) {
     case 0: {
@@ -530,8 +528,10 @@ static void block_call(rd_t *r)
         if (cell.we < 0 || cell.we > 32768 || cell.wc < 0 || cell.wc > 32768) {
             fail("interp_cell: weight outside 0..1", (long long)cell.we);
         }
-        TRACE("BC %ld %ld : %u %u %ld %ld %ld %ld\n", (long)a, (long)b, (unsigned)cell.ie, (unsigned)cell.ic,
-              (long)cell.we, (long)cell.wc, (long)cell.dg, (long)cell.gcf);
+        tr_p = &cell;
+        TRACE("BC %ld %ld :", (long)a, (long)b);
+        CLUTCH_FIELDS_clutch_cell_t(TR_S, TR_U, TR_AS, TR_AU)
+        TRACE("\n");
         break;
     }
     case 1:
@@ -543,8 +543,10 @@ static void block_call(rd_t *r)
         rd_bytes(r, &cell, sizeof cell);
         y10 = clutch_interp_y10(&cell);
         clutch_interp_traj(&cell, k, &g, &y);
-        TRACE("BT %u %u %ld %ld %ld %ld %u : %ld %ld %ld\n", (unsigned)cell.ie, (unsigned)cell.ic, (long)cell.we,
-              (long)cell.wc, (long)cell.dg, (long)cell.gcf, (unsigned)k, (long)y10, (long)g, (long)y);
+        tr_p = &cell;
+        TRACE("BT");
+        CLUTCH_FIELDS_clutch_cell_t(TR_S, TR_U, TR_AS, TR_AU)
+        TRACE(" %u : %ld %ld %ld\n", (unsigned)k, (long)y10, (long)g, (long)y);
         break;
     }
     case 3: {

@@ -1,5 +1,5 @@
 /*
- * Entry point of the Frama-C Eva proof (gen/checks/robust.py, `make prove`).
+ * Entry point of the Frama-C Eva proof (gen/checks/prove.py, `clutchgen prove`).
  *
  * clutch_ctrl_step is analysed once with a state struct of arbitrary bytes
  * and every input over its type's full range. Every state the controller can

@@ -1,7 +1,7 @@
 /*
  * A main() for fuzz_clutch.c without libFuzzer: runs the harness once on each
  * input file (or every file of each folder, in name order). Used for the
- * trace build that gen/checks/robust.py replays through the integer twin, for the
+ * trace build that gen/checks/replay.py replays through the integer twin, for the
  * coverage build, and for runs under valgrind.
  *
  *   replay [-t TRACE] PATH...

@@ -20,7 +20,7 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gen.checks.robust import SANITIZE, spec_of
+from gen.checks.harness import SANITIZE, spec_of
 from gen.twins.build import load
 from gen.twins.twin import Cell, Ctrl, Delay, Observer
 

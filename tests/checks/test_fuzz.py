@@ -24,23 +24,12 @@ from helpers.mutants import STAB_ANCHOR, STAB_OVERFLOW, mutant
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gen.checks.robust import (
-    FINDING,
-    SANITIZE,
-    FuzzResult,
-    ProbedTwin,
-    RangeProbe,
-    ToolMissingError,
-    build,
-    limits_header,
-    observe_ranges,
-    op_launch,
-    replay_trace,
-    run_fuzzer,
-    source_coverage,
-    trace_corpus,
-    write_seeds,
-)
+from gen.checks.coverage import source_coverage
+from gen.checks.fuzz import FINDING, FuzzResult, op_launch, run_fuzzer, write_seeds
+from gen.checks.harness import SANITIZE, build, limits_header
+from gen.checks.ranges import ProbedTwin, RangeProbe
+from gen.checks.replay import observe_ranges, replay_trace, trace_corpus
+from gen.checks.tools import ToolMissingError
 
 REPO = Path(__file__).resolve().parents[2]
 CI = os.environ.get("CI") == "true"

@@ -2,7 +2,7 @@
 input over its type's full range, and every block with arbitrary arguments (issue 6).
 
 Any alarm fails the test unless firmware/DEVIATIONS.md (section "Frama-C Eva") justifies it. The
-entry point is templates/harness/prove_main.c; the options are in gen/checks/robust.py. In CI (CI=true) a
+entry point is templates/harness/prove_main.c; the options are in gen/checks/prove.py. In CI (CI=true) a
 missing frama-c is a failure, never a skip.
 """
 
@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 from helpers.fwfixtures import Built, build_firmware
 
-from gen.checks.robust import EVA_SECTION, Alarm, EvaResult, ToolMissingError, justified_alarms, prove, unjustified
+from gen.checks.prove import EVA_SECTION, Alarm, EvaResult, justified_alarms, prove, unjustified
+from gen.checks.tools import ToolMissingError
 
 REPO = Path(__file__).resolve().parents[2]
 CI = os.environ.get("CI") == "true"

@@ -104,8 +104,8 @@ def test_readme_lists_every_file_and_the_host_sizeof(fw_default: Built) -> None:
 
 
 def test_top_readme_has_the_measured_figures() -> None:
-    """The project README's firmware section carries the ECU figures (python -m gen.checks.ecu --readme README.md)."""
-    from gen.checks.ecu import README_BEGIN, README_END
+    """The project README's firmware section carries the ECU figures (clutchgen check --readme README.md)."""
+    from gen.checks.ecu_report import README_BEGIN, README_END
 
     text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     assert README_BEGIN in text and README_END in text

@@ -14,9 +14,9 @@ import pytest
 from helpers.fwfixtures import Built, build_firmware
 
 from gen.codegen.firmware import generate
+from gen.codegen.toolchain import compile_firmware
 from gen.config import load_vehicle
 from gen.offline.design import choose_pole, design_observer, observer_bound
-from gen.twins.build import compile_objects
 
 REPO = Path(__file__).resolve().parents[2]
 CLUTCHGEN = [sys.executable, "-m", "gen.cli"]
@@ -79,7 +79,7 @@ def test_c_has_no_float_no_heap_no_recursion_and_bounded_loops(fw_default: Built
                                   {"word_length": 32, "table_layout": "separable"}])
 def test_strict_warning_free_build(fw_root: Path, cc: str, opts: dict[str, object]) -> None:
     b = build_firmware(fw_root, **opts)
-    compile_objects(b.path, fw_root / f"obj-{cc}-{len(opts)}-{sorted(opts.items())!s:.20}", [], cc=cc)
+    compile_firmware(b.path, fw_root / f"obj-{cc}-{len(opts)}-{sorted(opts.items())!s:.20}", cc=cc)
 
 
 def test_table_memory_matches_the_paper(fw_root: Path, fw_default: Built) -> None:

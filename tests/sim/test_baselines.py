@@ -5,13 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from gen.codegen.layout import Phase
 from gen.config import load_vehicle
 from gen.sim.baselines import BASELINES, ManualController, StandardController
 from gen.sim.simulate import (
     NOMINAL_PEDALS,
-    PHASE_IDLE,
-    PHASE_LOCKED,
-    PHASE_OPEN_LOOP,
     SCENARIOS,
     Controller,
     fleet_of,
@@ -59,16 +57,16 @@ def test_phases_go_idle_open_loop_locked(name):
     res = run_scenario(ctrl, VEH, "nominal_p40", record=True, stop_when_settled=False, duration=4.0)
     tr = res.trace.car(0)
     phase = tr["phase"]
-    assert phase[0] == PHASE_IDLE and phase[-1] == PHASE_LOCKED
-    assert np.all(np.diff(phase) >= 0) and set(np.unique(phase)) == {PHASE_IDLE, PHASE_OPEN_LOOP, PHASE_LOCKED}
-    first = np.argmax(phase == PHASE_OPEN_LOOP)
+    assert phase[0] == Phase.IDLE and phase[-1] == Phase.LOCKED
+    assert np.all(np.diff(phase) >= 0) and set(np.unique(phase)) == {Phase.IDLE, Phase.OPEN_LOOP, Phase.LOCKED}
+    first = np.argmax(phase == Phase.OPEN_LOOP)
     assert tr["pedal"][first] >= VEH.controller.pedal_on > tr["pedal"][first - 1]
     # The clutch command moves at most its calibrated rate in phase 1 (standard: the comfort
     # calibration, manual: the launch tables') and closes at close_rate to the clamp in phase 3.
     rate = VEH.standard.clutch_rate if name == "standard" else VEH.launch.clutch_rate
-    cmd = tr["clutch_cmd"][phase == PHASE_OPEN_LOOP]
+    cmd = tr["clutch_cmd"][phase == Phase.OPEN_LOOP]
     assert np.max(np.abs(np.diff(cmd))) <= rate * VEH.controller.period + 1e-9
-    closing = tr["clutch_cmd"][phase == PHASE_LOCKED]
+    closing = tr["clutch_cmd"][phase == Phase.LOCKED]
     assert np.max(np.diff(closing)) <= VEH.controller.close_rate * VEH.controller.period + 1e-9
     assert closing[-1] == VEH.controller.clamp_torque
 
@@ -78,7 +76,7 @@ def test_standard_slips_longer_than_manual_but_locks_up_more_gently(nominal):
     (no reopening, Figure 4's dashed line) is quick and ends with a steeper slip and more jerk."""
     std, man = nominal["standard"], nominal["manual"]
     for m in (std, man):
-        assert np.all(m.locked & ~m.stalled) and np.all(m.max_phase == PHASE_LOCKED) and np.all(m.window_complete)
+        assert np.all(m.locked & ~m.stalled) and np.all(m.max_phase == Phase.LOCKED) and np.all(m.window_complete)
     assert np.all(std.slip_time > 1.1 * man.slip_time)
     assert np.all(np.abs(man.slip_rate_at_lock) > np.abs(std.slip_rate_at_lock))
     assert np.all(man.peak_jerk > std.peak_jerk)
@@ -141,7 +139,7 @@ def test_manual_locks_up_without_stall_in_every_scenario():
     names = list(SCENARIOS)
     res = simulate(ManualController(VEH), VEH, fleet_of(VEH, [SCENARIOS[n] for n in names]))
     m = res.metrics
-    failed = [n for n, ok in zip(names, m.locked & ~m.stalled & (m.max_phase == PHASE_LOCKED), strict=True)
+    failed = [n for n, ok in zip(names, m.locked & ~m.stalled & (m.max_phase == Phase.LOCKED), strict=True)
               if not ok]
     assert not failed
     assert np.all(m.min_engine_speed > VEH.plant.stall_speed)
@@ -154,7 +152,7 @@ class SlamShut:
         self.n = n_cars
 
     def step(self, pedal, engine_speed_can, engine_torque_can, gearbox_speed):
-        return np.full(self.n, 250.0), np.zeros(self.n), np.full(self.n, PHASE_LOCKED)
+        return np.full(self.n, 250.0), np.zeros(self.n), np.full(self.n, Phase.LOCKED)
 
 
 def test_slamming_the_clutch_at_idle_is_reported_as_a_stall():

@@ -19,11 +19,12 @@ from helpers.fwfixtures import Built
 from scipy.integrate import quad
 from scipy.linalg import expm, solve_continuous_lyapunov
 
+from gen.codegen.layout import Phase
 from gen.config import load_vehicle
 from gen.sim.baselines import ManualController, StandardController
 from gen.sim.hil import INPUTS, CController
 from gen.sim.simulate import NOMINAL_PEDALS, PRESS_END, PRESS_START, SCENARIOS, SimResult, fleet_of, simulate
-from gen.twins.reference import PHASE_IDLE, PHASE_LOCKED, PHASE_OPEN_LOOP, PHASE_OPTIMAL, ReferenceController
+from gen.twins.reference import ReferenceController
 
 VEH = load_vehicle()
 NAMES = list(SCENARIOS)
@@ -96,8 +97,8 @@ def test_every_scenario_locks_up_without_stall_through_the_optimal_phase(matrix:
         m, tr = matrix.metrics("optimal", name), matrix.car("optimal", name)
         phases = set(np.unique(tr["phase"]).astype(int))
         assert m["locked"] and not m["stalled"], name
-        assert {PHASE_IDLE, PHASE_OPEN_LOOP, PHASE_OPTIMAL, PHASE_LOCKED} <= phases, (name, phases)
-        assert tr["phase"][-1] == PHASE_LOCKED, name
+        assert {Phase.IDLE, Phase.OPEN_LOOP, Phase.OPTIMAL, Phase.LOCKED} <= phases, (name, phases)
+        assert tr["phase"][-1] == Phase.LOCKED, name
         assert m["min_engine_speed"] > VEH.plant.stall_speed, name
     # +400 kg (the paper's robustness test) among them:
     assert matrix.metrics("optimal", "ballast_400kg")["locked"]
@@ -124,10 +125,10 @@ def test_predicted_and_actual_synchronisation_times(matrix: Matrix) -> None:
     period, horizon = VEH.controller.period, VEH.optimal.horizon
     for name in NAMES:
         m, tr = matrix.metrics("optimal", name), matrix.car("optimal", name)
-        first = float(tr["t"][np.argmax(tr["phase"] == PHASE_OPTIMAL)])
+        first = float(tr["t"][np.argmax(tr["phase"] == Phase.OPTIMAL)])
         assert m["t_activation"] == pytest.approx(first + period, abs=1e-9)
         # y1*(t) is reported from t_0 on, not in the switch period (whose slip_ref output is no reference).
-        ref_from = float(tr["t"][np.argmax((tr["phase"] == PHASE_OPTIMAL) & np.isfinite(tr["y1_ref"]))])
+        ref_from = float(tr["t"][np.argmax((tr["phase"] == Phase.OPTIMAL) & np.isfinite(tr["y1_ref"]))])
         assert ref_from == pytest.approx(m["t_activation"], abs=1e-9), name
         assert round(m["t_activation"] / period) * period == pytest.approx(m["t_activation"], abs=1e-9)
         assert m["t_sync_predicted"] == pytest.approx(m["t_activation"] + horizon, abs=1e-12)
@@ -172,7 +173,7 @@ def test_phase_2_slip_follows_the_optimal_trajectory_within_the_disturbance_budg
     for i, name in enumerate(NAMES):
         tr = matrix.car("optimal", name)
         # The phase-2 tasks that carry a trajectory sample (from t_0 on; the switch task carries none).
-        idx = np.flatnonzero((tr["phase"] == PHASE_OPTIMAL) & np.isfinite(tr["y1_ref"]))[::task]
+        idx = np.flatnonzero((tr["phase"] == Phase.OPTIMAL) & np.isfinite(tr["y1_ref"]))[::task]
         slipping = idx[tr["locked"][idx] < 0.5]
         e = (tr["slip"] - tr["y1_ref"])[slipping]
         e_pred = (tr["engine_speed_pred"] - tr["omega_e"])[slipping]
@@ -254,7 +255,7 @@ def command_bound(b: Built, phase: int, y1_err: float, obs: np.ndarray, est: flo
     out_lsb = next(s for s in b.spec["outputs"] if s["name"] == "clutch_torque_cmd")["lsb"]
     fs, ft = b.spec["fmt"]["speed"]["frac"], b.spec["fmt"]["torque"]["frac"]
     base = out_lsb / 2 + 8 * 2.0**-ft
-    if phase != PHASE_OPTIMAL:
+    if phase != Phase.OPTIMAL:
         return base
     d, tab = b.fw.design, b.fw.tables
     e_gc = _table_bound(b, "gamma_c_opt", tab.gamma_c_opt, 3)
@@ -296,7 +297,7 @@ def test_c_and_python_controllers_agree_within_the_format_bound_on_the_same_inpu
             if o["phase"] != s["out_phase"][k]:
                 tie = k
                 break
-            if o["phase"] == PHASE_OPTIMAL and math.isnan(est_at_activation):
+            if o["phase"] == Phase.OPTIMAL and math.isnan(est_at_activation):
                 est_at_activation = float(o["clutch_torque_est"])
         obs_err = _observer_bound(b, innov)
         m = len(float_obs) - (tie is not None)
@@ -310,9 +311,9 @@ def test_c_and_python_controllers_agree_within_the_format_bound_on_the_same_inpu
             o = ref.step(*(float(s[f"in_{x}"][k]) for x in INPUTS))
             y1_err = abs(o["engine_speed_pred"] - s["in_gearbox_speed"][k] - o["slip_ref"])
             bound = command_bound(b, int(o["phase"]), y1_err, obs_err, est_at_activation)
-            if o["phase"] == PHASE_OPTIMAL:
+            if o["phase"] == Phase.OPTIMAL:
                 carried = bound
-            elif o["phase"] == PHASE_LOCKED:
+            elif o["phase"] == Phase.LOCKED:
                 # Phase 3 closes from phase 2's last command: its error is carried until the clamp is reached.
                 bound += carried
             diff = abs(o["clutch_torque_cmd"] - s["out_clutch_torque_cmd"][k])
@@ -326,11 +327,11 @@ def test_c_and_python_controllers_agree_within_the_format_bound_on_the_same_inpu
         assert tie is None or on_task, (name, tie)
         if tie is None:
             # The switch period, then one period per trajectory sample over the horizon.
-            assert np.count_nonzero(s["out_phase"] == PHASE_OPTIMAL) == d.horizon_steps + 1, name
+            assert np.count_nonzero(s["out_phase"] == Phase.OPTIMAL) == d.horizon_steps + 1, name
         else:
             # The only decisions the inputs can tie: the launch (pedal against pedal_on) or a phase switch
             # on the slip; here the launch, with the pedal within one Q15 lsb of the threshold.
-            assert s["out_phase"][tie - 1] == PHASE_IDLE, (name, tie)
+            assert s["out_phase"][tie - 1] == Phase.IDLE, (name, tie)
             assert abs(s["in_pedal"][tie] - d.pedal_on) <= pedal_lsb, (name, s["in_pedal"][tie])
 
 

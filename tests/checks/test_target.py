@@ -17,30 +17,32 @@ import pytest
 from helpers.ecu_tools import markdown_table, need, numbers
 from helpers.fwfixtures import Built
 
-from gen.checks import ecu
+from gen.checks.stack import STEP, worst_stack_path
+from gen.checks.target import PROBED_STRUCTS, TargetBuild, allowed_symbol_table, cross_compile, forbidden
+from gen.codegen.toolchain import TARGETS, strict_target_flags
 
-TARGETS = sorted(ecu.TARGETS)
+TARGETS = sorted(TARGETS)
 
 
 @pytest.fixture(scope="module")
-def builds(fw_default: Built, tmp_path_factory: pytest.TempPathFactory) -> dict[str, ecu.TargetBuild]:
+def builds(fw_default: Built, tmp_path_factory: pytest.TempPathFactory) -> dict[str, TargetBuild]:
     need("arm-none-eabi-gcc")
     root = tmp_path_factory.mktemp("ecu-target")
-    return {t: ecu.cross_compile(fw_default.path, root / t, t) for t in TARGETS}
+    return {t: cross_compile(fw_default.path, root / t, t) for t in TARGETS}
 
 
 def test_flags_are_the_host_strict_set_without_o2() -> None:
     from gen.codegen.toolchain import STRICT_FLAGS
 
     for target in TARGETS:
-        flags = ecu.strict_target_flags(target)
+        flags = strict_target_flags(target)
         assert [f for f in flags if f in STRICT_FLAGS] == [f for f in STRICT_FLAGS if f != "-O2"]
         assert "-Werror" in flags and "-O2" not in flags
         assert {f"-mcpu={target}", "-mthumb", "-mfloat-abi=soft", "-Os", "-ffunction-sections"} <= set(flags)
 
 
 @pytest.mark.parametrize("target", TARGETS)
-def test_every_source_cross_compiles_warning_free(builds: dict[str, ecu.TargetBuild], fw_default: Built,
+def test_every_source_cross_compiles_warning_free(builds: dict[str, TargetBuild], fw_default: Built,
                                                   target: str) -> None:
     b = builds[target]
     assert sorted(b.objects) == sorted(p.name for p in fw_default.path.glob("*.c"))
@@ -49,17 +51,17 @@ def test_every_source_cross_compiles_warning_free(builds: dict[str, ecu.TargetBu
 
 
 @pytest.mark.parametrize("target", TARGETS)
-def test_no_float_division_heap_or_stdio_symbol(builds: dict[str, ecu.TargetBuild], target: str) -> None:
+def test_no_float_division_heap_or_stdio_symbol(builds: dict[str, TargetBuild], target: str) -> None:
     b = builds[target]
     externals = b.referenced_externals()
-    assert not ecu.forbidden(externals), f"{target} references {ecu.forbidden(externals)}"
+    assert not forbidden(externals), f"{target} references {forbidden(externals)}"
     every_undefined = {s for o in b.objects.values() for s in o.undefined}
     assert not [s for s in every_undefined if re.search(r"div|mod", s) and s.startswith("__")]
     assert not [s for s in every_undefined if s.startswith(("__aeabi_f", "__aeabi_d", "__aeabi_i2", "__aeabi_l2"))]
 
 
 @pytest.mark.parametrize("target", TARGETS)
-def test_no_division_or_float_instruction(builds: dict[str, ecu.TargetBuild], target: str) -> None:
+def test_no_division_or_float_instruction(builds: dict[str, TargetBuild], target: str) -> None:
     """No hardware divide (the M0 has none; the C promises none) and no VFP instruction anywhere."""
     b = builds[target]
     for name in b.objects:
@@ -72,21 +74,21 @@ def test_no_division_or_float_instruction(builds: dict[str, ecu.TargetBuild], ta
 
 
 @pytest.mark.parametrize("target", TARGETS)
-def test_library_symbols_are_those_the_readme_lists(builds: dict[str, ecu.TargetBuild], fw_default: Built,
+def test_library_symbols_are_those_the_readme_lists(builds: dict[str, TargetBuild], fw_default: Built,
                                                     target: str) -> None:
     """Referenced externals are allowed by firmware/README.md, and what it says is referenced is."""
-    table = ecu.allowed_symbol_table(fw_default.fw.files["README.md"].decode())
+    table = allowed_symbol_table(fw_default.fw.files["README.md"].decode())
     referenced = builds[target].referenced_externals()
     allowed = {s for s, col in table.items() if col[target] in ("yes", "permitted")}
     claimed = {s for s, col in table.items() if col[target] == "yes"}
     assert referenced <= allowed, f"{target}: not in the README's table: {sorted(referenced - allowed)}"
     assert claimed <= referenced, f"{target}: the README says these are referenced, they are not: " \
                                   f"{sorted(claimed - referenced)}"
-    assert not ecu.forbidden(allowed), "the README allows a forbidden symbol"
+    assert not forbidden(allowed), "the README allows a forbidden symbol"
 
 
 @pytest.mark.parametrize("target", TARGETS)
-def test_sizes_and_no_static_ram(builds: dict[str, ecu.TargetBuild], fw_default: Built, target: str) -> None:
+def test_sizes_and_no_static_ram(builds: dict[str, TargetBuild], fw_default: Built, target: str) -> None:
     b = builds[target]
     doc = json.loads(fw_default.fw.files["interface.json"])
     assert all(o.ram == 0 for o in b.objects.values()), {n: o.ram for n, o in b.objects.items()}
@@ -99,7 +101,7 @@ def test_sizes_and_no_static_ram(builds: dict[str, ecu.TargetBuild], fw_default:
 
 
 @pytest.mark.parametrize("target", TARGETS)
-def test_struct_sizes_and_offsets_match_the_readme(builds: dict[str, ecu.TargetBuild], fw_default: Built,
+def test_struct_sizes_and_offsets_match_the_readme(builds: dict[str, TargetBuild], fw_default: Built,
                                                    target: str) -> None:
     b = builds[target]
     readme = fw_default.fw.files["README.md"].decode()
@@ -117,7 +119,7 @@ def test_struct_sizes_and_offsets_match_the_readme(builds: dict[str, ecu.TargetB
     # and so do the SYMBOL_LINK offsets of clutch.a2l's MEASUREMENTs
     a2l = fw_default.fw.files["clutch.a2l"].decode()
     links = re.findall(r"/begin MEASUREMENT (\w+)\.(\w+) .*?SYMBOL_LINK \"(\w+)\" (\d+)", a2l, re.S)
-    assert len(links) == len(b.probed) - len(ecu.PROBED_STRUCTS)
+    assert len(links) == len(b.probed) - len(PROBED_STRUCTS)
     for instance, member, symbol, offset in links:
         assert instance == symbol
         assert int(offset) == b.probed[f"offsetof({instance}_t, {member})"], member
@@ -126,7 +128,7 @@ def test_struct_sizes_and_offsets_match_the_readme(builds: dict[str, ecu.TargetB
 
 
 @pytest.mark.parametrize("target", TARGETS)
-def test_every_frame_is_static_and_the_call_graph_has_no_recursion(builds: dict[str, ecu.TargetBuild],
+def test_every_frame_is_static_and_the_call_graph_has_no_recursion(builds: dict[str, TargetBuild],
                                                                     target: str) -> None:
     b = builds[target]
     assert b.stack, "no -fstack-usage output"
@@ -135,7 +137,7 @@ def test_every_frame_is_static_and_the_call_graph_has_no_recursion(builds: dict[
     su = {(f.location, f.name): f.bytes for f in b.stack}
     ci = {(f.location, f.name): f.bytes for f in b.graph.frames.values()}
     assert su == ci
-    assert ecu.STEP in b.graph.frames and "clutch_ctrl_init" in b.graph.frames
+    assert STEP in b.graph.frames and "clutch_ctrl_init" in b.graph.frames
     # gcc's call graph files and the objects' branch relocations agree on every call gcc lists
     for node, callees in b.graph.ci_edges.items():
         assert callees <= b.graph.reloc_edges.get(node, set()), node
@@ -143,17 +145,17 @@ def test_every_frame_is_static_and_the_call_graph_has_no_recursion(builds: dict[
     assert b.graph.external <= b.referenced_externals() | set(b.graph.frames)
     # library helpers are leaves whose frames the disassembly gives
     assert all(v is not None for v in b.helper_frames.values()), b.helper_frames
-    path = ecu.worst_stack_path(b)
-    assert path.chain[0][0] == ecu.STEP
+    path = worst_stack_path(b)
+    assert path.chain[0][0] == STEP
     assert path.bytes == sum(n for _, n in path.chain)
     # no path is deeper: check every simple path by brute force on this small graph
     def deepest(node: str, seen: tuple[str, ...]) -> int:
         own = b.graph.frames[node].bytes if node in b.graph.frames else b.helper_frames[node] or 0
         return own + max((deepest(c, (*seen, node)) for c in b.graph.callees(node) if c not in seen), default=0)
-    assert deepest(ecu.STEP, ()) == path.bytes
+    assert deepest(STEP, ()) == path.bytes
 
 
-def test_cortex_m0_multiplies_64_bit_through_libgcc_only(builds: dict[str, ecu.TargetBuild]) -> None:
+def test_cortex_m0_multiplies_64_bit_through_libgcc_only(builds: dict[str, TargetBuild]) -> None:
     """ARMv6-M: the 64-bit products go to __aeabi_lmul, whose frame is read from libgcc; the M4 has none."""
     m0, m4 = builds["cortex-m0"], builds["cortex-m4"]
     assert "__aeabi_lmul" in m0.referenced_externals()

@@ -14,25 +14,25 @@ import pytest
 from helpers.ecu_tools import need
 from helpers.fwfixtures import Built
 
-from gen.checks import ecu
+from gen.checks.cost import DEFAULT_LAUNCHES, StepCost, callgrind_steps, worst_per_phase
 
 #: The issue's budget for one step [instructions].
 BUDGET = 1000
 
 
 @pytest.fixture(scope="module")
-def steps(fw_default: Built, tmp_path_factory: pytest.TempPathFactory) -> list[ecu.StepCost]:
+def steps(fw_default: Built, tmp_path_factory: pytest.TempPathFactory) -> list[StepCost]:
     need("gcc")
     need("valgrind")
     work = tmp_path_factory.mktemp("callgrind")
-    return ecu.callgrind_steps(fw_default.path, work, fw_default.spec, fw_default.fw.vehicle)
+    return callgrind_steps(fw_default.path, work, fw_default.spec, fw_default.fw.vehicle)
 
 
-def test_every_launch_runs_idle_open_loop_optimal_locked(steps: list[ecu.StepCost], fw_default: Built) -> None:
+def test_every_launch_runs_idle_open_loop_optimal_locked(steps: list[StepCost], fw_default: Built) -> None:
     phases = fw_default.spec["phases"]
     launches = sorted({s.launch for s in steps})
-    assert len(launches) == len(ecu.DEFAULT_LAUNCHES)
-    for launch, (_, friction) in zip(launches, ecu.DEFAULT_LAUNCHES, strict=True):
+    assert len(launches) == len(DEFAULT_LAUNCHES)
+    for launch, (_, friction) in zip(launches, DEFAULT_LAUNCHES, strict=True):
         # A clutch as strong as calibrated goes through the optimal phase; the weak one through the fallback.
         middle = phases["optimal"] if friction == 1.0 else phases["fallback"]
         expected = [phases["idle"], phases["open_loop"], middle, phases["locked"]]
@@ -48,7 +48,7 @@ def test_every_launch_runs_idle_open_loop_optimal_locked(steps: list[ecu.StepCos
         assert ins == [phases["idle"], *seq[:-1]]
 
 
-def test_counts_are_one_call_each(steps: list[ecu.StepCost]) -> None:
+def test_counts_are_one_call_each(steps: list[StepCost]) -> None:
     assert all(s.instructions > 0 for s in steps)
     # the idle steps before each launch see the same inputs and state: the same count, call by call
     idle = {launch: [s.instructions for s in steps if s.launch == launch and s.phase_in == s.phase_out == 0]
@@ -57,7 +57,7 @@ def test_counts_are_one_call_each(steps: list[ecu.StepCost]) -> None:
     assert all(v == first for v in idle.values())
 
 
-def test_every_step_within_budget(steps: list[ecu.StepCost]) -> None:
+def test_every_step_within_budget(steps: list[StepCost]) -> None:
     """Every step, the phase changes included, is within the budget.
 
     The switch to the optimal phase (cell, y10, the bit-by-bit k_corr search) and the first
@@ -65,7 +65,7 @@ def test_every_step_within_budget(steps: list[ecu.StepCost]) -> None:
     """
     over = [s for s in steps if s.instructions > BUDGET]
     assert not over, over[:5]
-    worst = ecu.worst_per_phase(steps)
+    worst = worst_per_phase(steps)
     assert set(worst) >= {0, 1, 2, 3, 4}
     transitions = [s for s in steps if s.phase_in != s.phase_out]
-    assert len(transitions) == 3 * len(ecu.DEFAULT_LAUNCHES)
+    assert len(transitions) == 3 * len(DEFAULT_LAUNCHES)

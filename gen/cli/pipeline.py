@@ -1,72 +1,35 @@
-"""The ``clutchgen`` command line: a thin facade over the pipeline stages.
-
-User errors (bad vehicle file, failing grid point, unwritable output) print one
-line on stderr and exit with status 2; nothing is written.
-"""
+"""The pipeline's subcommands: tables, firmware, simulate, montecarlo, report."""
 
 from __future__ import annotations
 
 import argparse
-import sys
-from collections.abc import Callable, Sequence
-from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
 from typing import Any
 
-from gen.errors import SolveError, UserError
+from gen.cli.common import add_common, check_destination, choice, progress, updater, vehicle, write_tree
+from gen.errors import UserError
 
-EXIT_USER_ERROR = 2
 #: Default simulated time of a Monte Carlo launch [s] (gen.sim.montecarlo.DURATION, kept here so that
 #: building the parser imports nothing heavy).
 DURATION_S = 6.0
 
 
-def _progress(total: int, desc: str, quiet: bool, unit: str = "pt") -> AbstractContextManager[Any]:
-    """A tqdm bar on a terminal; nothing when quiet or when stdout is not a TTY."""
-    if quiet or not sys.stdout.isatty():
-        return nullcontext(None)
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit=unit, leave=False)
-
-
-def _updater(bar: Any) -> Callable[[int], None] | None:
-    return None if bar is None else bar.update
-
-
-def _vehicle(args: argparse.Namespace) -> Any:
-    from gen.config import load_vehicle
-
-    return load_vehicle(args.vehicle)
-
-
-def _check_destination(path: Path, option: str, folder: bool) -> None:
-    """Refuse an output place we could not write, before any work is done."""
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise UserError(str(path), option, f"expected an existing folder {parent} to write into")
-    if folder and path.exists() and not path.is_dir():
-        raise UserError(str(path), option, "expected a folder, found a file")
-    if not folder and path.is_dir():
-        raise UserError(str(path), option, "expected a file name, found a folder")
-
-
 def cmd_tables(args: argparse.Namespace) -> int:
     """Solve the grid and write tables.npz (and the PNG families with --plot)."""
-    veh = _vehicle(args)  # validate the input before the heavy imports below
+    veh = vehicle(args)  # validate the input before the heavy imports below
     if args.out is None and args.plot is None:
         raise UserError("clutchgen tables", "--out", "expected --out FILE and/or --plot DIR")
     if args.out is not None:
-        _check_destination(Path(args.out), "--out", folder=False)
+        check_destination(Path(args.out), "--out", folder=False)
     if args.plot is not None:
-        _check_destination(Path(args.plot), "--plot", folder=True)
+        check_destination(Path(args.plot), "--plot", folder=True)
 
     from gen.offline.tables import plot_families, sweep, to_npz_bytes
     from gen.output import write_file_atomic, write_tree_atomic
 
     points = veh.grid.gamma_e0.samples * veh.grid.dgamma_c.samples
-    with _progress(points, "QP sweep", args.quiet) as bar:
-        tab, stats = sweep(veh, progress=_updater(bar))
+    with progress(points, "QP sweep", args.quiet) as bar:
+        tab, stats = sweep(veh, progress=updater(bar))
     # Everything is computed before anything is written.
     npz = to_npz_bytes(tab) if args.out is not None else None
     pngs = plot_families(tab, Path(args.plot)) if args.plot is not None else None
@@ -90,10 +53,10 @@ def cmd_firmware(args: argparse.Namespace) -> int:
     from gen.codegen.firmware import apply_options, generate, summary
     from gen.output import write_tree_atomic
 
-    veh = apply_options(_vehicle(args), args.word_length, args.table_layout)
+    veh = apply_options(vehicle(args), args.word_length, args.table_layout)
     points = veh.grid.gamma_e0.samples * veh.grid.dgamma_c.samples
-    with _progress(points, "QP sweep", args.quiet) as bar:
-        fw = generate(veh, progress=_updater(bar))
+    with progress(points, "QP sweep", args.quiet) as bar:
+        fw = generate(veh, progress=updater(bar))
     write_tree_atomic(Path(args.out), fw.files)
     if not args.quiet:
         for line in summary(fw):
@@ -102,39 +65,23 @@ def cmd_firmware(args: argparse.Namespace) -> int:
     return 0
 
 
-def _choice(value: str, valid: Sequence[str], what: str, option: str) -> str:
-    """``value`` if it is one of ``valid``, else a one-line UserError listing them."""
-    if value not in valid:
-        raise UserError(f"clutchgen {what}", option, f"unknown value {value!r}: expected one of {', '.join(valid)}")
-    return value
-
-
-def _write_tree(path: Path, files: dict[str, bytes]) -> None:
-    from gen.output import write_tree_atomic
-
-    try:
-        write_tree_atomic(path, files)
-    except OSError as exc:
-        raise UserError(str(exc.filename or path), "", f"expected a writable place ({exc.strerror or exc})") from exc
-
-
 def cmd_simulate(args: argparse.Namespace) -> int:
     """One standing start: print its metrics (table or JSON); --plot writes the paper's figures."""
     from gen.sim.report import CONTROLLERS, STRATEGIES
     from gen.sim.simulate import SCENARIOS
 
-    _choice(args.scenario, list(SCENARIOS), "simulate", "--scenario")
-    _choice(args.strategy, STRATEGIES, "simulate", "--strategy")
-    _choice(args.controller, CONTROLLERS, "simulate", "--controller")
-    veh = _vehicle(args)
+    choice(args.scenario, list(SCENARIOS), "simulate", "--scenario")
+    choice(args.strategy, STRATEGIES, "simulate", "--strategy")
+    choice(args.controller, CONTROLLERS, "simulate", "--controller")
+    veh = vehicle(args)
     if args.plot is not None:
-        _check_destination(Path(args.plot), "--plot", folder=True)
+        check_destination(Path(args.plot), "--plot", folder=True)
 
     from gen.sim.report import metrics_json, metrics_text, simulate_one
 
     run = simulate_one(veh, args.scenario, args.strategy, args.controller, plot=args.plot is not None)
     if args.plot is not None:
-        _write_tree(Path(args.plot), run.figures)
+        write_tree(Path(args.plot), run.figures)
     print(metrics_json(run) if args.json else metrics_text(run), end="")
     if args.plot is not None and not args.json and not args.quiet:
         print(f"wrote {len(run.figures)} figures to {args.plot}")
@@ -145,24 +92,24 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     """Launch --n cars drawn from the dispersion with every strategy; print the yields and percentiles."""
     from gen.sim.report import CONTROLLERS
 
-    _choice(args.controller, CONTROLLERS, "montecarlo", "--controller")
+    choice(args.controller, CONTROLLERS, "montecarlo", "--controller")
     if args.n < 1:
         raise UserError("clutchgen montecarlo", "--n", f"expected a number of cars >= 1, got {args.n}")
     if not 0.0 < args.duration < float("inf"):
         raise UserError("clutchgen montecarlo", "--duration", f"expected a finite time > 0 s, got {args.duration}")
     if not 0 <= args.seed < 2**63:
         raise UserError("clutchgen montecarlo", "--seed", f"expected an integer in 0 .. 2^63 - 1, got {args.seed}")
-    veh = _vehicle(args)
+    veh = vehicle(args)
     if args.out is not None:
-        _check_destination(Path(args.out), "--out", folder=True)
+        check_destination(Path(args.out), "--out", folder=True)
 
     from gen.sim.montecarlo import output_files, run, summary_table
 
-    with _progress(3, f"{args.n} cars", args.quiet, unit="strategy") as bar:
+    with progress(3, f"{args.n} cars", args.quiet, unit="strategy") as bar:
         mc = run(veh, args.n, args.seed, controller=args.controller, duration=args.duration,
-                 progress=_updater(bar))
+                 progress=updater(bar))
     if args.out is not None:
-        _write_tree(Path(args.out), output_files(mc, veh))
+        write_tree(Path(args.out), output_files(mc, veh))
     if not args.quiet:
         print(f"{veh.name}: {args.n} cars, seed {args.seed}; wall time "
               + ", ".join(f"{s.strategy} {s.wall_s:.1f} s" for s in mc.stats.values()))
@@ -176,18 +123,18 @@ def cmd_report(args: argparse.Namespace) -> int:
     """The whole scenario matrix for the three strategies: report.md and the figures, all or nothing."""
     from gen.sim.report import CONTROLLERS
 
-    _choice(args.controller, CONTROLLERS, "report", "--controller")
-    veh = _vehicle(args)
+    choice(args.controller, CONTROLLERS, "report", "--controller")
+    veh = vehicle(args)
     out = Path(args.out)
-    _check_destination(out, "--out", folder=True)
+    check_destination(out, "--out", folder=True)
 
     from gen.sim.report import STRATEGIES, build_report, run_matrix
     from gen.sim.simulate import SCENARIOS
 
-    with _progress(len(STRATEGIES) + len(SCENARIOS), "report", args.quiet, unit="step") as bar:
-        run = run_matrix(veh, controller=args.controller, progress=_updater(bar))
-        files = build_report(run, progress=_updater(bar))
-    _write_tree(out, files)
+    with progress(len(STRATEGIES) + len(SCENARIOS), "report", args.quiet, unit="step") as bar:
+        run = run_matrix(veh, controller=args.controller, progress=updater(bar))
+        files = build_report(run, progress=updater(bar))
+    write_tree(out, files)
     if not args.quiet:
         print(f"{veh.name}: {len(SCENARIOS)} scenarios x {len(STRATEGIES)} strategies (one fleet each, "
               + ", ".join(f"{k} {v:.2f} s" for k, v in run.walls.items()) + f"); wrote {len(files)} files "
@@ -195,24 +142,12 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of every subcommand."""
-    parser = argparse.ArgumentParser(
-        prog="clutchgen",
-        description="Generate the fixed-point C of an observer-based optimal dry-clutch "
-        "standing-start controller from a vehicle file.",
-    )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    def common(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--vehicle", metavar="FILE", default=None,
-                       help="vehicle TOML file (default: the packaged reference vehicle)")
-        p.add_argument("--quiet", action="store_true", help="print nothing but errors")
-
+def register(sub: Any) -> None:
+    """Add the pipeline's subcommands to the subparsers sub."""
     p = sub.add_parser("tables", help="solve the offline QPs over the grid and write the optimal tables",
                        description="Solve the finite-horizon QP of section 2.2 at every grid point with "
                        "cvxpy + Clarabel, verify each solution, and write the tables in SI units.")
-    common(p)
+    add_common(p)
     p.add_argument("--out", metavar="FILE", help="write the tables to this .npz file")
     p.add_argument("--plot", metavar="DIR", help="write PNGs of the y1*(t) and Gamma_c*(t) families here")
     p.set_defaults(func=cmd_tables)
@@ -223,7 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "the range tables, the ECU README, the A2L file, DEVIATIONS.md and the manifest into DIR, "
                        "replacing it only when complete. Prints the observer's lambda, k1, k2 and the tables' "
                        "formats, errors and sizes.")
-    common(p)
+    add_common(p)
     p.add_argument("--out", metavar="DIR", required=True, help="output folder (replaced as a whole)")
     p.add_argument("--word-length", type=int, choices=(16, 32), default=None,
                    help="table word length in bits (default: [fixedpoint] word_length, 16)")
@@ -235,7 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Launch the simulated car (plant, CAN view) in one scenario with one strategy "
                        "and print the metrics of issue 4. The optimal strategy generates and compiles the "
                        "firmware of the vehicle (cached).")
-    common(p)
+    add_common(p)
     p.add_argument("--scenario", required=True, metavar="NAME", help="scenario name (see the README)")
     p.add_argument("--strategy", required=True, metavar="NAME", help="optimal, standard or manual")
     p.add_argument("--controller", default="c", metavar="KIND",
@@ -248,7 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Draw cars from the documented dispersion (mass, friction, stiffness, torque "
                        "estimate error, CAN delay, pedal) and launch the same draw with the optimal, standard "
                        "and manual strategies.")
-    common(p)
+    add_common(p)
     p.add_argument("--n", type=int, default=1000, help="number of cars (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the draw (default 0)")
     p.add_argument("--controller", default="c", metavar="KIND", help="c (default) or python")
@@ -261,32 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Every scenario with the optimal, standard and manual strategies (one "
                        "vectorised fleet each), one Markdown table of the metrics and the paper's figures "
                        "per scenario, written into DIR all or nothing.")
-    common(p)
+    add_common(p)
     p.add_argument("--out", metavar="DIR", default="report", help="output folder (default: report)")
     p.add_argument("--controller", default="c", metavar="KIND", help="c (default) or python")
     p.set_defaults(func=cmd_report)
-
-    return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the console script."""
-    args = build_parser().parse_args(argv)
-    try:
-        return int(args.func(args))
-    except (UserError, SolveError) as exc:
-        print(exc.line(), file=sys.stderr)
-        return EXIT_USER_ERROR
-    except OSError as exc:
-        # A failing write (full disk, file size limit, permissions): the output
-        # was being built in a temporary place and the previous one is intact.
-        where = exc.filename or "output"
-        print(f"clutchgen: error: {where}: cannot write ({exc.strerror or exc}); nothing changed", file=sys.stderr)
-        return EXIT_USER_ERROR
-    except KeyboardInterrupt:
-        print("clutchgen: interrupted; nothing written", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,7 +1,7 @@
-"""make dist: the firmware package as a reproducible tarball with SHA256SUMS.
+"""make dist (clutchgen dist): the firmware package as a reproducible tarball with SHA256SUMS.
 
 Two generations into two different folders, with different file times and
-permissions, packed by two separate `python -m gen.checks.dist` processes from
+permissions, packed by two separate `clutchgen dist` processes from
 different working folders, must give the same bytes; the archive is then read
 back with tarfile and gzip, and its SHA256SUMS checked against its members.
 """
@@ -28,7 +28,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def _pack(fw_dir: Path, out_dir: Path, cwd: Path) -> bytes:
-    res = subprocess.run([sys.executable, "-m", "gen.checks.dist", str(fw_dir), str(out_dir)], cwd=cwd,
+    res = subprocess.run([sys.executable, "-m", "gen.cli", "dist", str(fw_dir), "--out", str(out_dir)], cwd=cwd,
                          capture_output=True, text=True, check=False, env={**os.environ, "PYTHONPATH": str(REPO)})
     assert res.returncode == 0, res.stderr
     (path,) = out_dir.glob("*.tar.gz")
@@ -81,5 +81,5 @@ def test_make_dist_packs_the_regenerated_firmware() -> None:
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
     regen = next(i for i, line in enumerate(lines) if "clutchgen firmware --out firmware" in line)
-    pack = next(i for i, line in enumerate(lines) if "-m gen.checks.dist firmware dist" in line)
+    pack = next(i for i, line in enumerate(lines) if "clutchgen dist firmware --out dist" in line)
     assert regen < pack

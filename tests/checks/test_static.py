@@ -16,7 +16,8 @@ import pytest
 from helpers.ecu_tools import need
 from helpers.fwfixtures import Built, build_firmware
 
-from gen.checks import ecu
+from gen.checks.static import Finding, clang_analyze, cppcheck_misra, parse_deviations, unexplained
+from gen.checks.tools import misra_addon
 
 VARIANTS = {"full-16": {}, "separable-16": {"table_layout": "separable"}, "full-32": {"word_length": 32}}
 
@@ -27,10 +28,10 @@ def variants(fw_root: Path, fw_default: Built) -> dict[str, Built]:
 
 
 @pytest.fixture(scope="module")
-def misra(variants: dict[str, Built]) -> dict[str, list[ecu.Finding]]:
+def misra(variants: dict[str, Built]) -> dict[str, list[Finding]]:
     cppcheck = need("cppcheck")
-    assert ecu.misra_addon() is not None, "cppcheck's misra.py addon is not installed"
-    return {name: ecu.cppcheck_misra(b.path, cppcheck)[1] for name, b in variants.items()}
+    assert misra_addon() is not None, "cppcheck's misra.py addon is not installed"
+    return {name: cppcheck_misra(b.path, cppcheck)[1] for name, b in variants.items()}
 
 
 CANARY = """#include <stdint.h>
@@ -50,23 +51,23 @@ int32_t canary(int32_t x)
 def test_misra_addon_reports_known_violations(tmp_path: Path) -> None:
     cppcheck = need("cppcheck")
     (tmp_path / "canary.c").write_text(CANARY)
-    _, findings = ecu.cppcheck_misra(tmp_path, cppcheck)
+    _, findings = cppcheck_misra(tmp_path, cppcheck)
     rules = {f.rule for f in findings}
     assert {"10.3", "15.5"} <= rules, findings  # narrowing assignment; two exits
 
 
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
-def test_every_misra_finding_is_a_listed_deviation(misra: dict[str, list[ecu.Finding]],
+def test_every_misra_finding_is_a_listed_deviation(misra: dict[str, list[Finding]],
                                                    variants: dict[str, Built], variant: str) -> None:
-    deviations = ecu.parse_deviations(variants[variant].fw.files["DEVIATIONS.md"].decode())
+    deviations = parse_deviations(variants[variant].fw.files["DEVIATIONS.md"].decode())
     assert deviations, "DEVIATIONS.md lists no deviation"
-    bad = ecu.unexplained(misra[variant], deviations)
+    bad = unexplained(misra[variant], deviations)
     assert not bad, "findings not covered by DEVIATIONS.md:\n" + "\n".join(
         f"  {f.file}:{f.line}:{f.column} {f.id} '{f.symbol}' {f.message}" for f in bad)
 
 
-def test_every_deviation_is_needed_and_has_a_reason(misra: dict[str, list[ecu.Finding]], fw_default: Built) -> None:
-    deviations = ecu.parse_deviations(fw_default.fw.files["DEVIATIONS.md"].decode())
+def test_every_deviation_is_needed_and_has_a_reason(misra: dict[str, list[Finding]], fw_default: Built) -> None:
+    deviations = parse_deviations(fw_default.fw.files["DEVIATIONS.md"].decode())
     for d in deviations:
         assert re.fullmatch(r"\d+\.\d+", d.rule), d.rule
         assert d.category in ("Advisory", "Required"), f"rule {d.rule}: a {d.category} rule cannot be deviated"
@@ -75,7 +76,7 @@ def test_every_deviation_is_needed_and_has_a_reason(misra: dict[str, list[ecu.Fi
         assert all(not any(ch in p for ch in " |") for p in d.files + d.symbols)
 
 
-def test_only_the_cppcheck_and_misra_ids_appear(misra: dict[str, list[ecu.Finding]]) -> None:
+def test_only_the_cppcheck_and_misra_ids_appear(misra: dict[str, list[Finding]]) -> None:
     """A finding that is not a rule id (an addon crash, an unparsed line) is never taken for clean code."""
     for findings in misra.values():
         assert not [f for f in findings if f.id in ("unparsed", "internalError", "syntaxError")
@@ -93,7 +94,7 @@ int past(int i) { static const int t[4] = { 1, 2, 3, 4 }; int r = 0; if (i == 4)
 def test_clang_analyzer_reports_known_defects(tmp_path: Path) -> None:
     clang = need("clang")
     (tmp_path / "defects.c").write_text(NULL_DEREF)
-    diags = ecu.clang_analyze(tmp_path, clang)
+    diags = clang_analyze(tmp_path, clang)
     text = "\n".join(diags)
     assert "null pointer" in text.lower(), diags
     assert "out of bound" in text.lower(), diags  # the alpha.security.ArrayBoundV2 checker ran
@@ -102,5 +103,5 @@ def test_clang_analyzer_reports_known_defects(tmp_path: Path) -> None:
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_clang_analyzer_is_clean(variants: dict[str, Built], variant: str) -> None:
     clang = need("clang")
-    diags = ecu.clang_analyze(variants[variant].path, clang)
+    diags = clang_analyze(variants[variant].path, clang)
     assert diags == [], "\n".join(diags)

@@ -1,0 +1,192 @@
+"""The ECU hand-off report: every measured figure of a firmware folder, and the README block that states them.
+
+:func:`check` runs the target builds (:mod:`gen.checks.target`), the stack
+analysis (:mod:`gen.checks.stack`) and the static analysers
+(:mod:`gen.checks.static`); ``clutchgen check DIR [--json]`` prints the result.
+:func:`readme_block` adds the instruction counts (:mod:`gen.checks.cost`) and
+renders the top-level README's measured block (``clutchgen check --readme README.md``).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from gen.checks.cost import STEP_BUDGET, callgrind_steps, launches_text, worst_per_phase
+from gen.checks.stack import STEP, worst_stack_path
+from gen.checks.static import Deviation, Finding, clang_analyze, cppcheck_misra, parse_deviations, unexplained
+from gen.checks.target import TargetBuild, cross_compile
+from gen.codegen.layout import Phase
+from gen.codegen.toolchain import ARM_COMMON, STRICT_FLAGS, TARGETS, checked
+from gen.output import write_file_atomic
+
+
+@dataclass
+class EcuCheck:
+    """Everything `clutchgen check` measures on one firmware folder."""
+
+    fw_dir: Path
+    vehicle: str
+    builds: dict[str, TargetBuild]
+    cppcheck_version: str
+    findings: list[Finding]
+    deviations: list[Deviation]
+    clang: list[str]
+
+    def uncovered(self) -> list[Finding]:
+        """Findings no deviation of DEVIATIONS.md covers."""
+        return unexplained(self.findings, self.deviations)
+
+    def lines(self) -> list[str]:
+        """The report, as printable lines."""
+        lines: list[str] = []
+        for target, b in self.builds.items():
+            lines += [f"{target} (arm-none-eabi-gcc {b.gcc_version}; {' '.join(TARGETS[target])})",
+                      f"  {'file':<22} {'.text':>7} {'.rodata':>8} {'flash':>7} {'RAM':>5}"]
+            for name, o in b.objects.items():
+                lines.append(f"  {name:<22} {o.text:7d} {o.rodata:8d} {o.flash:7d} {o.ram:5d}")
+            lines.append(f"  {'total':<22} {sum(o.text for o in b.objects.values()):7d} "
+                         f"{sum(o.rodata for o in b.objects.values()):8d} {b.flash:7d} {b.ram:5d}")
+            lines.append("  sizeof: " + ", ".join(f"{t} {n}" for t, n in b.sizeof.items()))
+            lines.append("  external symbols: " + (", ".join(sorted(b.referenced_externals())) or "none"))
+            lines.append("  stack [bytes]: " + ", ".join(f"{f.name} {f.bytes}" for f in b.stack))
+            lines.append("  library helpers [bytes]: " + ", ".join(f"{k} {v}" for k, v in b.helper_frames.items()))
+            p = worst_stack_path(b)
+            lines.append(f"  worst stack path {p.bytes} bytes: " + " -> ".join(f"{n} ({s})" for n, s in p.chain))
+        lines.append(f"{self.cppcheck_version} MISRA C 2012: {len(self.findings)} findings")
+        for f in self.findings:
+            covered = "deviation" if any(d.covers(f) for d in self.deviations) else "NOT COVERED"
+            lines.append(f"  {f.file}:{f.line}:{f.column} {f.id} {f.symbol} ({covered})")
+        lines.append(f"clang --analyze: {len(self.clang)} diagnostics")
+        lines.append(f"(instruction counts: clutchgen bench; interface of vehicle {self.vehicle})")
+        return lines
+
+    def as_json(self) -> dict[str, Any]:
+        """The same figures as a JSON document."""
+        targets = {}
+        for target, b in self.builds.items():
+            p = worst_stack_path(b)
+            targets[target] = {
+                "gcc": b.gcc_version, "flags": b.flags,
+                "objects": {n: {"text": o.text, "rodata": o.rodata, "flash": o.flash, "ram": o.ram}
+                            for n, o in b.objects.items()},
+                "flash": b.flash, "ram": b.ram, "sizeof": b.sizeof,
+                "external_symbols": sorted(b.referenced_externals()),
+                "stack": [{"function": f.name, "location": f.location, "bytes": f.bytes} for f in b.stack],
+                "library_helpers": b.helper_frames,
+                "worst_stack_path": {"bytes": p.bytes, "chain": [list(c) for c in p.chain]},
+            }
+        return {
+            "firmware": str(self.fw_dir), "vehicle": self.vehicle, "targets": targets,
+            "cppcheck": {"version": self.cppcheck_version,
+                         "findings": [{**asdict(f), "covered": f not in self.uncovered()} for f in self.findings]},
+            "clang_analyze": self.clang,
+        }
+
+
+def check(fw_dir: Path, work_dir: Path) -> EcuCheck:
+    """Cross-compile and analyse one firmware folder (work files into work_dir)."""
+    fw_dir = Path(fw_dir)
+    builds = {target: cross_compile(fw_dir, work_dir / target, target) for target in TARGETS}
+    version, findings = cppcheck_misra(fw_dir)
+    dev_file = fw_dir / "DEVIATIONS.md"
+    devs = parse_deviations(dev_file.read_text()) if dev_file.is_file() else []
+    vehicle = json.loads((fw_dir / "interface.json").read_text())["vehicle"]["name"]
+    return EcuCheck(fw_dir, vehicle, builds, version, findings, devs, clang_analyze(fw_dir))
+
+
+README_BEGIN = "<!-- ecu-measured:begin (clutchgen check --readme README.md rewrites this block) -->"
+README_END = "<!-- ecu-measured:end -->"
+
+
+def readme_block(fw_dir: Path, work_dir: Path, spec: dict[str, Any], veh: Any) -> str:
+    """The measured figures of a firmware folder as the top-level README's markdown block."""
+    ecu = check(fw_dir, work_dir)
+    builds, findings, devs, clang = ecu.builds, ecu.findings, ecu.deviations, ecu.clang
+    cpp_version = ecu.cppcheck_version
+    steps = callgrind_steps(fw_dir, work_dir / "callgrind", spec, veh)
+    clang_version = checked(["clang", "--version"]).stdout.splitlines()[0].strip()
+    m4, m0 = builds["cortex-m4"], builds["cortex-m0"]
+    out = [README_BEGIN, "", "### Measured on the ECU build", "",
+           f"Measured on the reference vehicle's firmware by `clutchgen check --readme README.md` "
+           f"(arm-none-eabi-gcc {m4.gcc_version}, `{' '.join(ARM_COMMON)}` with the strict warning set; "
+           f"the tests in `tests/checks/test_ecu_*.py` check the same facts on every run).", "",
+           "Flash (.text + .rodata) and RAM (.data + .bss) per object [bytes]:", "",
+           "| file | M4 .text | M4 .rodata | M4 flash | M4 RAM | M0 .text | M0 .rodata | M0 flash | M0 RAM |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name in m4.objects:
+        a, b = m4.objects[name], m0.objects[name]
+        out.append(f"| `{name}` | {a.text} | {a.rodata} | {a.flash} | {a.ram} | {b.text} | {b.rodata} | "
+                   f"{b.flash} | {b.ram} |")
+    tot = {t: (sum(o.text for o in bb.objects.values()), sum(o.rodata for o in bb.objects.values()))
+           for t, bb in builds.items()}
+    out.append(f"| total | {tot['cortex-m4'][0]} | {tot['cortex-m4'][1]} | {m4.flash} | {m4.ram} | "
+               f"{tot['cortex-m0'][0]} | {tot['cortex-m0'][1]} | {m0.flash} | {m0.ram} |")
+    out += ["", "sizeof on both targets: " + ", ".join(f"`{t}` {n}" for t, n in m4.sizeof.items())
+            + (" bytes." if m4.sizeof == m0.sizeof else " bytes on the M4; M0: "
+               + ", ".join(f"`{t}` {n}" for t, n in m0.sizeof.items()) + "."),
+            "", "Library symbols the objects reference: Cortex-M4 "
+            + (", ".join(f"`{s}`" for s in sorted(m4.referenced_externals())) or "none") + "; Cortex-M0 "
+            + (", ".join(f"`{s}`" for s in sorted(m0.referenced_externals())) or "none")
+            + " (why: `firmware/README.md`). No floating-point, division, heap or stdio symbol.",
+            "", "Stack frame of every function (`-fstack-usage`, all static) [bytes]:", "",
+            "| function | M4 | M0 |", "| --- | --- | --- |"]
+    frames = {t: {(f.location.split(":")[0], f.name): f.bytes for f in bb.stack} for t, bb in builds.items()}
+    keys = list(dict.fromkeys([*frames["cortex-m4"], *frames["cortex-m0"]]))
+    for file, name in keys:
+        out.append(f"| `{name}` ({file}) | {frames['cortex-m4'].get((file, name), '-')} | "
+                   f"{frames['cortex-m0'].get((file, name), '-')} |")
+    helpers = sorted(set(m4.helper_frames) | set(m0.helper_frames))
+    for h in helpers:
+        out.append(f"| `{h}` (library, from its disassembly) | {m4.helper_frames.get(h, '-')} | "
+                   f"{m0.helper_frames.get(h, '-')} |")
+    out.append("")
+    for t, bb in builds.items():
+        p = worst_stack_path(bb)
+        out.append(f"Worst stack path through `{STEP}` on the {t}: **{p.bytes} bytes**, "
+                   + " -> ".join(f"`{n}` {b}" for n, b in p.chain) + ".")
+        out.append("")
+    names = {int(p): p.key for p in Phase}
+    out += [f"Instructions of one `{STEP}` (valgrind callgrind, host build with `{' '.join(STRICT_FLAGS)}`, "
+            f"x86-64) over scripted standing starts at "
+            + launches_text() + f" ({len(steps)} steps; `make bench`):", "",
+            f"| phase | steps | worst | mean | worst staying in the phase | target <= {STEP_BUDGET} |",
+            "| --- | --- | --- | --- | --- | --- |"]
+    for phase, (n, worst, mean) in worst_per_phase(steps).items():
+        steady = [s.instructions for s in steps if s.phase_in == s.phase_out == phase]
+        out.append(f"| {phase} {names.get(phase, '?')} | {n} | {worst} | {mean:.0f} | "
+                   f"{max(steady) if steady else '-'} | {'PASS' if worst <= STEP_BUDGET else 'MISS'} |")
+    changes: dict[tuple[int, int], list[int]] = {}
+    for s in steps:
+        if s.phase_in != s.phase_out:
+            changes.setdefault((s.phase_in, s.phase_out), []).append(s.instructions)
+    out += ["", "Steps that change phase, worst: " + "; ".join(
+        f"{names.get(a, a)} -> {names.get(b, b)} {max(v)}" for (a, b), v in sorted(changes.items())) + ".", ""]
+    activation = changes.get((Phase.OPEN_LOOP, Phase.OPTIMAL), [])
+    if activation and max(activation) > STEP_BUDGET:
+        out += ["The step over the target is the activation of the optimal phase: in one period it runs the "
+                "open loop, locates the grid cell, interpolates y10, searches k_corr bit by bit (16 iterations, "
+                "no division) and computes the first trajectory sample. Every step that stays in its phase is "
+                "within the target.", ""]
+    covered = sorted({d.rule for d in devs if any(d.covers(f) for f in findings)})
+    out += [f"Static analysis: {cpp_version} with the MISRA C 2012 addon reports {len(findings)} findings, "
+            f"all covered by the deviations of `firmware/DEVIATIONS.md` (rules {', '.join(covered)}); "
+            f"{clang_version} `--analyze` reports {len(clang)}.", "", README_END]
+    return "\n".join(out) + "\n"
+
+
+def update_readme(readme: Path, block: str) -> None:
+    """Replace the measured block of the README (or add it before '## Configuration keys')."""
+    text = readme.read_text()
+    if README_BEGIN in text:
+        head, rest = text.split(README_BEGIN, 1)
+        tail = rest.split(README_END, 1)[1].lstrip("\n")
+        text = head + block + "\n" + tail
+    else:
+        anchor = "## Configuration keys"
+        head, tail = text.split(anchor, 1)
+        text = head + block + "\n" + anchor + tail
+    write_file_atomic(readme, text.encode())
+

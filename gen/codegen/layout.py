@@ -1,0 +1,203 @@
+"""The layout of the generated C's data, in one place: the phases, the state structs and the interface.
+
+Everything that names a field of ``clutch_ctrl_t`` (and of its sub-structs
+``clutch_observer_t``, ``clutch_delay_t``, ``clutch_cell_t``) or of the in/out
+structs derives from the tuples here: the struct blocks of the C headers
+(``templates/_macros.j2``), the cffi declarations (``templates/harness/cffi.cdef.j2``),
+the sizes and offsets of :func:`gen.codegen.toolchain.struct_layout`, the
+integer twin's state order (:func:`gen.twins.twin.flatten`), the fuzz harness's
+state X-macros (``templates/harness/fuzz_limits.h.j2``) and the trace replay.
+The phase numbers are :class:`Phase`: the header's ``CLUTCH_PHASE_*``,
+``interface.json`` and every Python module read them from it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+
+class Phase(IntEnum):
+    """Phases of a launch: the values of the output ``phase`` and of ``clutch_ctrl_t.phase``."""
+
+    IDLE = 0
+    OPEN_LOOP = 1
+    OPTIMAL = 2
+    LOCKED = 3
+    FALLBACK = 4
+
+    @property
+    def key(self) -> str:
+        """The name in interface.json and in ``CLUTCH_PHASE_<KEY>``: 'open_loop'."""
+        return self.name.lower()
+
+    @property
+    def label(self) -> str:
+        """How the documents name it: 'open loop', 'fallback (conventional strategy)'."""
+        return _LABELS.get(self, self.key.replace("_", " "))
+
+
+_LABELS = {Phase.FALLBACK: "fallback (conventional strategy)"}
+
+
+def phases() -> dict[str, int]:
+    """{key: number} of every phase, in number order (interface.json's "phases")."""
+    return {p.key: int(p) for p in Phase}
+
+
+def phase_doc() -> str:
+    """'0 idle, 1 open loop, ...': the meaning of the output ``phase``."""
+    return ", ".join(f"{int(p)} {p.label}" for p in Phase)
+
+
+# --------------------------------------------------------------------------- the state structs
+
+
+@dataclass(frozen=True)
+class Field:
+    """One member of a generated struct.
+
+    ``ctype`` is a ``<stdint.h>`` type or the name of another struct of
+    :data:`STRUCTS`; ``length`` the C macro of an array's length; ``fmt`` the key
+    of ``spec["fmt"]`` whose fixed-point format (e.g. 'int32_t Q21 [N m]') ends
+    the comment; ``doc`` may hold ``{ie_max}`` / ``{ic_max}`` (the last cell of
+    each grid axis), filled in by the renderer.
+    """
+
+    name: str
+    ctype: str
+    doc: str
+    fmt: str | None = None
+    length: str | None = None
+
+    @property
+    def signed(self) -> bool:
+        """A signed integer member (int8_t .. int32_t)."""
+        return self.ctype.startswith("int")
+
+    def declaration(self, length: str | None = None) -> str:
+        """'int16_t line[CLUTCH_DELAY_STEPS]' (or with the given length), without the ';'."""
+        if self.length is None:
+            return f"{self.ctype} {self.name}"
+        return f"{self.ctype} {self.name}[{self.length if length is None else length}]"
+
+
+@dataclass(frozen=True)
+class Struct:
+    """A generated struct: its C name, the header that declares it, its members in order.
+
+    ``width`` is the column (after the indent) at which the members' comments start.
+    """
+
+    name: str
+    header: str
+    fields: tuple[Field, ...]
+    width: int
+
+    def field(self, name: str) -> Field:
+        """The member called name."""
+        return next(f for f in self.fields if f.name == name)
+
+
+CELL = Struct("clutch_cell_t", "clutch_interp.h", (
+    Field("ie", "uint16_t", "Gamma_e0 cell, 0..{ie_max}"),
+    Field("ic", "uint16_t", "dGamma_c cell, 0..{ic_max}"),
+    Field("we", "int32_t", "weight of cell ie + 1, Q15, 0..32768"),
+    Field("wc", "int32_t", "weight of cell ic + 1, Q15, 0..32768"),
+    Field("dg", "int32_t", "dGamma_c clamped to the grid", fmt="torque"),
+    Field("gcf", "int32_t", "Gamma_cf(Gamma_e0 clamped)", fmt="torque"),
+), width=16)
+
+OBSERVER = Struct("clutch_observer_t", "clutch_observer.h", (
+    Field("omega_hat", "int32_t", "engine speed estimate at t - tau_0", fmt="speed"),
+    Field("gamma_c_hat", "int32_t", "clutch torque estimate at t - tau_0", fmt="torque"),
+), width=22)
+
+#: The C macro of the delay line's length (``clutch_predictor.h``).
+DELAY_LENGTH = "CLUTCH_DELAY_STEPS"
+
+DELAY = Struct("clutch_delay_t", "clutch_predictor.h", (
+    Field("line", "int16_t", "raw engine torque estimates, interface format", length=DELAY_LENGTH),
+    Field("head", "uint16_t", "next slot to overwrite"),
+), width=35)
+
+CTRL = Struct("clutch_ctrl_t", "clutch_ctrl.h", (
+    Field("obs", OBSERVER.name, "Theorem 1 observer, at t - tau_0"),
+    Field("delay", DELAY.name, "engine torque estimates awaiting alignment"),
+    Field("cell", CELL.name, "trajectory chosen at activation"),
+    Field("clutch_cmd", "int32_t", "clutch torque command", fmt="torque"),
+    Field("engine_cmd", "int32_t", "engine torque command", fmt="torque"),
+    Field("gamma_e0", "int32_t", "engine torque held in phase 2", fmt="torque"),
+    Field("k_corr", "int32_t", "friction correction fixed at activation", fmt="kcorr"),
+    Field("slip_ref", "int32_t", "y1*(t) of this period (0 outside phase 2)", fmt="speed"),
+    Field("k", "uint16_t", "periods since activation"),
+    Field("phase", "uint8_t", "CLUTCH_PHASE_*"),
+), width=25)
+
+#: The state structs, every one after the structs it contains (the order of a C declaration).
+STRUCTS: tuple[Struct, ...] = (CELL, OBSERVER, DELAY, CTRL)
+BY_NAME = {s.name: s for s in STRUCTS}
+
+
+@dataclass(frozen=True)
+class Leaf:
+    """A scalar or array member reached from a struct: its C path ('obs.omega_hat') and its field."""
+
+    path: str
+    field: Field
+
+
+def leaves(struct: Struct, prefix: str = "") -> tuple[Leaf, ...]:
+    """The integer members of struct, nested structs expanded, in declaration (memory) order."""
+    out: list[Leaf] = []
+    for f in struct.fields:
+        if f.ctype in BY_NAME:
+            out += leaves(BY_NAME[f.ctype], f"{prefix}{f.name}.")
+        else:
+            out.append(Leaf(prefix + f.name, f))
+    return tuple(out)
+
+
+# --------------------------------------------------------------------------- the interface
+
+
+@dataclass(frozen=True)
+class Signal:
+    """One member of ``clutch_ctrl_in_t`` / ``clutch_ctrl_out_t``.
+
+    ``quantity`` picks the interface format ('weight' Q15, 'speed', 'torque', or
+    'phase' for the integer phase); ``lo`` and ``hi`` name the physical bounds
+    [SI] among the design's: '0', '1', 'speed_max', 'torque_max', 'clamp_torque',
+    each optionally negated with a leading '-'.
+    """
+
+    name: str
+    ctype: str
+    quantity: str
+    unit: str
+    lo: str
+    hi: str
+    doc: str
+
+
+INPUTS: tuple[Signal, ...] = (
+    Signal("pedal", "int16_t", "weight", "1", "0", "1", "throttle pedal position"),
+    Signal("engine_speed_can", "int16_t", "speed", "rad/s", "0", "speed_max", "engine speed as last received on CAN"),
+    Signal("engine_torque_can", "int16_t", "torque", "N m", "-torque_max", "torque_max",
+           "engine ECU's engine torque estimate"),
+    Signal("gearbox_speed", "int16_t", "speed", "rad/s", "-speed_max", "speed_max",
+           "gearbox input speed measured by the gearbox unit"),
+)
+OUTPUTS: tuple[Signal, ...] = (
+    Signal("clutch_torque_cmd", "int16_t", "torque", "N m", "0", "clamp_torque", "clutch torque command"),
+    Signal("engine_torque_cmd", "int16_t", "torque", "N m", "0", "torque_max", "engine torque request"),
+    Signal("engine_speed_pred", "int16_t", "speed", "rad/s", "-speed_max", "speed_max",
+           "delay-free engine speed estimate omega_hat(t)"),
+    Signal("clutch_torque_est", "int16_t", "torque", "N m", "-torque_max", "torque_max",
+           "observer's clutch torque estimate Gamma_c_hat(t - tau_0)"),
+    Signal("slip_ref", "int16_t", "speed", "rad/s", "0", "speed_max",
+           "optimal slip y1*(t) being tracked (0 outside phase 2)"),
+    Signal("phase", "uint8_t", "phase", "", "0", "phase_max", phase_doc()),
+)
+#: The in/out structs' C names.
+IN_STRUCT, OUT_STRUCT = "clutch_ctrl_in_t", "clutch_ctrl_out_t"
