@@ -9,6 +9,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from gen.checks.tools import ADDON_DIRS, ToolMissingError, misra_addon
 from gen.codegen.toolchain import CPPCHECK_PLATFORM, ToolError, c_sources, checked, run
 
 #: clang static analyser checkers enabled besides its default set.
@@ -57,6 +58,8 @@ def cppcheck_misra(fw_dir: Path, cppcheck: str = "cppcheck",
     that the system headers are not analysed is suppressed (they are the
     toolchain's, not ours). No inline suppressions are honoured.
     """
+    if misra_addon() is None:
+        raise ToolMissingError("cppcheck's MISRA addon misra.py not found in " + ", ".join(ADDON_DIRS))
     fw_dir = Path(fw_dir).resolve()
     srcs = [str(p) for p in (files if files is not None else c_sources(fw_dir))]
     cmd = [cppcheck, "--addon=misra", "--std=c99", f"--platform={CPPCHECK_PLATFORM}",

@@ -65,13 +65,6 @@ def frac_bits(max_abs: float, ctype: str, headroom: float = 1.0) -> int:
     return f
 
 
-def check_shift(s: int) -> int:
-    """A right shift amount valid for shr_rnd."""
-    if not 1 <= s <= 62:
-        raise ValueError(f"shift {s} outside 1..62")
-    return s
-
-
 @dataclass(frozen=True)
 class Fmt:
     """A fixed-point format: C type and fractional bits; lsb = 2^-frac [unit]."""

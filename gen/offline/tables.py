@@ -164,17 +164,6 @@ def to_npz_bytes(tab: Tables) -> bytes:
     return buf.getvalue()
 
 
-def load_npz(path: str | Path) -> Tables:
-    """Read tables written by :func:`to_npz_bytes`."""
-    with np.load(path) as z:
-        meta = {k[5:]: str(z[k]) for k in z.files if k.startswith("meta_")}
-        return Tables(
-            t=z["t"], gamma_e0=z["gamma_e0"], dgamma_c=z["dgamma_c"], y10=z["y10"],
-            gamma_c_opt=z["gamma_c_opt"], y1_opt=z["y1_opt"], u_opt=z["u_opt"],
-            gamma_cf=z["gamma_cf"], meta=meta,
-        )
-
-
 def plot_families(tab: Tables, out_dir: Path) -> dict[str, bytes]:
     """PNGs of the y1*(t) and Gamma_c*(t) families (the optimal trajectories of Figure 4)."""
     import matplotlib

@@ -140,22 +140,6 @@ def metrics_table(run: MatrixRun, scenarios: Sequence[str] | None = None,
     return "\n".join(lines) + "\n"
 
 
-def nominal_table(run: MatrixRun) -> str:
-    """The README's table: slip time, slip rate at lock and peak jerk of the nominal scenarios, per strategy."""
-    names = [s.name for s in run.scenarios if s.name.startswith("nominal_")]
-    strats = list(run.results)
-    head = ["scenario", *[f"slip time [s] {s}" for s in strats], *[f"dy1/dt at lock [rad/s^2] {s}" for s in strats],
-            *[f"peak jerk [m/s^3] {s}" for s in strats]]
-    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
-    for sc in names:
-        ms = [run.metrics(s, sc) for s in strats]
-        cells = [f"`{sc}`", *[fmt_value(m["slip_time"], 1, "{:.2f}") for m in ms],
-                 *[fmt_value(m["slip_rate_at_lock"], 1, "{:.0f}") for m in ms],
-                 *[fmt_value(m["peak_jerk"], 1, "{:.1f}") for m in ms]]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
 def figures_of(run: MatrixRun, scenario: str, prefix: str = "") -> dict[str, bytes]:
     """The paper's five figures for one scenario (needs all three strategies recorded)."""
     from gen.sim.figures import paper_figures
@@ -216,11 +200,6 @@ METRIC_UNITS: dict[str, str] = {
     "window_complete": "-", "min_engine_speed": "rad/s", "y1_rms": "rad/s", "t_activation": "s",
     "t_sync_predicted": "s", "sync_error": "s",
 }
-
-
-def scenario_names() -> str:
-    """The valid scenario names, comma separated (for error messages)."""
-    return ", ".join(SCENARIOS)
 
 
 @dataclass(frozen=True)

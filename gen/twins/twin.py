@@ -21,11 +21,6 @@ INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
 W_ONE = 1 << 15
 
 
-def cf_sat32(x: int, lo: int, hi: int) -> int:
-    """Twin of cf_sat32."""
-    return sat(x, lo, hi)
-
-
 def cf_gain(x: int, c: int, s: int) -> int:
     """Twin of cf_gain: round(x c / 2^s)."""
     return shr_rnd(x * c, s)

@@ -1,4 +1,4 @@
-"""The code standard, checked with the suite: ruff over the package and the tests (pyproject's rules)."""
+"""The code standard, checked with the suite: ruff (pyproject's rules), the import layers, no dead code, module size."""
 
 from __future__ import annotations
 
@@ -36,3 +36,39 @@ def test_a_back_edge_breaks_the_contract(tmp_path: Path) -> None:
     res = subprocess.run([str(Path(sys.executable).parent / "lint-imports"), "--no-cache"], cwd=tmp_path,
                          capture_output=True, text=True, check=False, env={"PYTHONPATH": str(tmp_path)})
     assert res.returncode != 0 and "gen.config is not allowed to import gen.sim" in res.stdout, res.stdout
+
+
+def _vulture(root: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([str(Path(sys.executable).parent / "vulture"), "gen", "vulture_whitelist.py"], cwd=root,
+                          capture_output=True, text=True, check=False)
+
+
+def test_no_dead_code() -> None:
+    """vulture at its default confidence finds nothing in gen/ (vulture_whitelist.py: names used from
+    templates, tests and decorators, each with a comment)."""
+    res = _vulture(REPO)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_dead_code_is_found(tmp_path: Path) -> None:
+    """The check is live: a copy of the package with one function nobody calls fails it."""
+    import shutil
+
+    shutil.copytree(REPO / "gen", tmp_path / "gen", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(REPO / "vulture_whitelist.py", tmp_path / "vulture_whitelist.py")
+    errors = tmp_path / "gen" / "errors.py"
+    errors.write_text(errors.read_text() + "\n\ndef never_called_anywhere() -> int:\n    return 1\n")
+    res = _vulture(tmp_path)
+    assert res.returncode != 0 and "never_called_anywhere" in res.stdout, res.stdout
+
+
+#: Modules over the 500-line limit, with the reason they are left as they are.
+LONG_MODULES = {
+    "gen/config/__init__.py": "the vehicle schema and its relational checks; its split belongs with the config owner",
+}
+
+
+def test_no_module_over_500_lines() -> None:
+    long = {str(p.relative_to(REPO)): n for p in sorted((REPO / "gen").rglob("*.py"))
+            if (n := len(p.read_text().splitlines())) > 500}
+    assert set(long) <= set(LONG_MODULES), long

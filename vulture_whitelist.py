@@ -1,0 +1,54 @@
+"""Names vulture (``vulture gen vulture_whitelist.py``, tests/cli/test_lint.py) cannot see used.
+
+Each line is used where its comment says: by a jinja2 template, through a
+decorator or a library's attribute protocol, as a record field that is
+serialised or compared as a whole, or by the tests that check it.
+"""
+# ruff: noqa
+from gen import bench
+from gen.checks import dist, ranges, static, target
+from gen.codegen import fixedpoint, layout, quantise, render
+from gen.offline import design, model
+from gen.sim import can, hil, metrics, plant, simulate
+
+bench._default_compiled_once  # registered by the @section decorator, run by bench.run_all
+bench._default_rebuilt  # registered by @section
+bench._default_1ms  # registered by @section
+bench._firmware  # registered by @section
+bench._step_instructions  # registered by @section
+bench._simulator  # registered by @section
+dist.tarfile.TarInfo.mode  # set for tarfile, which writes it into the archive header
+dist.tarfile.TarInfo.mtime  # idem
+dist.tarfile.TarInfo.uid  # idem
+dist.tarfile.TarInfo.gid  # idem
+dist.tarfile.TarInfo.uname  # idem
+dist.tarfile.TarInfo.gname  # idem
+ranges.RangeProbe.unobserved  # the declared rows a corpus never reached: tests/checks/test_fuzz.py
+static.Finding.severity  # a record field: in `clutchgen check --json` (dataclasses.asdict)
+static.Finding.message  # idem, and tests/checks/test_static.py
+target.Frame.qualifier  # a record field of gcc's .su line: tests/checks/test_target.py (all static)
+target.CallGraph.ci_edges  # gcc's own call graph edges, apart: tests/checks/test_target.py
+target.allowed_symbol_table  # firmware/README.md's symbol table read back: tests/checks/test_target.py
+fixedpoint.Fmt.comment  # templates/c/*.j2 ({{ fmt.torque.comment }})
+render._Fmt.comment  # templates/c/*.j2 and templates/_macros.j2
+layout.Field.signed  # templates/harness/fuzz_limits.h.j2
+layout.Field.declaration  # templates/_macros.j2, templates/harness/cffi.cdef.j2
+layout.Struct.width  # templates/_macros.j2 (the comment column)
+quantise.QTable.physical  # the tables in SI units: tests/codegen/test_firmware_gen.py
+design.observer_bound  # Theorem 1's bound: tests/codegen/test_firmware_gen.py
+model.STATE_NAMES  # the five states' names: tests/offline/test_model.py
+model.driveline_rhs  # equation (1): tests/offline/test_model.py against the paper
+can.CanBus.updates  # register updates so far: tests/sim/test_can.py
+hil.CController.observer_state  # the C observer's state: tests/sim/test_hil.py
+metrics.Metrics.oscillation  # a metrics field: reported by gen/sim/report.py (dataclasses.fields)
+metrics.Metrics.shaft_oscillation  # idem
+metrics.Metrics.window_complete  # idem
+metrics.Metrics.y1_rms  # idem
+metrics.Metrics.t_sync_predicted  # idem
+metrics.Metrics.sync_error  # idem
+plant.PlantState.omega_v  # vehicle speed: tests/sim/test_plant.py
+plant.StepInfo.unlocked_now  # an event field of one plant step: tests/sim/test_plant.py
+plant.StepInfo.stalled_now  # idem
+plant.EnergyBudget.residual  # the energy balance's residual: tests/sim/test_plant.py
+simulate.SimResult.energy  # a result field: tests/sim/test_plant.py, gen/sim/montecarlo.py
+simulate.SimResult.final  # the plant state at the end: tests/sim/test_sim_cli.py
