@@ -9,6 +9,7 @@ from gen import bench
 from gen.checks import dist, ranges, static, target
 from gen.codegen import fixedpoint, layout, quantise, render
 from gen.offline import design, model
+from gen.twins import twin
 from gen.sim import can, hil, metrics, plant, simulate
 
 bench._default_compiled_once  # registered by the @section decorator, run by bench.run_all
@@ -52,3 +53,4 @@ plant.StepInfo.stalled_now  # idem
 plant.EnergyBudget.residual  # the energy balance's residual: tests/sim/test_plant.py
 simulate.SimResult.energy  # a result field: tests/sim/test_plant.py, gen/sim/montecarlo.py
 simulate.SimResult.final  # the plant state at the end: tests/sim/test_sim_cli.py
+twin.from_c  # the twin of a cffi struct: tests/helpers/lockstep.py, tests/checks/cffi_sanitized.py

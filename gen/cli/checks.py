@@ -106,7 +106,7 @@ def cmd_dist(args: argparse.Namespace) -> int:
 
     from gen.checks.dist import make_dist
 
-    path = make_dist(Path(args.dir), Path(args.out))
+    path = make_dist(_firmware_dir(args.dir), Path(args.out))
     _say(f"{path}  sha256 {hashlib.sha256(path.read_bytes()).hexdigest()}")
     return 0
 

@@ -118,6 +118,19 @@ def _take(cls: type[Any], vals: list[int], n: int) -> tuple[Any, list[int]]:
     return cls(**kw), vals
 
 
+def from_c(struct: layout.Struct, c: Any) -> Any:
+    """The twin of a C struct of the layout's struct: c is any object with its members as attributes
+    (a cffi cdata), read by the layout's names."""
+    kw: dict[str, Any] = {}
+    for f in struct.fields:
+        v = getattr(c, f.name)
+        if f.ctype in layout.BY_NAME:
+            kw[f.name] = from_c(layout.BY_NAME[f.ctype], v)
+        else:
+            kw[f.name] = [int(x) for x in v] if f.length is not None else int(v)
+    return TWIN_OF[struct.name](**kw)
+
+
 class Twin:
     """All blocks of one generated firmware, as integer Python functions."""
 

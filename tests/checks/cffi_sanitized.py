@@ -21,8 +21,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gen.checks.harness import SANITIZE, spec_of
+from gen.codegen import layout
 from gen.twins.build import load
-from gen.twins.twin import Cell, Ctrl, Delay, Observer
+from gen.twins.twin import from_c
 
 I16 = st.integers(-(2**15), 2**15 - 1)
 
@@ -52,7 +53,7 @@ def main(fw_dir: Path, build_dir: Path, examples: int) -> int:
             lib.clutch_ctrl_init(c)
         else:
             ffi.memmove(c, state, size)
-        s = _twin_state(c) if twin is not None else None
+        s = from_c(layout.CTRL, c) if twin is not None else None
         inp, out = ffi.new("clutch_ctrl_in_t *"), ffi.new("clutch_ctrl_out_t *")
         for x, hold, release in seq:
             for k in range(hold):
@@ -73,14 +74,6 @@ def main(fw_dir: Path, build_dir: Path, examples: int) -> int:
     run()
     print(f"cffi_sanitized: {counts['sequences']} sequences, {counts['steps']} steps, clean")
     return 0
-
-
-def _twin_state(c: object) -> Ctrl:
-    o = c  # type: ignore[assignment]
-    return Ctrl(obs=Observer(o.obs.omega_hat, o.obs.gamma_c_hat), delay=Delay(list(o.delay.line), o.delay.head),
-                cell=Cell(o.cell.ie, o.cell.ic, o.cell.we, o.cell.wc, o.cell.dg, o.cell.gcf),
-                clutch_cmd=o.clutch_cmd, engine_cmd=o.engine_cmd, gamma_e0=o.gamma_e0, k_corr=o.k_corr,
-                slip_ref=o.slip_ref, k=o.k, phase=o.phase)
 
 
 if __name__ == "__main__":

@@ -9,23 +9,19 @@ from typing import Any
 
 import numpy as np
 
-from gen.twins.twin import Cell, Ctrl, Delay, Observer
+from gen.codegen import layout
+from gen.twins.twin import Cell, Ctrl, from_c
 from helpers.fwfixtures import Built
 
 
 def py_cell(c: Any) -> Cell:
     """The twin's cell of a C clutch_cell_t."""
-    return Cell(c.ie, c.ic, c.we, c.wc, c.dg, c.gcf)
+    return from_c(layout.CELL, c)  # type: ignore[no-any-return]
 
 
 def c_ctrl_state(c: Any) -> Ctrl:
-    return Ctrl(
-        obs=Observer(c.obs.omega_hat, c.obs.gamma_c_hat),
-        delay=Delay(list(c.delay.line), c.delay.head),
-        cell=py_cell(c.cell),
-        clutch_cmd=c.clutch_cmd, engine_cmd=c.engine_cmd, gamma_e0=c.gamma_e0, k_corr=c.k_corr,
-        slip_ref=c.slip_ref, k=c.k, phase=c.phase,
-    )
+    """The twin's state of a C clutch_ctrl_t."""
+    return from_c(layout.CTRL, c)  # type: ignore[no-any-return]
 
 
 def run_both(b: Built, steps: list[dict[str, int]]) -> tuple[list[dict[str, int]], list[dict[str, int]]]:
@@ -41,8 +37,7 @@ def run_both(b: Built, steps: list[dict[str, int]]) -> tuple[list[dict[str, int]
         inp.pedal, inp.engine_speed_can = x["pedal"], x["engine_speed_can"]
         inp.engine_torque_can, inp.gearbox_speed = x["engine_torque_can"], x["gearbox_speed"]
         lib.clutch_ctrl_step(c, inp, out)
-        oc = {k: getattr(out, k) for k in ("clutch_torque_cmd", "engine_torque_cmd", "engine_speed_pred",
-                                           "clutch_torque_est", "slip_ref", "phase")}
+        oc = {o.name: getattr(out, o.name) for o in layout.OUTPUTS}
         ot = tw.ctrl_step(s, x)
         assert oc == ot, f"step {n}: C {oc} != twin {ot}"
         assert c_ctrl_state(c) == s, f"step {n}: state differs"
