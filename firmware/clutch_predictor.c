@@ -3,6 +3,7 @@
  * (vehicle file SHA-256 e898fa65f707d54759f6d430fcb867dec455a09ed48a198d1567e6fbbb67492a). Do not edit: regenerate with
  * `clutchgen firmware`. Pure C99, <stdint.h> types only: no floating point,
  * no dynamic memory, no recursion, every loop bounded by a constant.
+ * Rendered from templates/c/clutch_predictor.c.j2.
  */
 /* clutch_predictor.c: see clutch_predictor.h. */
 #include "clutch_predictor.h"

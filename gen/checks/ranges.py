@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
-from gen.codegen.fixedpoint import sat
+from gen.codegen.fixedpoint import sat, shr_rnd
 from gen.twins import twin as twin_mod
 from gen.twins.twin import Ctrl, Observer, Twin
 
@@ -163,7 +163,7 @@ class ProbedTwin(Twin):
         gamma_e = self.launch_lookup(pedal, "engine")
         gamma_c_hat = sat(s.obs.gamma_c_hat, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
         self.probe.see("y1", y1)
-        self.probe.see("dgamma_c", gamma_c_hat - twin_mod.shr_rnd(gamma_e * c["CF_RATIO"], c["CF_RATIO_SHIFT"]))
+        self.probe.see("dgamma_c", gamma_c_hat - shr_rnd(gamma_e * c["CF_RATIO"], c["CF_RATIO_SHIFT"]))
         super()._open_loop(s, pedal, y1, omega_pred)
 
     def k_corr_of(self, cmd: int, est: int) -> int:
@@ -184,6 +184,6 @@ class ProbedTwin(Twin):
             gamma_c_ref, y1_ref = Twin.interp_traj(self, s.cell, s.k)
             k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])
             self.probe.see("k_corr_times_gamma_c_ref", k_corr * gamma_c_ref)
-            self.probe.see("cmd", twin_mod.shr_rnd(k_corr * gamma_c_ref, 14) + Twin.stab(self, y1, y1_ref))
+            self.probe.see("cmd", shr_rnd(k_corr * gamma_c_ref, 14) + Twin.stab(self, y1, y1_ref))
         super()._optimal(s, pedal, y1, omega_pred)
 

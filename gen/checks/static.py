@@ -38,7 +38,7 @@ class Finding:
 
 
 def _identifier_at(lines: list[str], line: int, column: int) -> str:
-    """The identifier a finding points at (the macro name of a #define at column 0)."""
+    """The identifier a finding points at (the macro name of a `#define` line, at column 0)."""
     if not 1 <= line <= len(lines):
         return ""
     text = lines[line - 1]

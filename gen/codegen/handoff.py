@@ -178,4 +178,5 @@ def render_handoff(spec: dict[str, Any], file_names: list[str]) -> dict[str, byt
     env.filters["a2l_string"] = a2l_string
     env.filters["a2l_axis_format"] = a2l_axis_format
     ctx = handoff_context(spec, file_names)
-    return {name: env.get_template(f"docs/{name}.j2").render(ctx).encode() for name in HANDOFF_FILES}
+    return {name: env.get_template(f"docs/{name}.j2").render(ctx, template=f"docs/{name}.j2").encode()
+            for name in HANDOFF_FILES}

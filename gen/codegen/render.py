@@ -2,7 +2,8 @@
 
 jinja2 is set up as CVXPYgen does (StrictUndefined, trim_blocks,
 lstrip_blocks, keep_trailing_newline); every template in ``templates/`` is
-named after its output (``clutch_interp.c.j2`` renders ``clutch_interp.c``).
+named after its output (``clutch_interp.c.j2`` renders ``clutch_interp.c``), and every rendered
+file's banner names its template (the variable ``template``).
 Nothing here writes to disk: :func:`render_c` returns {file name: bytes}.
 """
 
@@ -83,7 +84,8 @@ def render_c(spec: dict[str, Any]) -> dict[str, bytes]:
     """Every C source and header."""
     env = environment()
     ctx = context(spec)
-    return {name: env.get_template(f"c/{name}.j2").render(ctx).encode() for name in C_TEMPLATES}
+    return {name: env.get_template(f"c/{name}.j2").render(ctx, template=f"c/{name}.j2").encode()
+            for name in C_TEMPLATES}
 
 
 def render_harness(name: str, **ctx: Any) -> str:

@@ -172,7 +172,7 @@ class ReferenceController:
             self._idle(pedal, y1)
         else:
             {Phase.OPEN_LOOP: self._open_loop, Phase.OPTIMAL: self._optimal, Phase.LOCKED: self._locked_p,
-             Phase.FALLBACK: self._fallback, Phase.IDLE: self._idle}[s.phase](pedal, y1)
+             Phase.FALLBACK: self._fallback, Phase.IDLE: self._idle}[Phase(s.phase)](pedal, y1)
         return {
             "clutch_torque_cmd": s.clutch_cmd, "engine_torque_cmd": s.engine_cmd,
             "engine_speed_pred": omega_pred, "clutch_torque_est": s.obs.gamma_c_hat,
