@@ -33,3 +33,12 @@ class SolveError(Exception):
             f"clutchgen: error: grid point Gamma_e0 = {self.gamma_e0:g} N m, "
             f"dGamma_c = {self.dgamma_c:g} N m: {self.reason}"
         )
+
+
+class ToolError(RuntimeError):
+    """An external tool (compiler, analyser, fuzzer) failed on the generated C (exit status 1)."""
+
+
+class ToolMissingError(ToolError):
+    """An external tool (clang with libFuzzer, frama-c, llvm-cov, cppcheck's MISRA addon) is not installed
+    (exit status 2)."""

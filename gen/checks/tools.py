@@ -9,11 +9,9 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from gen.codegen.toolchain import ToolError
+from gen.errors import ToolMissingError
 
-
-class ToolMissingError(ToolError):
-    """An external tool (clang with libFuzzer, frama-c, llvm-cov, cppcheck's MISRA addon) is not installed."""
+__all__ = ["ADDON_DIRS", "ToolMissingError", "misra_addon", "need"]
 
 
 def need(*names: str) -> str:

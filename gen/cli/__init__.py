@@ -13,8 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from gen.cli import checks, pipeline
-from gen.codegen.toolchain import ToolError
-from gen.errors import SolveError, UserError
+from gen.errors import SolveError, ToolError, ToolMissingError, UserError
 
 EXIT_USER_ERROR = 2
 #: Exit status of a check that ran and failed (a finding, an alarm, a tool's error).
@@ -36,13 +35,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script."""
-    args = build_parser().parse_args(argv)
     try:
+        args = build_parser().parse_args(argv)
         return int(args.func(args))
     except (UserError, SolveError) as exc:
         print(exc.line(), file=sys.stderr)
         return EXIT_USER_ERROR
-    except checks.ToolMissingError as exc:
+    except ToolMissingError as exc:
         print(f"clutchgen: error: {exc}", file=sys.stderr)
         return EXIT_USER_ERROR
     except ToolError as exc:

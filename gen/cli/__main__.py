@@ -2,6 +2,10 @@
 
 import sys
 
-from gen.cli import main
+try:
+    from gen.cli import main
+except KeyboardInterrupt:  # interrupted while starting: nothing was written
+    print("clutchgen: interrupted; nothing written", file=sys.stderr)
+    sys.exit(130)
 
 sys.exit(main())

@@ -13,10 +13,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from gen.checks.tools import ToolMissingError
 from gen.errors import UserError
-
-__all__ = ["ToolMissingError", "register"]
 
 
 def _say(line: str) -> None:

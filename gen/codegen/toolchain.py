@@ -22,6 +22,7 @@ from typing import Any
 
 from gen.codegen import layout
 from gen.codegen.render import render_harness
+from gen.errors import ToolError
 
 #: The C standard and the warning set of every build of the firmware; warnings are errors.
 STRICT_WARNINGS = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wsign-conversion",
@@ -62,10 +63,6 @@ def c_sources(fw_dir: Path) -> list[Path]:
 def c_files(fw_dir: Path) -> list[Path]:
     """The generated .c and .h files of a firmware folder, in name order."""
     return sorted(Path(fw_dir).glob("*.[ch]"))
-
-
-class ToolError(RuntimeError):
-    """An external tool (compiler, analyser) failed on the generated C."""
 
 
 def run(cmd: Sequence[str | Path], cwd: Path | None = None,
