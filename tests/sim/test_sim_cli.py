@@ -186,7 +186,7 @@ def test_montecarlo_writes_its_outputs_and_is_reproducible(tmp_path: Path, capsy
 
 
 def test_montecarlo_refuses_a_non_positive_count_or_duration(capsys: pytest.CaptureFixture[str]) -> None:
-    from gen.cli import DURATION_S
+    from gen.cli.pipeline import DURATION_S
 
     status, _, err = run_cli(capsys, "montecarlo", "--n", "0")
     assert status == 2 and len(err.splitlines()) == 1 and "--n" in err
