@@ -8,6 +8,7 @@ serialised or compared as a whole, or by the tests that check it.
 from gen import bench
 from gen.checks import dist, ranges, static, target
 from gen.codegen import fixedpoint, layout, quantise, render
+from gen.interop import fmu, mdf
 from gen.offline import design, model
 from gen.twins import twin
 from gen.sim import can, hil, metrics, plant, simulate
@@ -18,6 +19,7 @@ bench._default_1ms  # registered by @section
 bench._firmware  # registered by @section
 bench._step_instructions  # registered by @section
 bench._simulator  # registered by @section
+bench._fmu  # registered by @section
 dist.tarfile.TarInfo.mode  # set for tarfile, which writes it into the archive header
 dist.tarfile.TarInfo.mtime  # idem
 dist.tarfile.TarInfo.uid  # idem
@@ -54,3 +56,11 @@ plant.EnergyBudget.residual  # the energy balance's residual: tests/sim/test_pla
 simulate.SimResult.energy  # a result field: tests/sim/test_plant.py, gen/sim/montecarlo.py
 simulate.SimResult.final  # the plant state at the end: tests/sim/test_sim_cli.py
 twin.from_c  # the twin of a cffi struct: tests/helpers/lockstep.py, tests/checks/cffi_sanitized.py
+fmu.zipfile.ZipInfo.compress_type  # set for zipfile, which writes it into the FMU's entry headers
+fmu.zipfile.ZipInfo.external_attr  # idem (the entries' modes)
+fmu.zipfile.ZipInfo.create_system  # idem (Unix, so that the modes are read)
+mdf.MDF.start_time  # set on asammdf's header object, written into the MDF4 file
+mdf.FileHistory.abs_time  # set for asammdf, written into the file history block
+mdf.FileHistory.tz_offset  # idem
+mdf.FileHistory.daylight_save_time  # idem
+mdf.MDF.file_history  # set for asammdf, written into the MDF4 file

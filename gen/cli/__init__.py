@@ -1,6 +1,7 @@
 """The ``clutchgen`` command line: a thin facade over the pipeline stages and the checks.
 
-The pipeline's subcommands are in :mod:`gen.cli.pipeline`, the checks' (check,
+The pipeline's subcommands are in :mod:`gen.cli.pipeline`, fmu and replay in
+:mod:`gen.cli.interop`, the checks' (check,
 fuzz, prove, dist, bench, docs) in :mod:`gen.cli.checks`. User errors (bad
 vehicle file, failing grid point, unwritable output, missing tool) print one
 line on stderr and exit with status 2; nothing is written.
@@ -12,7 +13,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from gen.cli import checks, pipeline
+from gen.cli import checks, interop, pipeline
 from gen.errors import SolveError, ToolError, ToolMissingError, UserError
 
 EXIT_USER_ERROR = 2
@@ -29,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     pipeline.register(sub)
+    interop.register(sub)
     checks.register(sub)
     return parser
 

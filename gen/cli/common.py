@@ -63,3 +63,14 @@ def write_tree(path: Path, files: dict[str, bytes]) -> None:
         write_tree_atomic(path, files)
     except OSError as exc:
         raise UserError(str(exc.filename or path), "", f"expected a writable place ({exc.strerror or exc})") from exc
+
+
+def write_file(path: Path, data: bytes, option: str) -> None:
+    """Write one file all or nothing; an OSError becomes a one-line UserError naming option."""
+    from gen.output import write_file_atomic
+
+    try:
+        write_file_atomic(path, data)
+    except OSError as exc:
+        raise UserError(str(exc.filename or path), option,
+                        f"expected a writable place ({exc.strerror or exc})") from exc

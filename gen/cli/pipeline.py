@@ -6,7 +6,16 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from gen.cli.common import add_common, check_destination, choice, progress, updater, vehicle, write_tree
+from gen.cli.common import (
+    add_common,
+    check_destination,
+    choice,
+    progress,
+    updater,
+    vehicle,
+    write_file,
+    write_tree,
+)
 from gen.errors import UserError
 
 #: Default simulated time of a Monte Carlo launch [s] (gen.sim.montecarlo.DURATION, kept here so that
@@ -76,12 +85,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     veh = vehicle(args)
     if args.plot is not None:
         check_destination(Path(args.plot), "--plot", folder=True)
+    if args.mdf is not None:
+        check_destination(Path(args.mdf), "--mdf", folder=False)
 
     from gen.sim.report import metrics_json, metrics_text, simulate_one
 
-    run = simulate_one(veh, args.scenario, args.strategy, args.controller, plot=args.plot is not None)
+    if args.mdf is None:
+        run = simulate_one(veh, args.scenario, args.strategy, args.controller, plot=args.plot is not None)
+    else:
+        from gen.interop.mdf import simulate_recorded
+
+        run, log = simulate_recorded(veh, args.scenario, args.strategy, args.controller, plot=args.plot is not None)
     if args.plot is not None:
         write_tree(Path(args.plot), run.figures)
+    if args.mdf is not None:
+        write_file(Path(args.mdf), log, "--mdf")
     print(metrics_json(run) if args.json else metrics_text(run), end="")
     if args.plot is not None and not args.json and not args.quiet:
         print(f"wrote {len(run.figures)} figures to {args.plot}")
@@ -127,14 +145,24 @@ def cmd_report(args: argparse.Namespace) -> int:
     veh = vehicle(args)
     out = Path(args.out)
     check_destination(out, "--out", folder=True)
+    if args.mdf is not None:
+        check_destination(Path(args.mdf), "--mdf", folder=True)
 
     from gen.sim.report import STRATEGIES, build_report, run_matrix
     from gen.sim.simulate import SCENARIOS
 
+    logs: dict[str, bytes] = {}
     with progress(len(STRATEGIES) + len(SCENARIOS), "report", args.quiet, unit="step") as bar:
-        run = run_matrix(veh, controller=args.controller, progress=updater(bar))
+        if args.mdf is None:
+            run = run_matrix(veh, controller=args.controller, progress=updater(bar))
+        else:
+            from gen.interop.mdf import matrix_logs
+
+            run, logs = matrix_logs(veh, controller=args.controller, progress=updater(bar))
         files = build_report(run, progress=updater(bar))
     write_tree(out, files)
+    if args.mdf is not None:
+        write_tree(Path(args.mdf), logs)
     if not args.quiet:
         print(f"{veh.name}: {len(SCENARIOS)} scenarios x {len(STRATEGIES)} strategies (one fleet each, "
               + ", ".join(f"{k} {v:.2f} s" for k, v in run.walls.items()) + f"); wrote {len(files)} files "
@@ -177,6 +205,7 @@ def register(sub: Any) -> None:
                    help="implementation of the optimal strategy: c (generated fixed point, default) or python")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--plot", metavar="DIR", help="write the paper's Figures 1-5 of this scenario as PNGs here")
+    p.add_argument("--mdf", metavar="FILE", help="write every signal of the launch as an ASAM MDF4 file (.mf4)")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("montecarlo", help="launch dispersed cars with every strategy and report the yields",
@@ -199,4 +228,5 @@ def register(sub: Any) -> None:
     add_common(p)
     p.add_argument("--out", metavar="DIR", default="report", help="output folder (default: report)")
     p.add_argument("--controller", default="c", metavar="KIND", help="c (default) or python")
+    p.add_argument("--mdf", metavar="DIR", help="also write every launch as <scenario>_<strategy>.mf4 (ASAM MDF4) here")
     p.set_defaults(func=cmd_report)

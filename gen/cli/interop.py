@@ -1,0 +1,70 @@
+"""The interop subcommands: fmu (an FMI 2.0 co-simulation FMU) and replay (a recorded MDF4 log through the C)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from gen.cli.common import add_common, check_destination, vehicle, write_file, write_tree
+
+
+def cmd_fmu(args: argparse.Namespace) -> int:
+    """Generate the firmware and pack it as an FMI 2.0 co-simulation FMU (sources and a linux64 binary)."""
+    veh = vehicle(args)
+    out = Path(args.out)
+    check_destination(out, "--out", folder=False)
+
+    from gen.codegen.firmware import generate
+    from gen.interop.fmu import build_fmu
+
+    data = build_fmu(generate(veh).files)
+    write_file(out, data, "--out")
+    if not args.quiet:
+        print(f"{veh.name}: wrote the FMI 2.0 co-simulation FMU {out} ({len(data)} bytes)")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Feed a recorded launch's controller inputs through the generated C; write its outputs and figures."""
+    veh = vehicle(args)
+    out = Path(args.out)
+    check_destination(out, "--out", folder=True)
+
+    from gen.interop.replay import check_log, replay_files
+
+    check_log(args.log)  # a file that is no log fails before the QP sweep
+
+    from gen.codegen.firmware import generate
+
+    r, files = replay_files(args.log, veh, generate(veh).files, args.map)
+    write_tree(out, files)
+    if not args.quiet:
+        same = [k for k in r.recorded if bool((r.outputs[k] == r.recorded[k]).all())]
+        print(f"{veh.name}: replayed {len(r.t)} controller periods of {args.log}; outputs equal to the recording: "
+              f"{len(same)} of {len(r.recorded)} recorded; wrote {len(files)} files to {out} (replay.md)")
+    return 0
+
+
+def register(sub: Any) -> None:
+    """Add the interop subcommands to the subparsers sub."""
+    p = sub.add_parser("fmu", help="pack the generated C as an FMI 2.0 co-simulation FMU",
+                       description="Generate the firmware of the vehicle and wrap it, unchanged, in an FMI 2.0 "
+                       "co-simulation FMU: every interface.json input and output as a variable in physical units, "
+                       "the controller period as the only communication step, the sources and a linux64 binary "
+                       "inside (docs/interop.md).")
+    add_common(p)
+    p.add_argument("--out", metavar="FILE", required=True, help="the .fmu file to write (e.g. clutch_ctrl.fmu)")
+    p.set_defaults(func=cmd_fmu)
+
+    p = sub.add_parser("replay", help="replay a recorded launch (ASAM MDF4) through the generated C",
+                       description="Read the controller inputs of LOG.mf4 (channel names as the A2L's, or mapped "
+                       "by --map), resample them to the controller period by zero-order hold, run them through "
+                       "the vehicle's generated C and write replay.mf4, replay.md and figures comparing the "
+                       "outputs with the recorded ones into DIR (docs/interop.md).")
+    p.add_argument("log", metavar="LOG.mf4", help="the recorded launch")
+    add_common(p)
+    p.add_argument("--map", metavar="MAP.toml", default=None,
+                   help="[channels] signal = \"log channel name\" for the channels named otherwise")
+    p.add_argument("--out", metavar="DIR", required=True, help="output folder (replaced as a whole)")
+    p.set_defaults(func=cmd_replay)
