@@ -4,7 +4,7 @@ jinja2 is set up as CVXPYgen does (StrictUndefined, trim_blocks,
 lstrip_blocks, keep_trailing_newline); every template in ``templates/`` is
 named after its output (``c/clutch_interp.c.j2`` renders ``clutch_interp.c``)
 and gets its own name as ``template``, which the shared ``banner`` macro of
-``_macros.j2`` prints at the top of the file. The rendered C then goes through
+``_macros.j2`` prints at the top of every rendered file. The rendered C then goes through
 clang-format (:mod:`gen.codegen.cformat`), so its layout is the style file's.
 Nothing here writes to disk: :func:`render_c` returns {file name: bytes}.
 """
@@ -22,6 +22,7 @@ import jinja2
 
 from gen.codegen.cformat import column_limit, format_c
 from gen.codegen.fixedpoint import CTYPES
+from gen.codegen.layout import BY_NAME
 from gen.codegen.spectypes import Const, Range, Spec
 
 #: The templates: package data ``gen.templates`` (the repository's top-level ``templates/``).
@@ -103,6 +104,7 @@ def context(spec: Spec) -> dict[str, Any]:
     ctx["cdef"] = _cdef(spec["consts"])
     ctx["c_init"] = c_init
     ctx["t_step_cells"] = spec["design"]["t_step_cells"]
+    ctx["structs"] = BY_NAME
     return ctx
 
 
@@ -115,6 +117,14 @@ def render_c(spec: Spec) -> dict[str, bytes]:
         template = f"c/{name}.j2"
         out[name] = format_c(name, env.get_template(template).render(ctx, template=template)).encode()
     return out
+
+
+def render_harness(name: str, **ctx: Any) -> str:
+    """A template of ``templates/harness/`` (test drivers, harness headers, cffi glue) with ctx.
+
+    The template receives its own path as ``template``, which its banner names.
+    """
+    return environment().get_template(f"harness/{name}").render(ctx, template=f"harness/{name}")
 
 
 #: The C functions whose intermediates each block of the range table lists.

@@ -15,9 +15,9 @@ from helpers.ecu_tools import need
 from helpers.fwfixtures import Built, build_firmware
 
 from gen.codegen.firmware import generate
+from gen.codegen.toolchain import compile_firmware
 from gen.config import load_vehicle
 from gen.offline.design import choose_pole, design_observer, observer_bound
-from gen.twins.build import compile_objects
 
 REPO = Path(__file__).resolve().parents[2]
 CLUTCHGEN = [sys.executable, "-m", "gen.cli"]
@@ -82,7 +82,7 @@ def test_c_has_no_float_no_heap_no_recursion_and_bounded_loops(fw_default: Built
 def test_strict_warning_free_build(fw_root: Path, cc: str, opts: dict[str, object]) -> None:
     need(cc)  # skips with its reason without the compiler (fails in CI), not a FileNotFoundError
     b = build_firmware(fw_root, **opts)
-    compile_objects(b.path, fw_root / f"obj-{cc}-{len(opts)}-{sorted(opts.items())!s:.20}", [], cc=cc)
+    compile_firmware(b.path, fw_root / f"obj-{cc}-{len(opts)}-{sorted(opts.items())!s:.20}", cc=cc)
 
 
 @pytest.mark.slow
