@@ -36,6 +36,7 @@ import numpy as np
 import pyarrow as pa  # type: ignore[import-untyped]
 import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
+from gen.codegen.layout import Phase
 from gen.codegen.spectypes import Spec
 from gen.config import Vehicle
 from gen.sim.hil import FIRMWARE_CACHE, CController, firmware_dir
@@ -44,8 +45,6 @@ from gen.sim.montecarlo import DRAWN, Dispersion, Draw, draw, fleet_of_draw
 from gen.sim.report import make_controller
 from gen.sim.simulate import Controller, simulate
 
-#: Controller phase of the fallback (the C supervisor's phase 4).
-PHASE_FALLBACK = 4
 #: Outcome of a launch: locked without stall (the yield), stalled, or neither by the end of the run.
 STATUSES = ("locked", "stalled", "not_locked")
 
@@ -184,7 +183,7 @@ def _rows(job: VariantJob, index: int, dr: Draw, strategy: str, m: Metrics) -> d
     cols["clutch_friction"] = dr.clutch_friction
     cols["status"] = list(status_of(m))
     cols["success"] = np.asarray(m.success, dtype=bool)
-    cols["fallback"] = np.asarray(m.max_phase == PHASE_FALLBACK, dtype=bool)
+    cols["fallback"] = np.asarray(m.max_phase == Phase.FALLBACK, dtype=bool)
     cols["max_phase"] = np.asarray(m.max_phase, dtype=np.int8)
     cols["lockups"] = np.asarray(m.lockups, dtype=np.int32)
     for field, col, scale in METRIC_COLUMNS:

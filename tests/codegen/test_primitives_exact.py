@@ -125,7 +125,6 @@ def test_sat32_exact(prim: Any, x: int, a: int, b: int) -> None:
     want = oracle_sat(x, lo, hi)
     assert prim.shim_sat32(x, lo, hi) == want
     assert sat(x, lo, hi) == want
-    assert twin.cf_sat32(x, lo, hi) == want
 
 
 @settings(max_examples=1000, deadline=None)

@@ -1,4 +1,4 @@
-"""All generated text comes from templates/, and every rendered file names its template."""
+"""All generated text comes from templates/, and every rendered harness file names its template."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from gen.codegen.render import render_harness
 from gen.codegen.toolchain import cdef
 
 REPO = Path(__file__).resolve().parents[2]
-BANNER = re.compile(r"Rendered from templates/(\S+?\.j2)\b|with `templates/(\S+?\.j2)`|templates/(harness/\S+?\.j2)")
+BANNER = re.compile(r"templates/(harness/\S+?\.j2)")
 
 
 def _template_of(text: str) -> str:
@@ -22,13 +22,7 @@ def _template_of(text: str) -> str:
     return next(g for g in m.groups() if g)
 
 
-def test_every_generated_c_file_and_document_names_its_template(fw_default: Built) -> None:
-    named = [n for n in fw_default.fw.files if n.endswith((".c", ".h", ".a2l")) or n == "DEVIATIONS.md"]
-    assert len(named) >= 14
-    for name in named:
-        template = _template_of(fw_default.fw.files[name].decode())
-        assert Path(template).name == f"{name}.j2", (name, template)
-        assert (REPO / "templates" / template).is_file()
+# The firmware's own files name their template too: tests/codegen/test_c_form.py.
 
 
 @pytest.mark.parametrize("template", ["cffi_shim.c.j2", "probe.c.j2"])
