@@ -20,6 +20,7 @@ from helpers.fwfixtures import Built
 from helpers.lockstep import c_ctrl_state
 
 from gen.codegen.fixedpoint import q, sat
+from gen.codegen.layout import phases
 from gen.twins.twin import Ctrl, Twin, cf_gain
 
 IN_KEYS = ("pedal", "engine_speed_can", "engine_torque_can", "gearbox_speed")
@@ -57,7 +58,7 @@ def _c(b: Built, name: str) -> int:
 
 
 def _phase(b: Built, name: str) -> int:
-    return int(b.twin.phases[name])
+    return phases()[name]  # gen/codegen/layout.py, the one definition
 
 
 def _omega_pred(tw: Twin, s: Ctrl, inp: dict[str, int]) -> int:
