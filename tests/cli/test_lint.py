@@ -1,5 +1,5 @@
 """The code standard, checked with the suite: ruff over the package and the tests (pyproject's rules),
-mypy --strict over the package, and the pipeline's import-linter contract."""
+mypy --strict over the package, the pipeline's import-linter contract, no dead code, module size."""
 
 from __future__ import annotations
 
@@ -64,3 +64,34 @@ def test_no_production_check_is_a_bare_assert() -> None:
                 if not narrowing:
                     bad.append(f"{path.relative_to(REPO)}:{node.lineno}")
     assert not bad, bad
+
+
+def _vulture(root: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([str(Path(sys.executable).parent / "vulture"), "gen", "vulture_whitelist.py"], cwd=root,
+                          capture_output=True, text=True, check=False)
+
+
+def test_no_dead_code() -> None:
+    """vulture at its default confidence finds nothing in gen/ (vulture_whitelist.py: names used from
+    templates, tests and decorators, each with a comment)."""
+    res = _vulture(REPO)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_dead_code_is_found(tmp_path: Path) -> None:
+    """The check is live: a copy of the package with one function nobody calls fails it."""
+    import shutil
+
+    shutil.copytree(REPO / "gen", tmp_path / "gen", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(REPO / "vulture_whitelist.py", tmp_path / "vulture_whitelist.py")
+    errors = tmp_path / "gen" / "errors.py"
+    errors.write_text(errors.read_text() + "\n\ndef never_called_anywhere() -> int:\n    return 1\n")
+    res = _vulture(tmp_path)
+    assert res.returncode != 0 and "never_called_anywhere" in res.stdout, res.stdout
+
+
+def test_no_module_over_500_lines() -> None:
+    """Every module of gen/ is at most 500 lines (the project's standard)."""
+    long = {str(p.relative_to(REPO)): n for p in sorted((REPO / "gen").rglob("*.py"))
+            if (n := len(p.read_text().splitlines())) > 500}
+    assert not long, long

@@ -106,8 +106,8 @@ def test_readme_lists_every_file_and_the_host_sizeof(fw_default: Built) -> None:
 
 
 def test_firmware_doc_has_the_measured_figures() -> None:
-    """docs/firmware-and-formats.md carries the ECU figures in its checks section (gen.checks.ecu --readme)."""
-    from gen.checks.ecu import MEASURED_DOC, README_BEGIN, README_END
+    """docs/firmware-and-formats.md carries the ECU figures in its checks section (clutchgen check --readme)."""
+    from gen.checks.ecu_report import MEASURED_DOC, README_BEGIN, README_END
 
     text = (Path(__file__).resolve().parents[2] / MEASURED_DOC).read_text()
     assert text.count(README_BEGIN) == 1 and text.count(README_END) == 1
@@ -126,7 +126,7 @@ def test_firmware_doc_figures_are_regenerated_numbers(fw_default: Built, tmp_pat
     prose around them may change, the figures may not go stale."""
     from helpers.ecu_tools import need
 
-    from gen.checks.ecu import MEASURED_DOC, README_BEGIN, README_END, readme_block
+    from gen.checks.ecu_report import MEASURED_DOC, README_BEGIN, README_END, readme_block
 
     for tool in ("arm-none-eabi-gcc", "valgrind", "cppcheck", "clang"):
         need(tool)
@@ -141,7 +141,7 @@ def test_firmware_doc_figures_are_regenerated_numbers(fw_default: Built, tmp_pat
 
 def test_measured_block_writer_replaces_or_appends(tmp_path: Path) -> None:
     """update_readme swaps the block between the markers and keeps the rest; without markers it appends."""
-    from gen.checks.ecu import README_BEGIN, README_END, update_readme
+    from gen.checks.ecu_report import README_BEGIN, README_END, update_readme
 
     block = f"{README_BEGIN}\n\nnew figures\n\n{README_END}\n"
     doc = tmp_path / "doc.md"
