@@ -167,8 +167,8 @@ def _interp_consts(b: Builder, veh: Vehicle, d: ControllerDesign, qt: QuantisedT
            "controller period over the table step")
     b.gain("interp", "CF_RATIO", d.cf_ratio, ft, ft, q(max(abs(ge.max), d.torque_max), ft), "1",
            "Gamma_cf / Gamma_e0 = (J_g + J_v) / (J_e + J_g + J_v)")
-    c.add("GCF_MIN", q(float(gamma_cf(veh.driveline, ge.min)), ft) - 1, "int32_t", f"Gamma_cf at the axis start, Q{ft}")
-    c.add("GCF_MAX", q(float(gamma_cf(veh.driveline, ge.max)), ft) + 1, "int32_t", f"Gamma_cf at the axis end, Q{ft}")
+    gcf_min = c.add("GCF_MIN", q(float(gamma_cf(veh.driveline, ge.min)), ft) - 1, "int32_t", f"Gamma_cf at the axis start, Q{ft}")
+    gcf_max = c.add("GCF_MAX", q(float(gamma_cf(veh.driveline, ge.max)), ft) + 1, "int32_t", f"Gamma_cf at the axis end, Q{ft}")
     c.add("HORIZON_STEPS", d.horizon_steps, "uint32_t", "controller periods in the optimal phase")
     if qt.layout == "separable":
         t = qt.tables
@@ -185,9 +185,13 @@ def _interp_consts(b: Builder, veh: Vehicle, d: ControllerDesign, qt: QuantisedT
         f_int = tab.frac if separable else (ft if tab.unit == "N m" else fs)
         lo = int(tab.raw.min()) * 2 ** max(f_int - tab.frac, 0) >> max(tab.frac - f_int, 0)
         hi = int(tab.raw.max()) * 2 ** max(f_int - tab.frac, 0) >> max(tab.frac - f_int, 0)
+        if name != "y10":  # past t_{N-1} the upper sample is the end of the problem at t_s:
+            # 0 for y1* and for both shapes, Gamma_cf (clamped to GCF_MIN .. GCF_MAX) for Gamma_c*.
+            end = (gcf_min, gcf_max) if name == "gamma_c_opt" else (0, 0)
+            lo, hi = min(lo, end[0]), max(hi, end[1])
         where = "in its stored format" if separable else "in the internal format"
         r.add("interp", f"{name}_sample", "int32_t", f_int, tab.unit, lo - 1, hi + 1,
-              f"a sample of {name} {where}")
+              f"a sample of {name} {where}, or its value at t_s")
         r.add("interp", f"{name}_lerp_diff", "int64_t", f_int, tab.unit, lo - hi - 2, hi - lo + 2,
               "difference of two samples inside cf_lerp")
         if separable:

@@ -51,6 +51,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
                  "nonneg", length=5),
         "r": Key("float", 1.0, "SI", "weight on u = dGamma_c/dt", "pos"),
         "u_max": Key("float?", None, "N m/s", "optional actuator rate limit u >= -u_max (absent: none)", "pos"),
+        "lockup_window": Key("float", 0.0, "s", "final window in which |y1_{k+1} - y1_k| / dt <= lockup_slip_rate "
+                             "(0: the paper's problem, no bound)", "nonneg"),
+        "lockup_slip_rate": Key("float", 10.0, "rad/s^2", "largest mean slip rate per step over the final "
+                                "lockup_window", "pos"),
     },
     "grid": {
         "gamma_e0": Key("axis", _axis(30.0, 120.0, 9), "N m", "constant engine torque axis"),

@@ -60,13 +60,24 @@ class Axis:
 
 @dataclass(frozen=True)
 class Optimal:
-    """The offline problem of section 2.2: horizon and dt [s], weights q, r, optional u_max [N m/s]."""
+    """The offline problem of section 2.2: horizon and dt [s], weights q, r, optional u_max [N m/s].
+
+    ``lockup_window`` [s] and ``lockup_slip_rate`` [rad/s^2] bound the mean slip rate
+    |y1_{k+1} - y1_k| / dt over the last lockup_window / dt steps (0: the paper's problem).
+    """
 
     horizon: float
     dt: float
     q: tuple[float, ...]
     r: float
     u_max: float | None
+    lockup_window: float = 0.0
+    lockup_slip_rate: float = 10.0
+
+    @property
+    def window_steps(self) -> int:
+        """Steps of the final window under the slip-rate bound, lockup_window / dt (0: none)."""
+        return round(self.lockup_window / self.dt)
 
     @property
     def N(self) -> int:

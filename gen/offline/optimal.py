@@ -8,6 +8,13 @@ Problem, exactly as in the comment of ``reference.toml``::
                x_0 = x0(y10, Gamma_e0, Gamma_c0)    (section 3.2)
                x_N = x_eq(Gamma_e0)                 (equation (3))
                y1_k >= 0 for k = 0..N,  u_k <= 0   (and u_k >= -u_max if configured)
+               |y1_{k+1} - y1_k| <= s dt for k = N-W..N-1  (W = lockup_window / dt, s = lockup_slip_rate;
+                                                             none when W = 0, the paper's problem)
+
+The last constraint is the flat lock-up of docs/model-and-problem.md: the controller follows
+y1* interpolated linearly between samples, so (y1_{k+1} - y1_k) / dt is exactly the slip rate
+it is asked to follow over step k. Bounding it over the final window bounds the slip rate at a
+lock-up that comes up to W dt before t_s, and then y1 <= s (N - k) dt on that window.
 
 Formulation choices (see docs/model-and-problem.md, "The offline problem"):
 
@@ -63,6 +70,8 @@ class ProblemSpec:
     r: float
     u_max: float | None
     gamma_scale: float  # typical torque [N m], sets the scaling
+    window_steps: int = 0  # W: final steps under the slip-rate bound (0: none)
+    slip_rate_max: float = 0.0  # s: bound on |y1_{k+1} - y1_k| / dt there [rad/s^2]
 
     @property
     def N(self) -> int:
@@ -157,6 +166,9 @@ class EngagementQP:
         ]
         if spec.u_max is not None:
             cons.append(us >= -spec.u_max / sc.u)
+        if spec.window_steps > 0:
+            step = xs[N - spec.window_steps + 1:, 0] - xs[N - spec.window_steps:N, 0]
+            cons.append(cp.abs(step) <= spec.slip_rate_max * spec.dt / Sx[0])
         wq = np.array([spec.q[i] for i in KEPT]) * Sx**2  # weights in scaled units
         dev = xs[:N, :] - np.ones((N, 1)) @ cp.reshape(x_eq, (1, 4), order="C")
         norm = 1.0 / (spec.horizon * float(np.sum(wq) + spec.r * sc.u**2))
@@ -221,7 +233,7 @@ def verify(spec: ProblemSpec, sol: Solution) -> str | None:
 
     Re-simulates the full five-state ZOH model of (2) from x_0 with the returned u,
     then checks x_0 against x0(y10), x_N against x_eq, y1 >= -tol and u <= tol
-    (and u >= -u_max - tol), all in the QP's scaled units.
+    (and u >= -u_max - tol) and the slip-rate bound of the lock-up window, all in the QP's scaled units.
     """
     if sol.status.startswith("solver error"):
         return sol.status
@@ -251,4 +263,8 @@ def verify(spec: ProblemSpec, sol: Solution) -> str | None:
         return f"clutch torque rate u = {np.max(sol.u):.3g} N m/s > 0"
     if spec.u_max is not None and np.min(sol.u) / sc.u < -spec.u_max / sc.u - VERIFY_TOL:
         return f"clutch torque rate u = {np.min(sol.u):.3g} N m/s < -u_max"
+    if spec.window_steps > 0:
+        rate = np.abs(np.diff(sim[spec.N - spec.window_steps:, Y1])) / spec.dt
+        if np.max(rate) > spec.slip_rate_max + VERIFY_TOL * sc.x[0] / spec.dt:
+            return f"slip rate {np.max(rate):.3g} rad/s^2 in the lock-up window > {spec.slip_rate_max:g}"
     return None

@@ -68,6 +68,8 @@ def problem_spec(veh: Vehicle) -> ProblemSpec:
         r=o.r,
         u_max=o.u_max,
         gamma_scale=veh.grid.dgamma_c.max,
+        window_steps=o.window_steps,
+        slip_rate_max=o.lockup_slip_rate,
     )
 
 

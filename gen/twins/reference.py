@@ -70,19 +70,24 @@ class FloatInterp:
         return float(lerp(lo, hi, c.we))
 
     def traj(self, c: FloatCell, k: int) -> tuple[float, float]:
-        """(Gamma_c* [N m], y1* [rad/s]) at t = k T after activation."""
-        n = len(self.tab.t)
-        it, wt = axis_pos(min(k, self.d.horizon_steps) * self.d.t_step_cells, 0.0, 1.0, n)
+        """(Gamma_c* [N m], y1* [rad/s]) at t = k T after activation.
 
-        def tri(v: np.ndarray) -> float:
+        Over the last step [t_{N-1}, t_s) both move linearly to the end of the problem,
+        Gamma_cf(Gamma_e0) and zero slip; from t_s on they hold it.
+        """
+        n = len(self.tab.t)
+        # n + 1 time samples: the last cell [t_{N-1}, t_s) ends at the terminal state (3).
+        it, wt = axis_pos(min(k, self.d.horizon_steps) * self.d.t_step_cells, 0.0, 1.0, n + 1)
+
+        def tri(v: np.ndarray, end: float) -> float:
             def at(i: int, j: int) -> float:
-                return float(lerp(v[i, j, it], v[i, j, it + 1], wt))
+                return float(lerp(v[i, j, it], v[i, j, it + 1] if it + 1 < n else end, wt))
 
             lo = lerp(at(c.ie, c.ic), at(c.ie, c.ic + 1), c.wc)
             hi = lerp(at(c.ie + 1, c.ic), at(c.ie + 1, c.ic + 1), c.wc)
             return float(lerp(lo, hi, c.we))
 
-        return tri(self.tab.gamma_c_opt), tri(self.tab.y1_opt)
+        return tri(self.tab.gamma_c_opt, c.gcf), tri(self.tab.y1_opt, 0.0)
 
 
 @dataclass

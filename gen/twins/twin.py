@@ -126,7 +126,8 @@ class Twin:
     def _time_pos(self, k: int) -> tuple[int, int]:
         c = self.c
         kk = min(k, c["HORIZON_STEPS"])
-        return self._axis_pos(cf_gain(kk, c["T_STEP"], c["T_STEP_SHIFT"]), self.nt - 2)
+        # One cell more than the tables have steps: [t_{N-1}, t_s) ends at the terminal state.
+        return self._axis_pos(cf_gain(kk, c["T_STEP"], c["T_STEP_SHIFT"]), self.nt - 1)
 
     def interp_y10(self, cell: Cell) -> int:
         """Twin of clutch_interp_y10."""
@@ -139,28 +140,32 @@ class Twin:
         hi = cf_lerp(s("y10", ie + 1, ic), s("y10", ie + 1, ic + 1), wc)
         return cf_lerp(lo, hi, we)
 
-    def _tri(self, name: str, ie: int, ic: int, we: int, wc: int, it: int, wt: int) -> int:
-        s = self._sample
-        c00 = cf_lerp(s(name, ie, ic, it), s(name, ie, ic, it + 1), wt)
-        c01 = cf_lerp(s(name, ie, ic + 1, it), s(name, ie, ic + 1, it + 1), wt)
-        c10 = cf_lerp(s(name, ie + 1, ic, it), s(name, ie + 1, ic, it + 1), wt)
-        c11 = cf_lerp(s(name, ie + 1, ic + 1, it), s(name, ie + 1, ic + 1, it + 1), wt)
+    def _tri(self, name: str, ie: int, ic: int, we: int, wc: int, it: int, wt: int, end: int) -> int:
+        """Trilinear; ``end`` is the value at t_s that stands for the sample past t_{N-1}."""
+        def s(i: int, j: int, k: int) -> int:
+            return self._sample(name, i, j, k) if k < self.nt else end
+
+        c00 = cf_lerp(s(ie, ic, it), s(ie, ic, it + 1), wt)
+        c01 = cf_lerp(s(ie, ic + 1, it), s(ie, ic + 1, it + 1), wt)
+        c10 = cf_lerp(s(ie + 1, ic, it), s(ie + 1, ic, it + 1), wt)
+        c11 = cf_lerp(s(ie + 1, ic + 1, it), s(ie + 1, ic + 1, it + 1), wt)
         return cf_lerp(cf_lerp(c00, c01, wc), cf_lerp(c10, c11, wc), we)
 
     def interp_traj(self, cell: Cell, k: int) -> tuple[int, int]:
         """Twin of clutch_interp_traj: (Gamma_c*, y1*)."""
+        c = self.c
         it, wt = self._time_pos(k)
+        gcf = sat(cell.gcf, c["GCF_MIN"], c["GCF_MAX"])
         if self.layout == "separable":
-            c = self.c
             dg = sat(cell.dg, c["DG_MIN"], c["DG_MAX"])
-            gcf = sat(cell.gcf, c["GCF_MIN"], c["GCF_MAX"])
             sc, sy = self.tables["s_c"]["raw"], self.tables["s_y1"]["raw"]
-            s_c = cf_lerp(sc[it], sc[it + 1], wt)
-            s_y1 = cf_lerp(sy[it], sy[it + 1], wt)
+            up = it + 1 < self.nt  # past t_{N-1}, both shapes end at 0 at t_s
+            s_c = cf_lerp(sc[it], sc[it + 1] if up else 0, wt)
+            s_y1 = cf_lerp(sy[it], sy[it + 1] if up else 0, wt)
             return gcf + shr_rnd(s_c * dg, c["S_C_SHIFT"]), shr_rnd(s_y1 * dg, c["S_Y1_SHIFT"])
         ie, ic, we, wc = self._safe_cell(cell)
-        return (self._tri("gamma_c_opt", ie, ic, we, wc, it, wt),
-                self._tri("y1_opt", ie, ic, we, wc, it, wt))
+        return (self._tri("gamma_c_opt", ie, ic, we, wc, it, wt, gcf),
+                self._tri("y1_opt", ie, ic, we, wc, it, wt, 0))
 
     # ---------------------------------------------------------------- observer
     def observer_step(self, o: Observer, omega_bar: int, gamma_e_bar: int) -> None:

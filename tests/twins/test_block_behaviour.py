@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import pytest
 from helpers.fwfixtures import Built
 from hypothesis import given, settings
@@ -118,6 +119,78 @@ def test_interpolator_reproduces_the_sweep_at_grid_nodes(fw_default: Built, i: i
             assert abs(y10 - tb.y10[i, j]) <= _node_bound(b, "y10", tb.y10)
             assert abs(gc - tb.gamma_c_opt[i, j, n]) <= _node_bound(b, "gamma_c_opt", tb.gamma_c_opt[:, :, n])
             assert abs(y1 - tb.y1_opt[i, j, n]) <= _node_bound(b, "y1_opt", tb.y1_opt[:, :, n])
+
+
+def _last_step_bounds(b: Built, ge: float) -> tuple[float, float]:
+    """What the format allows over the last step: the node bound of the sample at t_{N-1}, a torque / speed
+    lsb for each of the two lerp roundings, and for Gamma_cf its CF_RATIO product (half a torque lsb on the
+    clamped Gamma_e0 plus the ratio's stored resolution times Gamma_e0)."""
+    tb = b.fw.tables
+    ft, fs = _frac(b, "torque"), _frac(b, "speed")
+    n = len(tb.t) - 1
+    ratio_err = abs(ge) * 2.0 ** -(_const(b, "CF_RATIO_SHIFT") + 1)
+    bg = _node_bound(b, "gamma_c_opt", tb.gamma_c_opt[:, :, n]) + 3 * 2.0**-ft + ratio_err
+    by = _node_bound(b, "y1_opt", tb.y1_opt[:, :, n]) + 3 * 2.0**-fs
+    return bg, by
+
+
+@pytest.mark.parametrize("layout", ["full", "separable"])
+@pytest.mark.parametrize("i,j", [(0, 0), (8, 7), (4, 3)])
+def test_interpolator_moves_to_the_equilibrium_over_the_last_step(fw_root: Any, fw_default: Built, layout: str,
+                                                                  i: int, j: int) -> None:
+    """Over [t_{N-1}, t_s) the reference runs linearly from the last table sample to the end of the problem,
+    the lurch-free equilibrium (3): y1* = 0 and Gamma_c* = Gamma_cf = (J_g + J_v) Gamma_e0 / (J_e + J_g +
+    J_v), reached at t_s and held after it (never the t_{N-1} sample held over the last step)."""
+    from helpers.fwfixtures import build_firmware
+
+    b = fw_default if layout == "full" else build_firmware(fw_root, table_layout="separable")
+    tb = b.fw.tables
+    p = b.fw.vehicle.driveline
+    ge, dg = float(tb.gamma_e0[i]), float(tb.dgamma_c[j])
+    g_cf = (p.J_g + p.J_v) * ge / (p.J_e + p.J_g + p.J_v)
+    per_cell = round(1 / b.fw.design.t_step_cells)
+    n = len(tb.t) - 1
+    g_last, y_last = float(tb.gamma_c_opt[i, j, n]), float(tb.y1_opt[i, j, n])
+    if layout == "full":
+        bg, by = _last_step_bounds(b, ge)
+    else:  # half an lsb of each shape times dGamma_c, the fit's worst deviation (relative to the largest
+        # Gamma_c* - Gamma_cf and y1*), the roundings of the two lerps and shifts, and Gamma_cf's product
+        rel, t = float(b.spec["separable_error"]), b.spec["tables"]
+        ft, fs = _frac(b, "torque"), _frac(b, "speed")
+        ratio_err = abs(ge) * 2.0 ** -(_const(b, "CF_RATIO_SHIFT") + 1)
+        bg = (float(t["s_c"]["lsb"]) * dg + rel * float(np.max(tb.gamma_c_opt - tb.gamma_cf[:, None, None]))
+              + 3 * 2.0**-ft + ratio_err)
+        by = float(t["s_y1"]["lsb"]) * dg + rel * float(np.max(tb.y1_opt)) + 3 * 2.0**-fs
+    for m in range(per_cell + 3):  # the whole step, t_s and two periods past it
+        w = min(m / per_cell, 1.0)
+        for f in (_traj_c, _traj_twin):
+            _, gc, y1 = f(b, ge, dg, n * per_cell + m)
+            assert abs(gc - (g_last + (g_cf - g_last) * w)) <= bg, (m, gc)
+            assert abs(y1 - y_last * (1 - w)) <= by, (m, y1)
+    for f in (_traj_c, _traj_twin):  # at t_s, exactly the equilibrium's zero slip
+        assert f(b, ge, dg, (n + 1) * per_cell)[2] == 0.0
+
+
+def test_float_reference_moves_to_the_equilibrium_over_the_last_step(fw_default: Built) -> None:
+    """The float reference interpolator has the same last step, exactly: y1* = y1_{N-1} (1 - w) and
+    Gamma_c* = Gamma_c,{N-1} + (Gamma_cf - Gamma_c,{N-1}) w at w = (t - t_{N-1}) / dt, between grid nodes too."""
+    from gen.twins.reference import FloatInterp
+
+    b = fw_default
+    tb = b.fw.tables
+    p = b.fw.vehicle.driveline
+    interp = FloatInterp(tb, b.fw.design)
+    per_cell = round(1 / b.fw.design.t_step_cells)
+    n = len(tb.t) - 1
+    ge, dg = 57.0, 21.0  # inside a cell: corners weighted as trilinear interpolation does
+    cell = interp.cell(ge, dg)
+    g_cf = (p.J_g + p.J_v) * ge / (p.J_e + p.J_g + p.J_v)
+    g_last, y_last = interp.traj(cell, n * per_cell)
+    for m in range(per_cell + 2):
+        w = min(m / per_cell, 1.0)
+        gc, y1 = interp.traj(cell, n * per_cell + m)
+        assert gc == pytest.approx(g_last + (g_cf - g_last) * w, abs=1e-9)
+        assert y1 == pytest.approx(y_last * (1 - w), abs=1e-12)
 
 
 @pytest.mark.parametrize("ge_off,dg_off", [(-25.0, 0.0), (40.0, 0.0), (0.0, -4.0), (0.0, 30.0), (60.0, 60.0),
