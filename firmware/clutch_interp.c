@@ -16,6 +16,11 @@
  * sample. Samples are brought to the internal format before interpolating, so
  * the only rounding is that of each Q15 weight product (half an lsb of the
  * internal format per stage).
+ *
+ * The time axis has one cell more than the tables have steps: the last one,
+ * [t_{N-1}, t_s), runs from the last stored sample to the state the problem
+ * ends in at t_s = t_N, y1* = 0 and Gamma_c* = Gamma_cf(Gamma_e0) (equation
+ * (3)), which no table stores.
  */
 #include "clutch_interp.h"
 #include "clutch_consts.h"
@@ -42,10 +47,14 @@
 #define T_STEP ((int32_t)1073741824)
 /** binary point of T_STEP */
 #define T_STEP_SHIFT (16U)
+/** Gamma_cf at the axis start, Q21 */
+#define GCF_MIN ((int32_t)48534088)
+/** Gamma_cf at the axis end, Q21 */
+#define GCF_MAX ((int32_t)194136358)
 #define W_ONE ((int32_t)32768)  /* weight 1.0 in Q15 */
 #define LAST_IE ((uint16_t)7U)  /* last Gamma_e0 cell, CLUTCH_NE - 2 */
 #define LAST_IC ((uint16_t)6U)  /* last dGamma_c cell, CLUTCH_NC - 2 */
-#define LAST_IT ((uint16_t)58U) /* last t cell, CLUTCH_NT - 2 */
+#define LAST_IT ((uint16_t)59U) /* last t cell [t_{N-1}, t_s), CLUTCH_NT - 1 */
 
 /* Position of x in a uniform axis: cell index and Q15 weight of the upper sample. */
 static void axis_pos(int64_t pos, uint16_t last_cell, uint16_t *idx, int32_t *w)
@@ -160,14 +169,22 @@ void clutch_interp_traj(const clutch_cell_t *cell, uint16_t k, int32_t *gamma_c_
     uint32_t de;
     uint32_t dc;
     uint32_t dt;
+    /* Gamma_cf in the internal format of Gamma_c* (the torque format), clamped to the grid. */
+    int32_t gcf = clamp32(cell->gcf, GCF_MIN, GCF_MAX);
     safe_cell(cell, &ie, &ic, &we, &wc);
     time_pos(k, &it, &wt);
     for (de = 0U; de < 2U; de++) {
         for (dc = 0U; dc < 2U; dc++) {
             for (dt = 0U; dt < 2U; dt++) {
                 uint32_t n = (de * 4U) + (dc * 2U) + dt;
-                g[n] = gamma_c_opt_at((uint32_t)ie + de, (uint32_t)ic + dc, (uint32_t)it + dt);
-                y[n] = y1_opt_at((uint32_t)ie + de, (uint32_t)ic + dc, (uint32_t)it + dt);
+                uint32_t kt = (uint32_t)it + dt;
+                if (kt < CLUTCH_NT) {
+                    g[n] = gamma_c_opt_at((uint32_t)ie + de, (uint32_t)ic + dc, kt);
+                    y[n] = y1_opt_at((uint32_t)ie + de, (uint32_t)ic + dc, kt);
+                } else {
+                    g[n] = gcf; /* t_s: the equilibrium (3), Gamma_cf and zero slip */
+                    y[n] = 0;
+                }
             }
         }
     }

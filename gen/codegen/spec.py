@@ -167,8 +167,10 @@ def _interp_consts(b: Builder, veh: Vehicle, d: ControllerDesign, qt: QuantisedT
            "controller period over the table step")
     b.gain("interp", "CF_RATIO", d.cf_ratio, ft, ft, q(max(abs(ge.max), d.torque_max), ft), "1",
            "Gamma_cf / Gamma_e0 = (J_g + J_v) / (J_e + J_g + J_v)")
-    gcf_min = c.add("GCF_MIN", q(float(gamma_cf(veh.driveline, ge.min)), ft) - 1, "int32_t", f"Gamma_cf at the axis start, Q{ft}")
-    gcf_max = c.add("GCF_MAX", q(float(gamma_cf(veh.driveline, ge.max)), ft) + 1, "int32_t", f"Gamma_cf at the axis end, Q{ft}")
+    gcf_min = c.add("GCF_MIN", q(float(gamma_cf(veh.driveline, ge.min)), ft) - 1, "int32_t",
+                    f"Gamma_cf at the axis start, Q{ft}")
+    gcf_max = c.add("GCF_MAX", q(float(gamma_cf(veh.driveline, ge.max)), ft) + 1, "int32_t",
+                    f"Gamma_cf at the axis end, Q{ft}")
     c.add("HORIZON_STEPS", d.horizon_steps, "uint32_t", "controller periods in the optimal phase")
     if qt.layout == "separable":
         t = qt.tables
@@ -191,7 +193,7 @@ def _interp_consts(b: Builder, veh: Vehicle, d: ControllerDesign, qt: QuantisedT
             lo, hi = min(lo, end[0]), max(hi, end[1])
         where = "in its stored format" if separable else "in the internal format"
         r.add("interp", f"{name}_sample", "int32_t", f_int, tab.unit, lo - 1, hi + 1,
-              f"a sample of {name} {where}, or its value at t_s")
+              f"a sample of {name} {where}" + ("" if name == "y10" else ", or its value at t_s"))
         r.add("interp", f"{name}_lerp_diff", "int64_t", f_int, tab.unit, lo - hi - 2, hi - lo + 2,
               "difference of two samples inside cf_lerp")
         if separable:

@@ -29,7 +29,7 @@ PLAUSIBLE: dict[str, tuple[float, float]] = {
     "optimal.dt": (0.0005, 0.1),
     "optimal.u_max": (10.0, 100_000.0),
     "optimal.lockup_window": (0.0, 1.0),
-    "optimal.lockup_slip_rate": (0.5, 1000.0),
+    "optimal.lockup_rate_ratio": (0.001, 1.0),
     "grid.gamma_e0": (1.0, 800.0),
     "grid.dgamma_c": (0.1, 400.0),
     "can.delay": (0.0, 0.5),

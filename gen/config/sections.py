@@ -6,6 +6,7 @@ misspelt key is a type error rather than a failure at render time.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -62,8 +63,9 @@ class Axis:
 class Optimal:
     """The offline problem of section 2.2: horizon and dt [s], weights q, r, optional u_max [N m/s].
 
-    ``lockup_window`` [s] and ``lockup_slip_rate`` [rad/s^2] bound the mean slip rate
-    |y1_{k+1} - y1_k| / dt over the last lockup_window / dt steps (0: the paper's problem).
+    ``lockup_window`` [s] and ``lockup_rate_ratio`` [1] bound the mean slip rate
+    |y1_{k+1} - y1_k| / dt by lockup_rate_ratio y10 / horizon over the last :attr:`window_steps`
+    steps (0 s: the paper's problem).
     """
 
     horizon: float
@@ -71,13 +73,18 @@ class Optimal:
     q: tuple[float, ...]
     r: float
     u_max: float | None
-    lockup_window: float = 0.0
-    lockup_slip_rate: float = 10.0
+    lockup_window: float
+    lockup_rate_ratio: float
 
     @property
     def window_steps(self) -> int:
-        """Steps of the final window under the slip-rate bound, lockup_window / dt (0: none)."""
-        return round(self.lockup_window / self.dt)
+        """Steps W of the final window under the slip-rate bound (0: none).
+
+        The fewest whole steps that cover lockup_window, at most half the horizon's N: the bound
+        then leaves the first half of the engagement to the paper's cost alone whatever the file's dt.
+        """
+        covering = math.ceil(self.lockup_window / self.dt - 1e-9)
+        return max(0, min(covering, self.N // 2))
 
     @property
     def N(self) -> int:

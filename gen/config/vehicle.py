@@ -97,7 +97,7 @@ def vehicle_from_dict(doc: dict[str, Any], where: str, sha256: str, stem: str,
             r=raw["optimal"]["r"],
             u_max=raw["optimal"]["u_max"],
             lockup_window=raw["optimal"]["lockup_window"],
-            lockup_slip_rate=raw["optimal"]["lockup_slip_rate"],
+            lockup_rate_ratio=raw["optimal"]["lockup_rate_ratio"],
         ),
         grid=Grid(
             gamma_e0=Axis(**raw["grid"]["gamma_e0"]),
@@ -304,9 +304,6 @@ def _check_relations(v: Vehicle, where: str, sections: frozenset[str] = ALL_SECT
                         f"expected horizon / dt <= {MAX_HORIZON_STEPS}, got {o.horizon / o.dt:.0f}")
     if not _whole_multiple(o.horizon, o.dt):
         raise UserError(where, "optimal.horizon", f"expected a whole number of dt = {o.dt:g} s, got {o.horizon:g} s")
-    if o.lockup_window > 0.0 and not (_whole_multiple(o.lockup_window, o.dt) and o.lockup_window <= o.horizon / 2):
-        raise UserError(where, "optimal.lockup_window", f"expected 0 or a whole number of dt = {o.dt:g} s "
-                        f"up to horizon / 2 = {o.horizon / 2:g} s, got {o.lockup_window:g} s")
     g = v.grid
     points = g.gamma_e0.samples * g.dgamma_c.samples
     if points > MAX_GRID_POINTS:

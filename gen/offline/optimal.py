@@ -8,13 +8,16 @@ Problem, exactly as in the comment of ``reference.toml``::
                x_0 = x0(y10, Gamma_e0, Gamma_c0)    (section 3.2)
                x_N = x_eq(Gamma_e0)                 (equation (3))
                y1_k >= 0 for k = 0..N,  u_k <= 0   (and u_k >= -u_max if configured)
-               |y1_{k+1} - y1_k| <= s dt for k = N-W..N-1  (W = lockup_window / dt, s = lockup_slip_rate;
-                                                             none when W = 0, the paper's problem)
+               |y1_{k+1} - y1_k| <= rho y10 dt / horizon for k = N-W..N-1
+                    (the flat lock-up: W steps covering lockup_window, rho = lockup_rate_ratio;
+                     none when W = 0, the paper's problem)
 
 The last constraint is the flat lock-up of docs/model-and-problem.md: the controller follows
 y1* interpolated linearly between samples, so (y1_{k+1} - y1_k) / dt is exactly the slip rate
 it is asked to follow over step k. Bounding it over the final window bounds the slip rate at a
-lock-up that comes up to W dt before t_s, and then y1 <= s (N - k) dt on that window.
+lock-up that comes up to W dt before t_s, and then y1_k <= rho y10 (N - k) dt / horizon there.
+The bound is a fraction of the engagement's own mean slip rate y10 / horizon, so the problem
+stays positively homogeneous in dGamma_c (the separable table layout relies on it).
 
 Formulation choices (see docs/model-and-problem.md, "The offline problem"):
 
@@ -71,7 +74,7 @@ class ProblemSpec:
     u_max: float | None
     gamma_scale: float  # typical torque [N m], sets the scaling
     window_steps: int = 0  # W: final steps under the slip-rate bound (0: none)
-    slip_rate_max: float = 0.0  # s: bound on |y1_{k+1} - y1_k| / dt there [rad/s^2]
+    rate_ratio: float = 0.0  # rho: |y1_{k+1} - y1_k| / dt <= rho y10 / horizon there [1]
 
     @property
     def N(self) -> int:
@@ -168,7 +171,7 @@ class EngagementQP:
             cons.append(us >= -spec.u_max / sc.u)
         if spec.window_steps > 0:
             step = xs[N - spec.window_steps + 1:, 0] - xs[N - spec.window_steps:N, 0]
-            cons.append(cp.abs(step) <= spec.slip_rate_max * spec.dt / Sx[0])
+            cons.append(cp.abs(step) <= (spec.rate_ratio * spec.dt / spec.horizon) * xs[0, 0])
         wq = np.array([spec.q[i] for i in KEPT]) * Sx**2  # weights in scaled units
         dev = xs[:N, :] - np.ones((N, 1)) @ cp.reshape(x_eq, (1, 4), order="C")
         norm = 1.0 / (spec.horizon * float(np.sum(wq) + spec.r * sc.u**2))
@@ -265,6 +268,7 @@ def verify(spec: ProblemSpec, sol: Solution) -> str | None:
         return f"clutch torque rate u = {np.min(sol.u):.3g} N m/s < -u_max"
     if spec.window_steps > 0:
         rate = np.abs(np.diff(sim[spec.N - spec.window_steps:, Y1])) / spec.dt
-        if np.max(rate) > spec.slip_rate_max + VERIFY_TOL * sc.x[0] / spec.dt:
-            return f"slip rate {np.max(rate):.3g} rad/s^2 in the lock-up window > {spec.slip_rate_max:g}"
+        bound = spec.rate_ratio * sol.y10 / spec.horizon
+        if np.max(rate) > bound + VERIFY_TOL * spec.N * sc.x[0] / spec.dt:
+            return f"slip rate {np.max(rate):.3g} rad/s^2 in the lock-up window > {bound:.3g}"
     return None

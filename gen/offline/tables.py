@@ -69,7 +69,7 @@ def problem_spec(veh: Vehicle) -> ProblemSpec:
         u_max=o.u_max,
         gamma_scale=veh.grid.dgamma_c.max,
         window_steps=o.window_steps,
-        slip_rate_max=o.lockup_slip_rate,
+        rate_ratio=o.lockup_rate_ratio,
     )
 
 

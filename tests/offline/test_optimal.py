@@ -195,6 +195,41 @@ def test_a_non_binding_rate_limit_changes_nothing(grid: Grid) -> None:
     np.testing.assert_allclose(loose.y10, grid.y10, rtol=REL)
 
 
+# --------------------------------------------------------------------------- the flat lock-up
+
+
+def test_flat_lockup_bounds_the_planned_slip_rate_at_every_grid_point(grid: Grid) -> None:
+    """The default file's window: over its last W steps, each ending at y1_N = 0 (equation (3)), the slip the
+    controller is asked to follow falls no faster than rho y10 / horizon (linear between samples, so the
+    step's difference over dt is its slip rate), and so stays under rho y10 (t_s - t) / horizon."""
+    o = grid.veh.optimal
+    W = grid.spec.window_steps
+    assert W * o.dt >= o.lockup_window - 1e-12 and W >= 1
+    y = grid.stack("x")[..., -(W + 1):, Y1]
+    assert np.max(np.abs(y[..., -1])) <= REL * grid.y10.max()  # zero slip at t_s
+    bound = o.lockup_rate_ratio * grid.y10 / o.horizon  # (n_e, n_c) rad/s^2
+    rate = np.abs(np.diff(y, axis=-1)) / o.dt
+    assert np.all(rate <= bound[..., None] * (1 + REL) + REL * grid.y10.max() / o.dt)
+    left = bound[..., None] * o.dt * np.arange(W, -1, -1)
+    assert np.all(y <= left * (1 + REL) + REL * grid.y10.max())
+
+
+def test_flat_lockup_binds_and_the_paper_problem_is_a_zero_window(grid: Grid) -> None:
+    """lockup_window = 0 is the paper's problem: its optimum approaches y1 = 0 faster than the default's bound
+    at the largest offset (so the bound binds there), and the homogeneity in dGamma_c holds for both."""
+    paper = solve_grid(with_overrides(grid.veh, "optimal", lockup_window=0.0))
+    assert paper.spec.window_steps == 0
+    o = grid.veh.optimal
+    W = grid.spec.window_steps
+    y = paper.stack("x")[..., -(W + 1):, Y1]
+    rate = np.abs(np.diff(y, axis=-1)) / o.dt
+    assert np.max(rate[:, -1]) > 1.2 * o.lockup_rate_ratio * float(paper.y10[0, -1]) / o.horizon
+    assert float(np.sum(grid.stack("cost"))) > float(np.sum(paper.stack("cost")))
+    for g in (grid, paper):
+        sy = shapes(g)["y1"]
+        assert np.max(np.abs(sy - sy[0, 0])) <= REL * np.max(np.abs(sy))
+
+
 # --------------------------------------------------------------------------- verify rejects what is wrong
 
 

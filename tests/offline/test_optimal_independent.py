@@ -6,6 +6,10 @@ units, the ZOH model of (2) as an explicit equality per step, x_0 = x0(y10), x_N
 four components that are not implied, and the cost summed term by term. Both optima must agree:
 the problem is strictly convex in u (r > 0) and y10 is then fixed by the dynamics, so the optimum
 is unique and any difference beyond the solvers' tolerance is a formulation error.
+
+The flat lock-up (optimal.lockup_window covered by W steps, lockup_rate_ratio rho) is posed here as it
+reads: two inequalities -rho y10 dt / T <= y1_{k+1} - y1_k <= rho y10 dt / T for each of the last W steps
+(T the horizon), on the SI states. The paper's problem is the same file with lockup_window = 0.
 """
 
 from __future__ import annotations
@@ -14,17 +18,22 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from gen.config import load_vehicle
+from gen.config import Vehicle, load_vehicle, with_overrides
 from gen.offline.model import discretise_zoh, equilibrium, gamma_cf, initial_state, state_space
 from gen.offline.optimal import EngagementQP
 from gen.offline.tables import problem_spec
 
-VEH = load_vehicle()
+#: The reference file as it stands (it names no lock-up key, so it gets the schema's default window).
+DEFAULT = load_vehicle()
+#: The paper's problem: the reference car without the flat lock-up.
+VEH = with_overrides(DEFAULT, "optimal", lockup_window=0.0)
+#: The same car with a flat lock-up: |slip rate| <= 0.05 y10 / T over the last 100 ms.
+FLAT = with_overrides(VEH, "optimal", lockup_window=0.1, lockup_rate_ratio=0.05)
 
 
-def literal_problem(gamma_e0: float, gamma_c0: float) -> tuple[float, np.ndarray, float]:
+def literal_problem(veh: Vehicle, gamma_e0: float, gamma_c0: float) -> tuple[float, np.ndarray, float]:
     """(y10 [rad/s], u [N m/s], cost) of the problem exactly as stated, unscaled."""
-    p, o = VEH.driveline, VEH.optimal
+    p, o = veh.driveline, veh.optimal
     A, B = state_space(p)
     Ad, Bd = discretise_zoh(A, B, o.dt)
     N = o.N
@@ -36,6 +45,10 @@ def literal_problem(gamma_e0: float, gamma_c0: float) -> tuple[float, np.ndarray
     constraints = [x[0, 0] == y10, x[0, 1:] == x0[1:], u <= 0, x[:, 0] >= 0]
     constraints += [x[N, i] == x_eq[i] for i in (0, 1, 2, 4)]  # Gamma_e's is implied by the dynamics
     constraints += [x[k + 1] == Ad @ x[k] + Bd[:, 0] * u[k] for k in range(N)]
+    W = round(o.lockup_window / o.dt)  # whole steps in these files
+    rate_dt = o.lockup_rate_ratio * y10 * o.dt / o.horizon
+    for k in range(N - W, N):
+        constraints += [x[k + 1, 0] - x[k, 0] <= rate_dt, x[k, 0] - x[k + 1, 0] <= rate_dt]
     Q = np.diag(o.q)
     cost = sum(o.dt * (cp.quad_form(x[k] - x_eq, Q) + o.r * cp.square(u[k])) for k in range(N))
     prob = cp.Problem(cp.Minimize(cost), constraints)
@@ -44,17 +57,36 @@ def literal_problem(gamma_e0: float, gamma_c0: float) -> tuple[float, np.ndarray
     return float(y10.value), np.asarray(u.value), float(prob.value)
 
 
+@pytest.mark.parametrize("veh", [VEH, DEFAULT, FLAT], ids=["paper", "default", "flat_lockup"])
 @pytest.mark.parametrize(("gamma_e0", "dgamma_c"), [(30.0, 5.0), (75.0, 20.0), (120.0, 40.0)])
-def test_sweep_qp_matches_the_literal_statement(gamma_e0: float, dgamma_c: float) -> None:
-    spec = problem_spec(VEH)
-    gamma_c0 = float(gamma_cf(VEH.driveline, gamma_e0)) + dgamma_c
+def test_sweep_qp_matches_the_literal_statement(veh: Vehicle, gamma_e0: float, dgamma_c: float) -> None:
+    spec = problem_spec(veh)
+    gamma_c0 = float(gamma_cf(veh.driveline, gamma_e0)) + dgamma_c
     sol = EngagementQP(spec).solve(gamma_e0, gamma_c0)
-    y10, u, cost = literal_problem(gamma_e0, gamma_c0)
-    o = VEH.optimal
-    x_eq = equilibrium(VEH.driveline, gamma_e0)
+    y10, u, cost = literal_problem(veh, gamma_e0, gamma_c0)
+    o = veh.optimal
+    x_eq = equilibrium(veh.driveline, gamma_e0)
     ours = sum(o.dt * ((sol.x[k] - x_eq) @ np.diag(o.q) @ (sol.x[k] - x_eq) + o.r * sol.u[k] ** 2)
                for k in range(o.N))
     # Clarabel's default tolerances (1e-8 relative gap) in the literal problem bound the agreement.
     assert ours == pytest.approx(cost, rel=1e-6)
     assert sol.y10 == pytest.approx(y10, rel=1e-5)
     assert np.max(np.abs(sol.u - u)) <= 1e-4 * np.max(np.abs(u))
+
+
+def test_flat_lockup_binds_and_holds_on_the_literal_states() -> None:
+    """The paper's optimum approaches y1 = 0 faster than 0.05 y10 / T in its last 100 ms, so the bound is
+    active: the flat optimum costs more, and its slip keeps |y1_{k+1} - y1_k| / dt <= 0.05 y10 / T over the
+    window, so also y1 <= 0.05 y10 (t_s - t) / T there (it ends at 0)."""
+    ge, dg = 120.0, 40.0
+    gamma_c0 = float(gamma_cf(VEH.driveline, ge)) + dg
+    _, _, cost_paper = literal_problem(VEH, ge, gamma_c0)
+    _, _, cost_flat = literal_problem(FLAT, ge, gamma_c0)
+    assert cost_flat > cost_paper * (1 + 1e-6)
+    o = FLAT.optimal
+    sol = EngagementQP(problem_spec(FLAT)).solve(ge, gamma_c0)
+    W = round(o.lockup_window / o.dt)
+    y = sol.x[o.N - W:, 0]
+    rate = o.lockup_rate_ratio * sol.y10 / o.horizon
+    assert np.max(np.abs(np.diff(y))) / o.dt <= rate * (1 + 1e-6)
+    assert np.all(y <= rate * o.dt * np.arange(W, -1, -1) + 1e-6)
