@@ -1,6 +1,6 @@
 """The offline finite-horizon problem of section 2.2 and 3.2, solved with cvxpy + Clarabel.
 
-Problem, exactly as in the comment of ``reference.toml``::
+Problem: the one in the comment of ``reference.toml``, plus the flat lock-up (last line)::
 
     minimise   sum_{k=0}^{N-1} dt ((x_k - x_eq)' diag(q) (x_k - x_eq) + r u_k^2)
     over       y10, u_0 .. u_{N-1}
