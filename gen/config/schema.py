@@ -51,7 +51,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                  "nonneg", length=5),
         "r": Key("float", 1.0, "SI", "weight on u = dGamma_c/dt", "pos"),
         "u_max": Key("float?", None, "N m/s", "optional actuator rate limit u >= -u_max (absent: none)", "pos"),
-        "lockup_window": Key("float", 0.08, "s", "final window of the flat lock-up, in which |y1_{k+1} - y1_k| / dt "
+        "lockup_window": Key("float", 0.0, "s", "final window of the flat lock-up, in which |y1_{k+1} - y1_k| / dt "
                              "<= lockup_rate_ratio y10 / horizon (0: the paper's problem)", "nonneg"),
         "lockup_rate_ratio": Key("float", 0.1, "1", "slip rate allowed over lockup_window, as a fraction of the "
                                  "engagement's mean y10 / horizon", "pos"),

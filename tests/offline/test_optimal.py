@@ -198,10 +198,17 @@ def test_a_non_binding_rate_limit_changes_nothing(grid: Grid) -> None:
 # --------------------------------------------------------------------------- the flat lock-up
 
 
-def test_flat_lockup_bounds_the_planned_slip_rate_at_every_grid_point(grid: Grid) -> None:
-    """The default file's window: over its last W steps, each ending at y1_N = 0 (equation (3)), the slip the
-    controller is asked to follow falls no faster than rho y10 / horizon (linear between samples, so the
-    step's difference over dt is its slip rate), and so stays under rho y10 (t_s - t) / horizon."""
+@pytest.fixture(scope="module")
+def flat(grid: Grid) -> Grid:
+    """The reference car with an 80 ms flat lock-up window (and the default lockup_rate_ratio)."""
+    return solve_grid(with_overrides(grid.veh, "optimal", lockup_window=0.08))
+
+
+def test_flat_lockup_bounds_the_planned_slip_rate_at_every_grid_point(flat: Grid) -> None:
+    """Over the window's last W steps, each ending at y1_N = 0 (equation (3)), the slip the controller is
+    asked to follow falls no faster than rho y10 / horizon (linear between samples, so the step's difference
+    over dt is its slip rate), and so stays under rho y10 (t_s - t) / horizon."""
+    grid = flat
     o = grid.veh.optimal
     W = grid.spec.window_steps
     assert W * o.dt >= o.lockup_window - 1e-12 and W >= 1
@@ -214,10 +221,11 @@ def test_flat_lockup_bounds_the_planned_slip_rate_at_every_grid_point(grid: Grid
     assert np.all(y <= left * (1 + REL) + REL * grid.y10.max())
 
 
-def test_flat_lockup_binds_and_the_paper_problem_is_a_zero_window(grid: Grid) -> None:
-    """lockup_window = 0 is the paper's problem: its optimum approaches y1 = 0 faster than the default's bound
-    at the largest offset (so the bound binds there), and the homogeneity in dGamma_c holds for both."""
-    paper = solve_grid(with_overrides(grid.veh, "optimal", lockup_window=0.0))
+def test_flat_lockup_binds_and_the_paper_problem_is_a_zero_window(grid: Grid, flat: Grid) -> None:
+    """lockup_window = 0 (the default) is the paper's problem: its optimum approaches y1 = 0 faster than the
+    window's bound at the largest offset (so the bound binds there), and the homogeneity in dGamma_c holds
+    for both."""
+    paper, grid = grid, flat
     assert paper.spec.window_steps == 0
     o = grid.veh.optimal
     W = grid.spec.window_steps

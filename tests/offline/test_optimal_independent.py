@@ -23,11 +23,11 @@ from gen.offline.model import discretise_zoh, equilibrium, gamma_cf, initial_sta
 from gen.offline.optimal import EngagementQP
 from gen.offline.tables import problem_spec
 
-#: The reference file as it stands (it names no lock-up key, so it gets the schema's default window).
-DEFAULT = load_vehicle()
-#: The paper's problem: the reference car without the flat lock-up.
-VEH = with_overrides(DEFAULT, "optimal", lockup_window=0.0)
-#: The same car with a flat lock-up: |slip rate| <= 0.05 y10 / T over the last 100 ms.
+#: The reference file as it stands: it names no lock-up key, and the default window is 0, the paper's problem.
+VEH = load_vehicle()
+#: The window of docs/model-and-problem.md: 80 ms at the default ratio.
+WINDOW = with_overrides(VEH, "optimal", lockup_window=0.08)
+#: A stronger flat lock-up: |slip rate| <= 0.05 y10 / T over the last 100 ms.
 FLAT = with_overrides(VEH, "optimal", lockup_window=0.1, lockup_rate_ratio=0.05)
 
 
@@ -57,7 +57,7 @@ def literal_problem(veh: Vehicle, gamma_e0: float, gamma_c0: float) -> tuple[flo
     return float(y10.value), np.asarray(u.value), float(prob.value)
 
 
-@pytest.mark.parametrize("veh", [VEH, DEFAULT, FLAT], ids=["paper", "default", "flat_lockup"])
+@pytest.mark.parametrize("veh", [VEH, WINDOW, FLAT], ids=["paper", "window_80ms", "flat_lockup"])
 @pytest.mark.parametrize(("gamma_e0", "dgamma_c"), [(30.0, 5.0), (75.0, 20.0), (120.0, 40.0)])
 def test_sweep_qp_matches_the_literal_statement(veh: Vehicle, gamma_e0: float, dgamma_c: float) -> None:
     spec = problem_spec(veh)
