@@ -36,13 +36,26 @@ class SolveError(Exception):
 
 
 class ToolError(Exception):
-    """A tool the generator itself runs (the clang-format of its wheel) missing or failing (exit status 2)."""
+    """An external tool missing or failing: a compiler, analyser or fuzzer on the generated C (a check that
+    failed, exit status 1) or a tool the generator itself runs, the clang-format of its wheel (exit status 2).
 
-    def __init__(self, tool: str, problem: str) -> None:
+    ``problem`` may end with the tool's own output on further lines; ``tool`` names it when the problem
+    does not."""
+
+    def __init__(self, problem: str, tool: str = "", status: int = 1) -> None:
         self.tool = tool
         self.problem = problem
+        self.status = status
         super().__init__(self.line())
 
     def line(self) -> str:
-        """The single line printed on stderr."""
-        return f"clutchgen: error: {self.tool}: {self.problem}"
+        """What is printed on stderr: one line, and a failing tool's output below it if it has any."""
+        return f"clutchgen: error: {self.tool + ': ' if self.tool else ''}{self.problem}"
+
+
+class ToolMissingError(ToolError):
+    """An external tool (clang with libFuzzer, frama-c, llvm-cov, cppcheck's MISRA addon) is not installed
+    (exit status 2)."""
+
+    def __init__(self, problem: str, tool: str = "") -> None:
+        super().__init__(problem, tool, status=2)

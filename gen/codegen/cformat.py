@@ -28,7 +28,7 @@ def column_limit() -> int:
     """The style's ColumnLimit: the longest line of the generated C [characters]."""
     m = re.search(r"^ColumnLimit:\s*(\d+)\s*$", STYLE_FILE.read_text(encoding="utf-8"), re.M)
     if m is None:
-        raise ToolError(str(STYLE_FILE), "expected a ColumnLimit: N line")
+        raise ToolError("expected a ColumnLimit: N line", tool=str(STYLE_FILE), status=2)
     return int(m.group(1))
 
 
@@ -49,8 +49,9 @@ def format_c(name: str, text: str) -> str:
     try:
         res = subprocess.run(cmd, input=text.encode(), capture_output=True, check=False)
     except OSError as exc:
-        raise ToolError(cmd[0], f"cannot run ({exc.strerror or exc}); reinstall the 'clang-format' wheel") from exc
+        raise ToolError(f"cannot run ({exc.strerror or exc}); reinstall the 'clang-format' wheel", tool=cmd[0],
+                        status=2) from exc
     if res.returncode != 0:
         detail = " ".join(res.stderr.decode(errors="replace").split())
-        raise ToolError(cmd[0], f"failed on {name} ({detail})")
+        raise ToolError(f"failed on {name} ({detail})", tool=cmd[0], status=2)
     return res.stdout.decode()

@@ -186,8 +186,8 @@ class Design(TypedDict):
 class Spec(TypedDict):
     """The one description of a vehicle's firmware, as built by :func:`gen.codegen.spec.build_spec`.
 
-    ``period_s`` is the task period [s] (``period_us`` in microseconds); ``table_bytes`` and
-    ``full_table_bytes`` are ROM sizes [byte]; ``separable_error`` is relative [1].
+    ``period_s`` is the task period [s] (``period_us`` in microseconds); ``table_bytes`` is the
+    tables' ROM size [byte]; ``separable_error`` is relative [1].
     """
 
     generator: Generator
@@ -201,7 +201,6 @@ class Spec(TypedDict):
     layout: str
     word_length: int
     table_bytes: int
-    full_table_bytes: int
     separable_error: float
     tables: dict[str, Table]
     axes: Axes
