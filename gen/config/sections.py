@@ -6,6 +6,7 @@ misspelt key is a type error rather than a failure at render time.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -60,13 +61,30 @@ class Axis:
 
 @dataclass(frozen=True)
 class Optimal:
-    """The offline problem of section 2.2: horizon and dt [s], weights q, r, optional u_max [N m/s]."""
+    """The offline problem of section 2.2: horizon and dt [s], weights q, r, optional u_max [N m/s].
+
+    ``lockup_window`` [s] and ``lockup_rate_ratio`` [1] bound the mean slip rate
+    |y1_{k+1} - y1_k| / dt by lockup_rate_ratio y10 / horizon over the last :attr:`window_steps`
+    steps (0 s: the paper's problem).
+    """
 
     horizon: float
     dt: float
     q: tuple[float, ...]
     r: float
     u_max: float | None
+    lockup_window: float
+    lockup_rate_ratio: float
+
+    @property
+    def window_steps(self) -> int:
+        """Steps W of the final window under the slip-rate bound (0: none).
+
+        The fewest whole steps that cover lockup_window, at most half the horizon's N: the bound
+        then leaves the first half of the engagement to the paper's cost alone whatever the file's dt.
+        """
+        covering = math.ceil(self.lockup_window / self.dt - 1e-9)
+        return max(0, min(covering, self.N // 2))
 
     @property
     def N(self) -> int:

@@ -96,6 +96,8 @@ def vehicle_from_dict(doc: dict[str, Any], where: str, sha256: str, stem: str,
             q=tuple(raw["optimal"]["q"]),
             r=raw["optimal"]["r"],
             u_max=raw["optimal"]["u_max"],
+            lockup_window=raw["optimal"]["lockup_window"],
+            lockup_rate_ratio=raw["optimal"]["lockup_rate_ratio"],
         ),
         grid=Grid(
             gamma_e0=Axis(**raw["grid"]["gamma_e0"]),

@@ -1,6 +1,6 @@
 """The offline finite-horizon problem of section 2.2 and 3.2, solved with cvxpy + Clarabel.
 
-Problem, exactly as in the comment of ``reference.toml``::
+Problem: the one in the comment of ``reference.toml``, plus the flat lock-up (last line)::
 
     minimise   sum_{k=0}^{N-1} dt ((x_k - x_eq)' diag(q) (x_k - x_eq) + r u_k^2)
     over       y10, u_0 .. u_{N-1}
@@ -8,6 +8,16 @@ Problem, exactly as in the comment of ``reference.toml``::
                x_0 = x0(y10, Gamma_e0, Gamma_c0)    (section 3.2)
                x_N = x_eq(Gamma_e0)                 (equation (3))
                y1_k >= 0 for k = 0..N,  u_k <= 0   (and u_k >= -u_max if configured)
+               |y1_{k+1} - y1_k| <= rho y10 dt / horizon for k = N-W..N-1
+                    (the flat lock-up: W steps covering lockup_window, rho = lockup_rate_ratio;
+                     none when W = 0, the paper's problem)
+
+The last constraint is the flat lock-up of docs/model-and-problem.md: the controller follows
+y1* interpolated linearly between samples, so (y1_{k+1} - y1_k) / dt is exactly the slip rate
+it is asked to follow over step k. Bounding it over the final window bounds the slip rate at a
+lock-up that comes up to W dt before t_s, and then y1_k <= rho y10 (N - k) dt / horizon there.
+The bound is a fraction of the engagement's own mean slip rate y10 / horizon, so the problem
+stays positively homogeneous in dGamma_c (the separable table layout relies on it).
 
 Formulation choices (see docs/model-and-problem.md, "The offline problem"):
 
@@ -64,6 +74,8 @@ class ProblemSpec:
     r: float
     u_max: float | None
     gamma_scale: float  # typical torque [N m], sets the scaling
+    window_steps: int = 0  # W: final steps under the slip-rate bound (0: none)
+    rate_ratio: float = 0.0  # rho: |y1_{k+1} - y1_k| / dt <= rho y10 / horizon there [1]
 
     @property
     def N(self) -> int:
@@ -161,6 +173,9 @@ class EngagementQP:
         ]
         if spec.u_max is not None:
             cons.append(us >= -spec.u_max / sc.u)
+        if spec.window_steps > 0:
+            step = xs[N - spec.window_steps + 1:, 0] - xs[N - spec.window_steps:N, 0]
+            cons.append(cp.abs(step) <= (spec.rate_ratio * spec.dt / spec.horizon) * xs[0, 0])
         wq = np.array([spec.q[i] for i in KEPT]) * Sx**2  # weights in scaled units
         dev = xs[:N, :] - np.ones((N, 1)) @ cp.reshape(x_eq, (1, 4), order="C")
         norm = 1.0 / (spec.horizon * float(np.sum(wq) + spec.r * sc.u**2))
@@ -225,7 +240,7 @@ def verify(spec: ProblemSpec, sol: Solution) -> str | None:
 
     Re-simulates the full five-state ZOH model of (2) from x_0 with the returned u,
     then checks x_0 against x0(y10), x_N against x_eq, y1 >= -tol and u <= tol
-    (and u >= -u_max - tol), all in the QP's scaled units.
+    (and u >= -u_max - tol) and the slip-rate bound of the lock-up window, all in the QP's scaled units.
     """
     if sol.status.startswith("solver error"):
         return sol.status
@@ -255,4 +270,9 @@ def verify(spec: ProblemSpec, sol: Solution) -> str | None:
         return f"clutch torque rate u = {np.max(sol.u):.3g} N m/s > 0"
     if spec.u_max is not None and np.min(sol.u) / sc.u < -spec.u_max / sc.u - VERIFY_TOL:
         return f"clutch torque rate u = {np.min(sol.u):.3g} N m/s < -u_max"
+    if spec.window_steps > 0:
+        rate = np.abs(np.diff(sim[spec.N - spec.window_steps:, Y1])) / spec.dt
+        bound = spec.rate_ratio * sol.y10 / spec.horizon
+        if np.max(rate) > bound + VERIFY_TOL * spec.N * sc.x[0] / spec.dt:
+            return f"slip rate {np.max(rate):.3g} rad/s^2 in the lock-up window > {bound:.3g}"
     return None
