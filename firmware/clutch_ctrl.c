@@ -25,6 +25,21 @@
  *                or from 1 after 3.0 s: the clutch backs off to 0.9 x the
  *                engine torque while the engine speed is under the guard, and closes at
  *                40.0 N m/s once it is 20.0 rad/s above it, until the slip closes (to 3).
+ *                Also from 0, 1 or 2 after a CAN timeout (below).
+ *   5 aborted    after clutch_ctrl_abort(): the clutch opens at 250.0 N m/s, no engine
+ *                request, until clutch_ctrl_init().
+ *
+ * Engine frames: a new engine_speed_can / engine_torque_can is taken only in a
+ * period where the 4-bit alive counter engine_frame_counter moved; otherwise the
+ * values of the last fresh frame are held (and fed to the observer and the
+ * delay line as every period). A counter skip of d > 1 counts d - 1 lost frames.
+ * After 0.1 s (20 periods) without a fresh frame (a CAN
+ * timeout) the engine speed is no longer known: phases 0 (launching), 1 and 2
+ * go to 4 and phase 4 takes its no-stall branch (the clutch heads for
+ * 0.9 x the engine torque at 400.0 N m/s, below the engine's torque
+ * whatever its speed) and detects no lock-up; phases 3 and 5 need no engine
+ * speed and go on. The first fresh frame ends the timeout; phase 4 then goes
+ * on with its speed-based branches (fallback is one-way).
  */
 #include "clutch_ctrl.h"
 #include "clutch_consts.h"
@@ -78,6 +93,14 @@
 #define STALL_RESUME ((int32_t)40894464)
 /** fallback clutch torque change per period (40 N m/s), Q21 */
 #define FALLBACK_STEP ((int32_t)419430)
+/** the 4 bits of the engine frames' alive counter */
+#define CAN_COUNTER_MASK (15U)
+/** can_counter before the first frame since clutch_ctrl_init (no counter value) */
+#define CAN_COUNTER_NONE (16U)
+/** periods without a fresh engine frame that are a CAN timeout (0.1 s) */
+#define CAN_TIMEOUT_STEPS (20U)
+/** aborted clutch torque change per period (250 N m/s), Q21 */
+#define ABORT_STEP ((int32_t)2621440)
 
 /* Open-loop launch tables over the pedal [Q15]: breakpoints, values and the
  * slope of each segment (a gain from pedal Q15 to torque Q21). */
@@ -108,6 +131,46 @@ void clutch_ctrl_init(clutch_ctrl_t *c)
     c->slip_ref = 0;
     c->k = 0U;
     c->phase = CLUTCH_PHASE_IDLE;
+    c->can_counter = (uint8_t)CAN_COUNTER_NONE;
+    c->can_speed = 0;
+    c->can_torque = 0;
+    c->can_age = 0U;
+    c->can_lost = 0U;
+}
+
+void clutch_ctrl_abort(clutch_ctrl_t *c)
+{
+    c->phase = CLUTCH_PHASE_ABORTED;
+}
+
+/* A CAN timeout: no fresh engine frame for CAN_TIMEOUT_STEPS periods. */
+static int32_t can_timed_out(const clutch_ctrl_t *c)
+{
+    return ((uint32_t)c->can_age >= CAN_TIMEOUT_STEPS) ? 1 : 0;
+}
+
+/* The engine frame of this period: a new one when the alive counter moved (or
+ * none was taken since init), else the last one held, one period older. */
+static void can_receive(clutch_ctrl_t *c, const clutch_ctrl_in_t *in)
+{
+    uint32_t counter = (uint32_t)in->engine_frame_counter & CAN_COUNTER_MASK;
+    /* Frames since the last fresh one, modulo 16 (unsigned wrap, then the 4 bits). */
+    uint32_t moved = (counter - (uint32_t)c->can_counter) & CAN_COUNTER_MASK;
+    uint32_t lost;
+    if (((uint32_t)c->can_counter > CAN_COUNTER_MASK) || (moved != 0U)) {
+        /* A skip of moved > 1 lost moved - 1 frames; none before the first frame. */
+        lost = ((uint32_t)c->can_counter > CAN_COUNTER_MASK) ? 0U : (moved - 1U);
+        lost += (uint32_t)c->can_lost;
+        c->can_lost = (lost < (uint32_t)UINT16_MAX) ? (uint16_t)lost : (uint16_t)UINT16_MAX;
+        c->can_counter = (uint8_t)counter;
+        c->can_speed = in->engine_speed_can;
+        c->can_torque = in->engine_torque_can;
+        c->can_age = 0U;
+    } else {
+        /* The age counts periods, saturating. */
+        c->can_age = (c->can_age < (uint16_t)UINT16_MAX) ? (uint16_t)(c->can_age + 1U)
+                                                         : (uint16_t)UINT16_MAX;
+    }
 }
 
 /* Piecewise-linear table over the pedal, constant beyond its end breakpoints. */
@@ -182,14 +245,23 @@ static void step_locked(clutch_ctrl_t *c, int32_t pedal)
  *   fallback_ratio x the engine torque, below it, so the engine speeds up;
  * - above the guard plus a margin (hysteresis): the clutch closes slowly, at the
  *   fallback rate, so even a clutch far weaker than calibrated ends up holding;
- * - in between: the command is held.
- * The slip closing (y1 <= lock_slip) ends it in phase 3. */
+ * - in between: the command is held;
+ * - after a CAN timeout: as under the guard, the speed being unknown.
+ * The slip closing (y1 <= lock_slip) ends it in phase 3, but not on the slip of a
+ * timed-out engine speed. */
 static void step_fallback(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t omega_pred)
 {
     int32_t gamma_e = launch_lookup(pedal, LAUNCH_ENGINE, LAUNCH_ENGINE_SLOPE);
+    int32_t timed_out = can_timed_out(c);
     c->phase = CLUTCH_PHASE_FALLBACK;
     c->engine_cmd = gamma_e;
-    if (omega_pred < STALL_GUARD) {
+    if ((y1 <= LOCK_SLIP) && (timed_out == 0)) {
+        /* The slip closed: phase 3 moves the clutch from this period on, so that
+         * the switch period carries one rate limit, not two. */
+        step_locked(c, pedal);
+    } else if ((timed_out != 0) || (omega_pred < STALL_GUARD)) {
+        /* After a CAN timeout the engine speed is unknown: only the branch that holds the
+         * clutch below the engine torque keeps the engine from stalling at any speed. */
         c->clutch_cmd =
             toward(c->clutch_cmd, (int32_t)cf_gain(gamma_e, FALLBACK_RATIO, FALLBACK_RATIO_SHIFT),
                    CLUTCH_STEP);
@@ -197,9 +269,6 @@ static void step_fallback(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t o
         c->clutch_cmd = toward(c->clutch_cmd, CLAMP_TORQUE, FALLBACK_STEP);
     } else {
         /* Inside the hysteresis band: hold. */
-    }
-    if (y1 <= LOCK_SLIP) {
-        step_locked(c, pedal);
     }
 }
 
@@ -271,12 +340,39 @@ static void step_idle(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t omega
 {
     if (pedal >= PEDAL_ON) {
         c->k = 0U;
-        step_open_loop(c, pedal, y1, omega_pred);
+        if (can_timed_out(c) != 0) {
+            step_fallback(c, pedal, y1, omega_pred); /* no engine speed: the no-stall branch */
+        } else {
+            step_open_loop(c, pedal, y1, omega_pred);
+        }
     } else {
         c->phase = CLUTCH_PHASE_IDLE;
         c->engine_cmd = 0;
         c->clutch_cmd = toward(c->clutch_cmd, 0, CLUTCH_STEP);
     }
+}
+
+/* Phase 5: the clutch opens at the abort rate, no engine request. */
+static void step_aborted(clutch_ctrl_t *c)
+{
+    c->phase = CLUTCH_PHASE_ABORTED;
+    c->engine_cmd = 0;
+    c->clutch_cmd = toward(c->clutch_cmd, 0, ABORT_STEP);
+}
+
+/* 1 when engine_torque_cmd is a request: not in idle, nor aborted, nor locked with
+ * the pedal released (the engine ECU then follows the driver). */
+static uint8_t request_active(uint8_t phase, int32_t pedal)
+{
+    uint8_t r = 1U;
+    if ((phase == CLUTCH_PHASE_IDLE) || (phase == CLUTCH_PHASE_ABORTED)) {
+        r = 0U;
+    } else if ((phase == CLUTCH_PHASE_LOCKED) && (pedal < PEDAL_ON)) {
+        r = 0U;
+    } else {
+        /* Phases 1, 2, 4, and 3 with the pedal pressed: a request. */
+    }
+    return r;
 }
 
 /* Raw interface value to the internal format: saturate, then scale up exactly. */
@@ -294,17 +390,21 @@ static int16_t output(int32_t x, int16_t lo, int16_t hi, uint32_t shift)
 void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_out_t *out)
 {
     int32_t pedal = input(in->pedal, CLUTCH_PEDAL_RAW_MIN, CLUTCH_PEDAL_RAW_MAX, 1);
-    int32_t omega_bar = input(in->engine_speed_can, CLUTCH_ENGINE_SPEED_CAN_RAW_MIN,
-                              CLUTCH_ENGINE_SPEED_CAN_RAW_MAX, IN_SPEED_SCALE);
-    int16_t gamma_e_raw =
-        (int16_t)cf_sat32((int64_t)in->engine_torque_can, CLUTCH_ENGINE_TORQUE_CAN_RAW_MIN,
-                          CLUTCH_ENGINE_TORQUE_CAN_RAW_MAX);
+    int32_t omega_bar;
+    int16_t gamma_e_raw;
     int32_t omega_g = input(in->gearbox_speed, CLUTCH_GEARBOX_SPEED_RAW_MIN,
                             CLUTCH_GEARBOX_SPEED_RAW_MAX, IN_SPEED_SCALE);
-    /* Gamma_e_bar(t - tau_0): a raw int16 from the line, scaled exactly. */
-    int32_t gamma_e_bar = (int32_t)clutch_delay_push(&c->delay, gamma_e_raw) * IN_TORQUE_SCALE;
+    int32_t gamma_e_bar;
     int32_t omega_pred;
     int32_t y1;
+    /* The engine's values are those of the last fresh frame (the alive counter moved). */
+    can_receive(c, in);
+    omega_bar = input(c->can_speed, CLUTCH_ENGINE_SPEED_CAN_RAW_MIN,
+                      CLUTCH_ENGINE_SPEED_CAN_RAW_MAX, IN_SPEED_SCALE);
+    gamma_e_raw = (int16_t)cf_sat32((int64_t)c->can_torque, CLUTCH_ENGINE_TORQUE_CAN_RAW_MIN,
+                                    CLUTCH_ENGINE_TORQUE_CAN_RAW_MAX);
+    /* Gamma_e_bar(t - tau_0): a raw int16 from the line, scaled exactly. */
+    gamma_e_bar = (int32_t)clutch_delay_push(&c->delay, gamma_e_raw) * IN_TORQUE_SCALE;
     if ((c->phase == CLUTCH_PHASE_IDLE) && (c->clutch_cmd == 0)) {
         /* Clutch open: the clutch torque is known to be zero and the delayed
          * engine speed is the measurement, so the observer starts every launch
@@ -323,12 +423,18 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
     case CLUTCH_PHASE_OPEN_LOOP:
         if (pedal < PEDAL_ON) {
             step_idle(c, pedal, y1, omega_pred); /* pedal released: reopen */
+        } else if (can_timed_out(c) != 0) {
+            step_fallback(c, pedal, y1, omega_pred); /* no engine speed: the no-stall branch */
         } else {
             step_open_loop(c, pedal, y1, omega_pred);
         }
         break;
     case CLUTCH_PHASE_OPTIMAL:
-        step_optimal(c, pedal, y1, omega_pred);
+        if (can_timed_out(c) != 0) {
+            step_fallback(c, pedal, y1, omega_pred); /* the trajectory needs the slip */
+        } else {
+            step_optimal(c, pedal, y1, omega_pred);
+        }
         break;
     case CLUTCH_PHASE_LOCKED:
         step_locked(c, pedal);
@@ -339,6 +445,9 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
         } else {
             step_fallback(c, pedal, y1, omega_pred);
         }
+        break;
+    case CLUTCH_PHASE_ABORTED:
+        step_aborted(c);
         break;
     default:
         /* Idle, or a phase value no step writes: start from idle. */
@@ -356,4 +465,6 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
     out->slip_ref =
         output(c->slip_ref, CLUTCH_SLIP_REF_RAW_MIN, CLUTCH_SLIP_REF_RAW_MAX, OUT_SPEED_SHIFT);
     out->phase = c->phase;
+    out->engine_torque_request_active = request_active(c->phase, pedal);
+    out->can_frames_lost = c->can_lost;
 }

@@ -25,6 +25,8 @@
  *       engine ECU's engine torque estimate
  *   gearbox_speed       int16_t  lsb 2^-5   [rad/s]  -800.0 .. 800.0
  *       gearbox input speed measured by the gearbox unit
+ *   engine_frame_counter uint8_t  lsb 1      []  0 .. 15
+ *       alive counter (bits 0..3) of the engine speed and torque frame
  *   clutch_torque_cmd   int16_t  lsb 2^-7   [N m]  0.0 .. 250.0
  *       clutch torque command
  *   engine_torque_cmd   int16_t  lsb 2^-7   [N m]  0.0 .. 250.0
@@ -35,8 +37,12 @@
  *       observer's clutch torque estimate Gamma_c_hat(t - tau_0)
  *   slip_ref            int16_t  lsb 2^-5   [rad/s]  0.0 .. 800.0
  *       optimal slip y1*(t) being tracked (0 outside phase 2)
- *   phase               uint8_t  lsb 1      []  0 .. 4
- *       0 idle, 1 open loop, 2 optimal, 3 locked, 4 fallback (conventional strategy)
+ *   phase               uint8_t  lsb 1      []  0 .. 5
+ *       0 idle, 1 open loop, 2 optimal, 3 locked, 4 fallback (conventional strategy), 5 aborted
+ *   engine_torque_request_active uint8_t  lsb 1      []  0 .. 1
+ *       1: engine_torque_cmd is a request; 0: none (not 0 N m)
+ *   can_frames_lost     uint16_t lsb 1      []  0 .. 65535
+ *       engine frames lost (counter skips) since init, saturating
  */
 #ifndef CLUTCH_CTRL_H
 #define CLUTCH_CTRL_H
@@ -54,6 +60,7 @@
 #define CLUTCH_PHASE_OPTIMAL ((uint8_t)2U)
 #define CLUTCH_PHASE_LOCKED ((uint8_t)3U)
 #define CLUTCH_PHASE_FALLBACK ((uint8_t)4U)
+#define CLUTCH_PHASE_ABORTED ((uint8_t)5U)
 
 /* Raw ranges and binary points of the interface signals. */
 #define CLUTCH_PEDAL_FRAC (15) /* lsb = 2^-15 [1] */
@@ -94,6 +101,8 @@ typedef struct {
     int16_t engine_torque_can;
     /** gearbox input speed measured by the gearbox unit [rad/s], lsb 2^-5 */
     int16_t gearbox_speed;
+    /** alive counter (bits 0..3) of the engine speed and torque frame [], lsb 1 */
+    uint8_t engine_frame_counter;
 } clutch_ctrl_in_t;
 
 /** The outputs of one period, raw (formats above). */
@@ -108,8 +117,12 @@ typedef struct {
     int16_t clutch_torque_est;
     /** optimal slip y1*(t) being tracked (0 outside phase 2) [rad/s], lsb 2^-5 */
     int16_t slip_ref;
-    /** 0 idle, 1 open loop, 2 optimal, 3 locked, 4 fallback (conventional strategy) */
+    /** 0 idle, 1 open loop, 2 optimal, 3 locked, 4 fallback (conventional strategy), 5 aborted */
     uint8_t phase;
+    /** 1: engine_torque_cmd is a request; 0: none (not 0 N m) */
+    uint8_t engine_torque_request_active;
+    /** engine frames lost (counter skips) since init, saturating */
+    uint16_t can_frames_lost;
 } clutch_ctrl_out_t;
 
 typedef struct {
@@ -123,6 +136,12 @@ typedef struct {
     int32_t slip_ref;      /* y1*(t) of this period (0 outside phase 2), int32_t Q19 [rad/s] */
     uint16_t k;            /* periods since activation */
     uint8_t phase;         /* CLUTCH_PHASE_* */
+    uint8_t
+        can_counter; /* alive counter of the last fresh frame, 0..15; CAN_COUNTER_NONE before one */
+    int16_t can_speed;  /* engine_speed_can of the last fresh frame, raw interface format */
+    int16_t can_torque; /* engine_torque_can of the last fresh frame, raw interface format */
+    uint16_t can_age;   /* periods since the last fresh frame, saturating at 65535 */
+    uint16_t can_lost;  /* frames lost (alive counter skips) since init, saturating at 65535 */
 } clutch_ctrl_t;
 
 /**
@@ -139,5 +158,17 @@ void clutch_ctrl_init(clutch_ctrl_t *c);
  * @param[out] out this period's outputs, raw in the formats listed above
  */
 void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_out_t *out);
+
+/**
+ * @brief Abort the launch: from the next clutch_ctrl_step() on, phase aborted.
+ *
+ * The clutch torque command then falls to 0 N m (open) at 250.0 N m/s, never in
+ * a step, and engine_torque_request_active is 0 (no engine torque request). The
+ * instance stays aborted, whatever the inputs, until clutch_ctrl_init(): keep calling
+ * clutch_ctrl_step() every period until clutch_torque_cmd is 0, then re-arm with
+ * clutch_ctrl_init() when a launch may start again.
+ * @param[in,out] c the instance's state, from clutch_ctrl_init()
+ */
+void clutch_ctrl_abort(clutch_ctrl_t *c);
 
 #endif /* CLUTCH_CTRL_H */

@@ -96,6 +96,9 @@ def replay_trace(lines: Iterator[str], tw: Twin, *, max_steps: int | None = None
             s = unflatten(Ctrl, list(map(int, rest.split())), n_line)
         elif tag == "I":
             s = tw.ctrl_init()
+        elif tag == "A":
+            if s is not None:
+                tw.ctrl_abort(s)
         elif tag == "N":
             res.inputs += 1
             s = None

@@ -111,7 +111,13 @@ def phase_docs(design: Design) -> dict[str, str]:
                             f"guard the clutch torque heads for {d['fallback_ratio']:g} x the engine torque (the "
                             f"engine speeds up), {d['stall_margin']:g} rad/s above it the clutch closes at "
                             f"{d['fallback_rate']:g} N m/s, in between it is held; the slip closing leads to "
-                            "locked, releasing the pedal to idle")
+                            "locked, releasing the pedal to idle. Also entered after a CAN timeout "
+                            f"({d['can_timeout']:g} s without a fresh engine frame): while it lasts the clutch torque "
+                            f"heads for {d['fallback_ratio']:g} x the engine torque and no lock-up is detected")
+    if "abort_rate" in d:
+        docs["aborted"] = (f"after `clutch_ctrl_abort()`: the clutch opens (its command falls to 0 N m at "
+                           f"{d['abort_rate']:g} N m/s, never in a step), no engine torque request, whatever the "
+                           "inputs. Only `clutch_ctrl_init()` leaves it")
     return docs
 
 

@@ -25,6 +25,7 @@ class Phase(IntEnum):
     OPTIMAL = 2
     LOCKED = 3
     FALLBACK = 4
+    ABORTED = 5
 
     @property
     def key(self) -> str:
@@ -132,6 +133,11 @@ CTRL = Struct("clutch_ctrl_t", "clutch_ctrl.h", (
     Field("slip_ref", "int32_t", "y1*(t) of this period (0 outside phase 2)", fmt="speed"),
     Field("k", "uint16_t", "periods since activation"),
     Field("phase", "uint8_t", "CLUTCH_PHASE_*"),
+    Field("can_counter", "uint8_t", "alive counter of the last fresh frame, 0..15; CAN_COUNTER_NONE before one"),
+    Field("can_speed", "int16_t", "engine_speed_can of the last fresh frame, raw interface format"),
+    Field("can_torque", "int16_t", "engine_torque_can of the last fresh frame, raw interface format"),
+    Field("can_age", "uint16_t", "periods since the last fresh frame, saturating at 65535"),
+    Field("can_lost", "uint16_t", "frames lost (alive counter skips) since init, saturating at 65535"),
 ), width=25)
 
 #: The state structs, every one after the structs it contains (the order of a C declaration).
@@ -166,9 +172,10 @@ class Signal:
     """One member of ``clutch_ctrl_in_t`` / ``clutch_ctrl_out_t``.
 
     ``quantity`` picks the interface format ('weight' Q15, 'speed', 'torque', or
-    'phase' for the integer phase); ``lo`` and ``hi`` name the physical bounds
-    [SI] among the design's: '0', '1', 'speed_max', 'torque_max', 'clamp_torque',
-    each optionally negated with a leading '-'.
+    'count' for an integer whose raw value is its value: the phase, a counter, a flag);
+    ``lo`` and ``hi`` name the physical bounds [SI] among the design's: '0', '1', 'speed_max',
+    'torque_max', 'clamp_torque', 'phase_max', 'counter_max' (15, the 4-bit alive counter),
+    'count_max' (65535), each optionally negated with a leading '-'.
     """
 
     name: str
@@ -187,6 +194,8 @@ INPUTS: tuple[Signal, ...] = (
            "engine ECU's engine torque estimate"),
     Signal("gearbox_speed", "int16_t", "speed", "rad/s", "-speed_max", "speed_max",
            "gearbox input speed measured by the gearbox unit"),
+    Signal("engine_frame_counter", "uint8_t", "count", "", "0", "counter_max",
+           "alive counter (bits 0..3) of the engine speed and torque frame"),
 )
 OUTPUTS: tuple[Signal, ...] = (
     Signal("clutch_torque_cmd", "int16_t", "torque", "N m", "0", "clamp_torque", "clutch torque command"),
@@ -197,7 +206,11 @@ OUTPUTS: tuple[Signal, ...] = (
            "observer's clutch torque estimate Gamma_c_hat(t - tau_0)"),
     Signal("slip_ref", "int16_t", "speed", "rad/s", "0", "speed_max",
            "optimal slip y1*(t) being tracked (0 outside phase 2)"),
-    Signal("phase", "uint8_t", "phase", "", "0", "phase_max", phase_doc()),
+    Signal("phase", "uint8_t", "count", "", "0", "phase_max", phase_doc()),
+    Signal("engine_torque_request_active", "uint8_t", "count", "", "0", "1",
+           "1: engine_torque_cmd is a request; 0: none (not 0 N m)"),
+    Signal("can_frames_lost", "uint16_t", "count", "", "0", "count_max",
+           "engine frames lost (counter skips) since init, saturating"),
 )
 #: The in/out structs' C names.
 IN_STRUCT, OUT_STRUCT = "clutch_ctrl_in_t", "clutch_ctrl_out_t"

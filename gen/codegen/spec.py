@@ -43,6 +43,8 @@ WEIGHT_FRAC = 15
 KCORR_FRAC = 14
 #: The controller's k counts periods in a uint16_t.
 MAX_CTRL_STEPS = 60_000
+#: The engine frames' alive counter has 4 bits (0..15), as the AUTOSAR E2E profiles' counters.
+CAN_COUNTER_MASK = 0x0F
 
 
 @dataclass
@@ -115,15 +117,17 @@ def interface_signals(d: ControllerDesign) -> tuple[list[Signal], list[Signal]]:
             "torque": frac_bits(d.torque_max, "int16_t")}
     bound = {"0": 0.0, "1": 1.0, "speed_max": d.speed_max, "torque_max": d.torque_max,
              "clamp_torque": d.clamp_torque}
+    counts = {"0": 0, "1": 1, "phase_max": int(max(Phase)), "counter_max": CAN_COUNTER_MASK,
+              "count_max": CTYPES["uint16_t"][1]}
 
     def value(name: str) -> float:
         return -bound[name[1:]] if name.startswith("-") else bound[name]
 
     def signal(s: layout.Signal) -> Signal:
-        if s.quantity == "phase":
-            top = max(Phase)
+        if s.quantity == "count":  # an integer: raw value = value, lsb 1
+            lo, hi = counts[s.lo], counts[s.hi]
             return {"name": s.name, "ctype": s.ctype, "frac": 0, "lsb": 1, "lsb_text": "1", "offset": 0,
-                    "unit": s.unit, "min": 0, "max": int(top), "raw_min": 0, "raw_max": int(top), "doc": s.doc}
+                    "unit": s.unit, "min": lo, "max": hi, "raw_min": lo, "raw_max": hi, "doc": s.doc}
         return _signal(s.name, s.ctype, frac[s.quantity], s.unit, value(s.lo), value(s.hi), s.doc)
 
     return [signal(s) for s in INPUTS], [signal(s) for s in OUTPUTS]
@@ -313,6 +317,19 @@ def _ctrl_consts(b: Builder, veh: Vehicle, d: ControllerDesign, inputs: list[Sig
                         engine_slope=tables["engine_slope"], clutch_slope=tables["clutch_slope"])
 
 
+def _can_consts(b: Builder, veh: Vehicle, d: ControllerDesign, ft: int) -> None:
+    """The engine frames' freshness (alive counter, timeout) and the abort rate."""
+    c = b.consts
+    c.add("CAN_COUNTER_MASK", CAN_COUNTER_MASK, "uint32_t", "the 4 bits of the engine frames' alive counter")
+    c.add("CAN_COUNTER_NONE", CAN_COUNTER_MASK + 1, "uint32_t",
+          "can_counter before the first frame since clutch_ctrl_init (no counter value)")
+    steps = round(d.can_timeout / d.period)
+    c.add("CAN_TIMEOUT_STEPS", steps, "uint32_t",
+          f"periods without a fresh engine frame that are a CAN timeout ({d.can_timeout:g} s)")
+    c.add("ABORT_STEP", q(d.abort_rate * d.period, ft), "int32_t",
+          f"aborted clutch torque change per period ({d.abort_rate:g} N m/s), Q{ft}")
+
+
 #: Constants that more than one C source uses: defined once, in clutch_consts.h.
 SHARED_CONSTS = (
     "CF_RATIO", "CF_RATIO_SHIFT", "HORIZON_STEPS",
@@ -324,6 +341,7 @@ CTRL_CONSTS = (
     "CLOSE_STEP", "CLAMP_TORQUE", "ENGINE_CMD_MAX", "LOCK_SLIP", "ACT_DG_MIN", "KCORR_MIN", "KCORR_MAX",
     "KCORR_ONE", "LAUNCH_N", "LAUNCH_SLOPE_SHIFT", "STALL_GUARD", "OPEN_LOOP_TIMEOUT", "FALLBACK_RATIO",
     "FALLBACK_RATIO_SHIFT", "STALL_RESUME", "FALLBACK_STEP",
+    "CAN_COUNTER_MASK", "CAN_COUNTER_NONE", "CAN_TIMEOUT_STEPS", "ABORT_STEP",
 )
 
 
@@ -333,7 +351,8 @@ KEY_OF = (
     ("T_STEP", "controller.period"), ("HORIZON", "optimal.horizon"), ("CF_RATIO", "driveline"),
     ("OBS_", "observer"), ("PRED_GAIN", "can.delay"), ("STAB_KP", "stabiliser.time_constant"),
     ("STAB_LIMIT", "stabiliser.limit"), ("CLUTCH_STEP", "launch.clutch_rate"), ("CLOSE_STEP", "controller.close_rate"),
-    ("FALLBACK_STEP", "controller.fallback_rate"), ("FALLBACK_RATIO", "controller.fallback_ratio"),
+    ("FALLBACK_STEP", "controller.fallback_rate"), ("ABORT_STEP", "controller.abort_rate"),
+    ("CAN_TIMEOUT", "can.timeout"), ("FALLBACK_RATIO", "controller.fallback_ratio"),
     ("STALL", "controller.stall_guard"), ("LAUNCH", "launch"), ("KCORR", "stabiliser.k_corr_max"),
     ("CLAMP", "controller.clamp_torque"), ("LOCK_SLIP", "controller.lock_slip"), ("PEDAL_ON", "controller.pedal_on"),
     ("interp.", "controller.speed_max"), ("observer.", "controller.speed_max"), ("predictor.", "controller.speed_max"),
@@ -370,6 +389,7 @@ def _build_spec(veh: Vehicle, d: ControllerDesign, qt: QuantisedTables, version:
     _observer_consts(b, d, fs, ft)
     _stab_consts(b, d, fs, ft)
     launch = _ctrl_consts(b, veh, d, inputs, outputs, fs, ft)
+    _can_consts(b, veh, d, ft)
     ge, dg = veh.grid.gamma_e0, veh.grid.dgamma_c
     ob = d.observer
     return {
@@ -414,6 +434,8 @@ def _build_spec(veh: Vehicle, d: ControllerDesign, qt: QuantisedTables, version:
             "lock_slip": veh.controller.lock_slip, "stall_guard": d.stall_guard,
             "open_loop_timeout": d.open_loop_timeout, "fallback_ratio": d.fallback_ratio,
             "stall_margin": d.stall_margin, "fallback_rate": d.fallback_rate,
+            "abort_rate": d.abort_rate, "can_timeout": d.can_timeout, "can_period": veh.can.period,
+            "can_timeout_steps": round(d.can_timeout / d.period),
         },
     }
 

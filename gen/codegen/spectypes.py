@@ -181,6 +181,10 @@ class Design(TypedDict):
     fallback_ratio: float
     stall_margin: float
     fallback_rate: float
+    abort_rate: float
+    can_timeout: float
+    can_period: float
+    can_timeout_steps: int
 
 
 class Spec(TypedDict):

@@ -65,6 +65,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "period": Key("float", 0.010, "s", "broadcast period of engine speed and torque frames", "pos"),
         "torque_delay": Key("float", 0.0, "s", "age of the engine torque estimate when received (paper eq. 5: 0)",
                             "nonneg"),
+        "timeout": Key("float", 0.1, "s", "time without a fresh engine frame (alive counter unmoved) after which "
+                       "phases 1 and 2 take the fallback's no-stall branch; 2 to 15 CAN periods", "pos"),
     },
     "controller": {
         "period": Key("float", 0.005, "s", "gearbox ECU task period of clutch_ctrl_step", "pos"),
@@ -84,6 +86,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "stall_margin": Key("float", 20.0, "rad/s",
                             "hysteresis: the fallback closes the clutch only this far above the stall guard", "pos"),
         "fallback_rate": Key("float", 40.0, "N m/s", "rate at which the fallback closes the clutch", "pos"),
+        "abort_rate": Key("float", 250.0, "N m/s", "rate at which clutch_ctrl_abort opens the clutch: 80 N m "
+                          "released over 0.32 s, longer than the locked shuffle period", "pos"),
         "speed_max": Key("float", 800.0, "rad/s", "largest engine or gearbox speed the interface carries", "pos"),
         "torque_max": Key("float", 250.0, "N m", "largest engine or clutch torque the interface carries", "pos"),
     },

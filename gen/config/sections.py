@@ -102,11 +102,12 @@ class Grid:
 
 @dataclass(frozen=True)
 class Can:
-    """[can]: engine speed offset ``delay``, broadcast ``period`` and ``torque_delay`` [s]."""
+    """[can]: engine speed offset ``delay``, broadcast ``period``, ``torque_delay`` and the frame ``timeout`` [s]."""
 
     delay: float
     period: float
     torque_delay: float
+    timeout: float
 
 
 @dataclass(frozen=True)
@@ -126,6 +127,7 @@ class Controller:
     fallback_ratio: float
     stall_margin: float
     fallback_rate: float
+    abort_rate: float
     speed_max: float
     torque_max: float
 

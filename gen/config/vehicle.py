@@ -333,6 +333,12 @@ def _check_relations(v: Vehicle, where: str, sections: frozenset[str] = ALL_SECT
     if not _whole_multiple(v.can.delay - v.can.torque_delay, c.period) and v.can.delay != v.can.torque_delay:
         raise UserError(where, "can.torque_delay",
                         "expected delay - torque_delay to be a whole number of controller periods")
+    frames = v.can.timeout / v.can.period
+    if not 2.0 - 1e-9 <= frames <= 15.0 + 1e-9 or not _whole_multiple(v.can.timeout, c.period):
+        raise UserError(where, "can.timeout",
+                        f"expected a whole number of controller periods ({c.period:g} s) from 2 to 15 CAN periods "
+                        f"({2 * v.can.period:g} .. {15 * v.can.period:g} s: one lost frame rides through, and the "
+                        f"4-bit alive counter cannot tell 15 lost frames from none), got {v.can.timeout:g}")
     if not _whole_multiple(o.horizon, c.period):
         raise UserError(where, "controller.period",
                         f"expected the horizon {o.horizon:g} s to be a whole number of periods")
@@ -402,7 +408,7 @@ def _check_controller(v: Vehicle, where: str, plant: bool = True) -> None:
                         f"expected at least two controller periods ({2.0 * c.period:g} s), got {s.time_constant:g}")
     lsb = 2.0 ** -math.floor(math.log2(32767.0 / c.torque_max))  # the interface's torque lsb [N m]
     rates = [("launch.clutch_rate", v.launch.clutch_rate), ("controller.close_rate", c.close_rate),
-             ("controller.fallback_rate", c.fallback_rate)]
+             ("controller.fallback_rate", c.fallback_rate), ("controller.abort_rate", c.abort_rate)]
     if plant:  # the standard strategy is the simulator's baseline, read with the plant
         rates.append(("standard.clutch_rate", v.standard.clutch_rate))
     for key, rate in rates:

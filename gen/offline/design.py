@@ -93,6 +93,8 @@ class ControllerDesign:
     fallback_ratio: float  # [1]
     stall_margin: float  # [rad/s]
     fallback_rate: float  # [N m/s]
+    abort_rate: float  # [N m/s]
+    can_timeout: float  # [s]
     speed_max: float  # [rad/s]
     torque_max: float  # [N m]
 
@@ -154,6 +156,8 @@ def design(veh: Vehicle) -> ControllerDesign:
         fallback_ratio=c.fallback_ratio,
         stall_margin=c.stall_margin,
         fallback_rate=c.fallback_rate,
+        abort_rate=c.abort_rate,
+        can_timeout=veh.can.timeout,
         speed_max=c.speed_max,
         torque_max=c.torque_max,
     )

@@ -70,8 +70,9 @@ class OpenLoopLaunch:
         raise NotImplementedError
 
     def step(self, pedal: np.ndarray, engine_speed_can: np.ndarray, engine_torque_can: np.ndarray,
-             gearbox_speed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One task (see :class:`~gen.sim.simulate.Controller`); the torque estimate is not used."""
+             gearbox_speed: np.ndarray, engine_frame_counter: np.ndarray | None = None,
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One task (see :class:`~gen.sim.simulate.Controller`); the torque estimate and frame counter are unused."""
         pedal = np.asarray(pedal, dtype=float)
         phase = self.phase
         phase = np.where((phase == Phase.IDLE) & (pedal >= self.pedal_on), Phase.OPEN_LOOP, phase)

@@ -6,8 +6,10 @@
   written is the engine speed at that instant (linearly interpolated within
   the plant step), plus optional Gaussian noise ``speed_noise``.
 * Every ``period`` the ECU broadcasts one frame holding the register, updated
-  or not, and its engine torque estimate ``G(Gamma_e) = (1 + torque_bias)
-  Gamma_e + noise`` (standard deviation ``torque_noise``).
+  or not, its engine torque estimate ``G(Gamma_e) = (1 + torque_bias)
+  Gamma_e + noise`` (standard deviation ``torque_noise``) and its 4-bit alive
+  counter, incremented with each frame (frame j, broadcast at j period, carries
+  j mod 16); the counter arrives with the frame's speed, so a lost frame skips it.
 * The gearbox unit sees a frame's speed ``delay`` after it was broadcast and
   its torque estimate ``torque_delay`` after (eq. (5): 0). Frames broadcast
   within ``[loss_start, loss_end)`` are lost; the gearbox unit keeps the last
@@ -15,7 +17,9 @@
 
 Times are counted in whole plant steps: ``period`` and each car's delays are
 rounded to the nearest plant step. Before the first frame arrives the gearbox
-unit holds the idle values of the frames sent before the launch.
+unit holds the idle values of the frames sent before the launch; those frames
+(broadcast at negative times, holding the idle values) arrive like any other,
+so the counter runs on from before the start without a skip.
 """
 
 from __future__ import annotations
@@ -28,6 +32,8 @@ import numpy as np
 from gen.config import Vehicle
 
 TWO_PI = 2.0 * np.pi
+#: The engine frames' alive counter counts modulo 16 (4 bits, as the AUTOSAR E2E profiles' counters).
+COUNTER_MODULO = 16
 
 
 @dataclass(frozen=True)
@@ -149,6 +155,12 @@ class CanBus:
         self._speed_ring = np.tile(self.register, (self.ring, 1))
         self._torque_ring = np.tile(torque0, (self.ring, 1))
         self._lost_ring = np.zeros((self.ring, n), dtype=bool)
+        # Alive counter of each frame in the ring: those broadcast before the start first.
+        self._counter_ring = np.zeros((self.ring, n), dtype=np.int64)
+        for j in range(-self.ring, 0):
+            self._counter_ring[j % self.ring] = j % COUNTER_MODULO
+        #: Alive counter of the frame whose speed the gearbox unit holds (0..15): the last one due before 0.
+        self.counter_rx = ((-self.delay_steps - 1) // self.period_steps) % COUNTER_MODULO
         #: Engine speed the gearbox unit holds [rad/s].
         self.speed_rx = self.register.copy()
         #: Engine torque estimate the gearbox unit holds [N m].
@@ -188,18 +200,24 @@ class CanBus:
             self._speed_ring[j] = self.register
             self._torque_ring[j] = estimate
             self._lost_ring[j] = (t >= p.loss_start) & (t < p.loss_end)
-        got, sent = self._deliver(s, self.delay_steps, self._speed_ring, self.speed_rx)
+            self._counter_ring[j] = (s // self.period_steps) % COUNTER_MODULO
+        got, sent = self._deliver(s, self.delay_steps, ((self._speed_ring, self.speed_rx),
+                                                        (self._counter_ring, self.counter_rx)))
         self.speed_rx_sent = np.where(got, sent * self.step_s, self.speed_rx_sent)
-        self._deliver(s, self.torque_delay_steps, self._torque_ring, self.torque_rx)
+        self._deliver(s, self.torque_delay_steps, ((self._torque_ring, self.torque_rx),))
 
-    def _deliver(self, s: int, delay: np.ndarray, ring: np.ndarray,
-                 held: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Copy into ``held`` (in place) the frames broadcast ``delay`` steps before step s."""
+    def _deliver(self, s: int, delay: np.ndarray,
+                 pairs: tuple[tuple[np.ndarray, np.ndarray], ...]) -> tuple[np.ndarray, np.ndarray]:
+        """Copy into each ``held`` of (ring, held) (in place) the frames broadcast ``delay`` steps before step s.
+
+        Frames broadcast before the start (negative times) hold the idle values they were filled with.
+        """
         sent = s - delay
-        due = (sent >= 0) & (sent % self.period_steps == 0)
+        due = sent % self.period_steps == 0
         if not due.any():
             return due, sent
         j = (sent // self.period_steps) % self.ring
         got = due & ~self._lost_ring[j, self._cars]
-        held[:] = np.where(got, ring[j, self._cars], held)
+        for ring, held in pairs:
+            held[:] = np.where(got, ring[j, self._cars], held)
         return got, sent

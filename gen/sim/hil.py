@@ -15,6 +15,7 @@ from typing import cast
 
 import numpy as np
 
+from gen.codegen import layout
 from gen.codegen.firmware import Firmware, generate
 from gen.codegen.layout import Phase
 from gen.codegen.spectypes import Signal, Spec
@@ -26,7 +27,9 @@ from gen.output import write_tree_atomic
 from gen.twins.build import load
 from gen.twins.reference import ReferenceController
 
-INPUTS = ("pedal", "engine_speed_can", "engine_torque_can", "gearbox_speed")
+INPUTS = tuple(s.name for s in layout.INPUTS)
+#: The numpy type of each C integer type of the interface.
+NP_TYPES: dict[str, type[np.generic]] = {"int16_t": np.int16, "uint8_t": np.uint8, "uint16_t": np.uint16}
 
 
 def quantise_input(sig: Signal, value: np.ndarray) -> np.ndarray:
@@ -79,16 +82,13 @@ class CController(_FleetHooks):
         self.out = ffi.new("clutch_ctrl_out_t[]", n_cars)
         for i in range(n_cars):
             self.lib.clutch_ctrl_init(self.c + i)
-        in_dtype = np.dtype([(name, np.int16) for name in INPUTS])
+        in_dtype = self._dtype("clutch_ctrl_in_t", [(name, NP_TYPES[self.sig[name]["ctype"]]) for name in INPUTS])
         out_names = [s["name"] for s in self.spec["outputs"]]
-        out_fields = [(name, np.uint8 if name == "phase" else np.int16) for name in out_names]
-        out_dtype = np.dtype({"names": [f[0] for f in out_fields], "formats": [f[1] for f in out_fields],
-                              "offsets": [ffi.offsetof("clutch_ctrl_out_t", f[0]) for f in out_fields],
-                              "itemsize": ffi.sizeof("clutch_ctrl_out_t")})
-        if in_dtype.itemsize != ffi.sizeof("clutch_ctrl_in_t"):
+        out_dtype = self._dtype("clutch_ctrl_out_t", [(name, NP_TYPES[self.sig[name]["ctype"]]) for name in out_names])
+        if [s["name"] for s in self.spec["inputs"]] != list(INPUTS):
             raise UserError(str(self.fw_dir / "clutch_ctrl.h"), "clutch_ctrl_in_t",
-                            f"expected the {len(INPUTS)} int16_t inputs {', '.join(INPUTS)} "
-                            f"({in_dtype.itemsize} bytes), got {ffi.sizeof('clutch_ctrl_in_t')} bytes")
+                            f"expected the inputs {', '.join(INPUTS)}, got "
+                            f"{', '.join(s['name'] for s in self.spec['inputs'])}")
         self.in_view = np.frombuffer(ffi.buffer(self.inp), dtype=in_dtype)
         self.out_view = np.frombuffer(ffi.buffer(self.out), dtype=out_dtype)
         self.steps = 0
@@ -96,6 +96,18 @@ class CController(_FleetHooks):
         self.y1_ref = np.full(n_cars, np.nan)
         self.outputs: dict[str, np.ndarray] = {}
         self.inputs: dict[str, np.ndarray] = {}
+
+    def _dtype(self, struct: str, fields: list[tuple[str, type[np.generic]]]) -> np.dtype[np.void]:
+        """The numpy view of a C struct: its members at the offsets cffi reports."""
+        return np.dtype({"names": [f[0] for f in fields], "formats": [f[1] for f in fields],
+                         "offsets": [self.ffi.offsetof(struct, f[0]) for f in fields],
+                         "itemsize": self.ffi.sizeof(struct)})
+
+    def abort(self, cars: np.ndarray | None = None) -> None:
+        """clutch_ctrl_abort on every car, or on the cars of the boolean mask ``cars``."""
+        for i in range(self.n):
+            if cars is None or bool(cars[i]):
+                self.lib.clutch_ctrl_abort(self.c + i)
 
     def observer_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Every car's observer state after the last step: (omega_hat(t - tau_0) [rad/s], Gamma_c_hat [N m]).
@@ -109,12 +121,13 @@ class CController(_FleetHooks):
         return w, g
 
     def step(self, pedal: np.ndarray, engine_speed_can: np.ndarray, engine_torque_can: np.ndarray,
-             gearbox_speed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+             gearbox_speed: np.ndarray, engine_frame_counter: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One period for every car: physical inputs in, physical commands and phase out.
 
         Afterwards ``inputs`` holds the physical values of the quantised inputs the C saw.
         """
-        for name, value in zip(INPUTS, (pedal, engine_speed_can, engine_torque_can, gearbox_speed), strict=True):
+        values = (pedal, engine_speed_can, engine_torque_can, gearbox_speed, engine_frame_counter)
+        for name, value in zip(INPUTS, values, strict=True):
             self.in_view[name] = quantise_input(self.sig[name], np.broadcast_to(value, (self.n,)))
         self.inputs = {name: self.in_view[name].astype(float) * self.sig[name]["lsb"] + self.sig[name]["offset"]
                        for name in INPUTS}
@@ -141,11 +154,17 @@ class PythonController(_FleetHooks):
         self.y1_ref = np.full(n_cars, np.nan)
         self.outputs: dict[str, np.ndarray] = {}
 
+    def abort(self, cars: np.ndarray | None = None) -> None:
+        """clutch_ctrl_abort on every car, or on the cars of the boolean mask ``cars``."""
+        for i, car in enumerate(self.cars):
+            if cars is None or bool(cars[i]):
+                car.abort()
+
     def step(self, pedal: np.ndarray, engine_speed_can: np.ndarray, engine_torque_can: np.ndarray,
-             gearbox_speed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+             gearbox_speed: np.ndarray, engine_frame_counter: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One period for every car."""
         args = [np.broadcast_to(np.asarray(v, dtype=float), (self.n,))
-                for v in (pedal, engine_speed_can, engine_torque_can, gearbox_speed)]
+                for v in (pedal, engine_speed_can, engine_torque_can, gearbox_speed, engine_frame_counter)]
         outs = [car.step(*(float(a[i]) for a in args)) for i, car in enumerate(self.cars)]
         phys = {k: np.array([o[k] for o in outs], dtype=float) for k in outs[0]}
         return self._record(phys, phys["phase"].astype(np.int64))

@@ -25,8 +25,9 @@ slip y10 ~ 54 rad/s), so the time-triggered events are placed as follows:
 ``friction_minus20``   clutch friction x 0.8 (``friction_factor``)
 ``friction_plus20``    clutch friction x 1.2
 ``torque_bias_*10``    engine torque estimate x 0.9 / x 1.1
-``frames_lost_100ms``  frames broadcast in [0.25, 0.35) s lost: the speed is missing at
-                       the gearbox unit from 0.29 to 0.39 s, just before activation
+``frames_lost_100ms``  the 9 frames broadcast in [0.25, 0.335) s lost: no frame reaches the
+                       gearbox unit for 100 ms (0.28 to 0.38 s), just before activation: the
+                       CAN timeout (``can.timeout``, 0.1 s) is reached but not passed
 ``pedal_change_phase1``  pedal 40 % -> 70 % over [0.25, 0.35] s
 ``pedal_change_phase2``  pedal 40 % -> 70 % over [0.70, 0.80] s, mid phase 2
 ``slope_5pct``         5 % uphill (load m g r sin(atan 0.05) / i = 11.9 N m), hill holder
@@ -57,9 +58,10 @@ class Controller(Protocol):
 
     ``step`` is called every ``controller.period`` with arrays (n_cars,): the pedal
     position [0..1], the engine speed [rad/s] and engine torque estimate [N m] as last
-    received over CAN, and the gearbox input speed [rad/s]. It returns the clutch torque
-    command [N m], the engine torque request [N m] and the phase (0 idle, 1 open loop,
-    2 optimal, 3 locked), each an array (n_cars,).
+    received over CAN, the gearbox input speed [rad/s] and the alive counter (0..15) of the
+    engine frame last received. It returns the clutch torque command [N m], the engine
+    torque request [N m] and the phase (0 idle, 1 open loop, 2 optimal, 3 locked,
+    4 fallback, 5 aborted), each an array (n_cars,).
 
     Optional hooks read after every task, when present: ``y1_ref`` (n_cars,), the
     reference slip y1*(t) [rad/s] (NaN outside phase 2); ``t_activation`` (n_cars,), the
@@ -71,7 +73,7 @@ class Controller(Protocol):
         ...
 
     def step(self, pedal: np.ndarray, engine_speed_can: np.ndarray, engine_torque_can: np.ndarray,
-             gearbox_speed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+             gearbox_speed: np.ndarray, engine_frame_counter: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One task: (clutch torque command [N m], engine torque request [N m], phase)."""
         ...
 
@@ -127,8 +129,9 @@ BASE_PEDAL = 0.4
 NOMINAL_PEDALS = (0.2, 0.4, 0.6, 0.8, 1.0)
 #: Time of the pedal change of ``pedal_change_phase1`` and ``pedal_change_phase2`` [s].
 CHANGE_PHASE1, CHANGE_PHASE2 = 0.25, 0.70
-#: Broadcast times of the frames lost in ``frames_lost_100ms`` [s].
-FRAMES_LOST = (0.25, 0.35)
+#: Broadcast times of the frames lost in ``frames_lost_100ms`` [s]: the 9 frames 0.25 .. 0.33 s, so that
+#: no frame arrives for 100 ms, the default CAN timeout, which the controller rides through.
+FRAMES_LOST = (0.25, 0.335)
 
 
 def _scenarios() -> dict[str, Scenario]:
@@ -359,7 +362,8 @@ def simulate(
             if stop_when_settled and s > 0 and rec.settled(t, state.stalled, state.locked):
                 break
             pedal = fleet.pedal_at(t)
-            out = controller.step(pedal.copy(), bus.speed_rx.copy(), bus.torque_rx.copy(), state.omega_g.copy())
+            out = controller.step(pedal.copy(), bus.speed_rx.copy(), bus.torque_rx.copy(), state.omega_g.copy(),
+                                  bus.counter_rx.copy())
             cc, ec, phase = _f(out[0]), _f(out[1]), np.asarray(out[2]).astype(np.int64)
             ref = getattr(controller, "y1_ref", None)
             y1_ref = None if ref is None else _f(ref)

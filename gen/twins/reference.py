@@ -135,6 +135,15 @@ class FloatCtrl:
     slip_ref: float = 0.0
     k: int = 0
     phase: int = Phase.IDLE
+    can_counter: int | None = None  # alive counter of the last fresh frame (None: none since init)
+    can_speed: float = 0.0  # engine speed of the last fresh frame [rad/s]
+    can_torque: float = 0.0  # engine torque estimate of the last fresh frame [N m]
+    can_age: int = 0  # controller periods since the last fresh frame
+    can_lost: int = 0  # frames lost (alive counter skips), saturating at 65535
+
+
+#: The engine frames' alive counter counts modulo 16 (4 bits).
+COUNTER_MODULO = 16
 
 
 class ReferenceController:
@@ -154,11 +163,32 @@ class ReferenceController:
         """Open-loop launch table over the pedal [N m]."""
         return float(np.interp(pedal, self.d.launch_pedal, values))
 
+    def abort(self) -> None:
+        """clutch_ctrl_abort: phase 5 from the next step on, until init."""
+        self.state.phase = Phase.ABORTED
+
+    def timed_out(self) -> bool:
+        """No fresh engine frame for can.timeout [s]."""
+        return self.state.can_age * self.d.period >= self.d.can_timeout - 1e-9
+
+    def _receive(self, raw_counter: float, speed: float, torque: float) -> None:
+        """Take the frame when the alive counter moved (mod 16); a skip of d counts d - 1 lost frames."""
+        s = self.state
+        counter = int(raw_counter) % COUNTER_MODULO
+        moved = None if s.can_counter is None else (counter - s.can_counter) % COUNTER_MODULO
+        if moved is None or moved != 0:
+            s.can_lost = min(s.can_lost + (0 if moved is None else moved - 1), 2**16 - 1)
+            s.can_counter, s.can_speed, s.can_torque, s.can_age = counter, speed, torque, 0
+        else:
+            s.can_age = min(s.can_age + 1, 2**16 - 1)
+
     def step(self, pedal: float, engine_speed_can: float, engine_torque_can: float,
-             gearbox_speed: float) -> dict[str, float]:
-        """One controller period from physical inputs to physical outputs."""
+             gearbox_speed: float, engine_frame_counter: float) -> dict[str, float]:
+        """One controller period from physical inputs to physical outputs (the counter a whole number)."""
         d, s = self.d, self.state
         pedal = float(np.clip(pedal, 0.0, 1.0))
+        self._receive(engine_frame_counter, engine_speed_can, engine_torque_can)
+        engine_speed_can, engine_torque_can = s.can_speed, s.can_torque
         if d.delay_steps > 0:
             s.line.append(engine_torque_can)
             gamma_e_bar = s.line.pop(0)
@@ -175,20 +205,32 @@ class ReferenceController:
         released = pedal < d.pedal_on
         if s.phase in (Phase.OPEN_LOOP, Phase.FALLBACK) and released:
             self._idle(pedal, y1)
+        elif s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL) and self.timed_out():
+            self._fallback(pedal, y1)  # no engine speed: the no-stall branch
         else:
             {Phase.OPEN_LOOP: self._open_loop, Phase.OPTIMAL: self._optimal, Phase.LOCKED: self._locked_p,
-             Phase.FALLBACK: self._fallback, Phase.IDLE: self._idle}[Phase(s.phase)](pedal, y1)
+             Phase.FALLBACK: self._fallback, Phase.IDLE: self._idle, Phase.ABORTED: self._aborted,
+             }[Phase(s.phase)](pedal, y1)
+        active = s.phase not in (Phase.IDLE, Phase.ABORTED) and not (s.phase == Phase.LOCKED and released)
         return {
             "clutch_torque_cmd": s.clutch_cmd, "engine_torque_cmd": s.engine_cmd,
             "engine_speed_pred": omega_pred, "clutch_torque_est": s.obs.gamma_c_hat,
-            "slip_ref": s.slip_ref, "phase": s.phase,
+            "slip_ref": s.slip_ref, "phase": s.phase, "engine_torque_request_active": int(active),
+            "can_frames_lost": s.can_lost,
         }
+
+    def _aborted(self, pedal: float, y1: float) -> None:
+        """Phase 5: the clutch opens at the abort rate; no engine request."""
+        s, d = self.state, self.d
+        s.phase = Phase.ABORTED
+        s.engine_cmd = 0.0
+        s.clutch_cmd = toward(s.clutch_cmd, 0.0, d.abort_rate * d.period)
 
     def _idle(self, pedal: float, y1: float) -> None:
         s, d = self.state, self.d
         if pedal >= d.pedal_on:
             s.k = 0
-            self._open_loop(pedal, y1)
+            (self._fallback if self.timed_out() else self._open_loop)(pedal, y1)
         else:
             s.phase = Phase.IDLE
             s.engine_cmd = 0.0
@@ -233,17 +275,19 @@ class ReferenceController:
         s.k += 1
 
     def _fallback(self, pedal: float, y1: float) -> None:
-        """Phase 4: back off under the stall guard, close slowly above it plus the margin, hold between."""
+        """Phase 4: back off under the stall guard (or after a CAN timeout, the speed unknown), close slowly
+        above it plus the margin, hold between; lock-up on the slip unless timed out."""
         s, d = self.state, self.d
+        timed_out = self.timed_out()
         s.phase = Phase.FALLBACK
         gamma_e = self.launch(pedal, d.launch_engine)
         s.engine_cmd = gamma_e
-        if self.omega_pred < d.stall_guard:
+        if y1 <= self.veh.controller.lock_slip and not timed_out:
+            self._locked(pedal)  # one rate limit in the switch period
+        elif timed_out or self.omega_pred < d.stall_guard:
             s.clutch_cmd = toward(s.clutch_cmd, d.fallback_ratio * gamma_e, d.clutch_rate * d.period)
         elif self.omega_pred > d.stall_guard + d.stall_margin:
             s.clutch_cmd = toward(s.clutch_cmd, d.clamp_torque, d.fallback_rate * d.period)
-        if y1 <= self.veh.controller.lock_slip:
-            self._locked(pedal)
 
     def _locked_p(self, pedal: float, y1: float) -> None:
         self._locked(pedal)

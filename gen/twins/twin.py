@@ -74,6 +74,11 @@ class Ctrl:
     slip_ref: int = 0
     k: int = 0
     phase: int = Phase.IDLE
+    can_counter: int = 0
+    can_speed: int = 0
+    can_torque: int = 0
+    can_age: int = 0
+    can_lost: int = 0
 
 
 #: The twin dataclass of each struct of :mod:`gen.codegen.layout` (their fields are the layout's, in order).
@@ -271,7 +276,31 @@ class Twin:
     def ctrl_init(self) -> Ctrl:
         """Twin of clutch_ctrl_init."""
         return Ctrl(obs=Observer(), delay=self.delay_init(), cell=Cell(), k_corr=self.c["KCORR_ONE"],
-                    phase=Phase.IDLE)
+                    phase=Phase.IDLE, can_counter=self.c["CAN_COUNTER_NONE"])
+
+    @staticmethod
+    def ctrl_abort(s: Ctrl) -> None:
+        """Twin of clutch_ctrl_abort."""
+        s.phase = Phase.ABORTED
+
+    def can_timed_out(self, s: Ctrl) -> bool:
+        """Twin of can_timed_out."""
+        return bool(s.can_age >= self.c["CAN_TIMEOUT_STEPS"])
+
+    def can_receive(self, s: Ctrl, counter_raw: int, speed_raw: int, torque_raw: int) -> None:
+        """Twin of can_receive: take the frame when the alive counter moved, else age the held one."""
+        mask = self.c["CAN_COUNTER_MASK"]
+        counter = (counter_raw & 0xFF) & mask
+        moved = (counter - s.can_counter) & mask
+        first = s.can_counter > mask
+        if first or moved != 0:
+            lost = (0 if first else moved - 1) + s.can_lost
+            s.can_lost = min(lost, 0xFFFF)
+            s.can_counter = counter
+            s.can_speed, s.can_torque = speed_raw, torque_raw
+            s.can_age = 0
+        else:
+            s.can_age = min(s.can_age + 1, 0xFFFF)
 
     def launch_lookup(self, pedal: int, key: str) -> int:
         """Twin of launch_lookup over the 'engine' or 'clutch' table."""
@@ -314,15 +343,16 @@ class Twin:
     def _fallback(self, s: Ctrl, pedal: int, y1: int, omega_pred: int) -> None:
         c = self.c
         gamma_e = self.launch_lookup(pedal, "engine")
+        timed_out = self.can_timed_out(s)
         s.phase = Phase.FALLBACK
         s.engine_cmd = gamma_e
-        if omega_pred < c["STALL_GUARD"]:
+        if y1 <= c["LOCK_SLIP"] and not timed_out:
+            self._locked(s, pedal)
+        elif timed_out or omega_pred < c["STALL_GUARD"]:
             target = cf_gain(gamma_e, c["FALLBACK_RATIO"], c["FALLBACK_RATIO_SHIFT"])
             s.clutch_cmd = self.toward(s.clutch_cmd, target, c["CLUTCH_STEP"])
         elif omega_pred > c["STALL_RESUME"]:
             s.clutch_cmd = self.toward(s.clutch_cmd, c["CLAMP_TORQUE"], c["FALLBACK_STEP"])
-        if y1 <= c["LOCK_SLIP"]:
-            self._locked(s, pedal)
 
     def _open_loop(self, s: Ctrl, pedal: int, y1: int, omega_pred: int) -> None:
         c = self.c
@@ -367,11 +397,22 @@ class Twin:
         c = self.c
         if pedal >= c["PEDAL_ON"]:
             s.k = 0
-            self._open_loop(s, pedal, y1, omega_pred)
+            (self._fallback if self.can_timed_out(s) else self._open_loop)(s, pedal, y1, omega_pred)
         else:
             s.phase = Phase.IDLE
             s.engine_cmd = 0
             s.clutch_cmd = self.toward(s.clutch_cmd, 0, c["CLUTCH_STEP"])
+
+    def _aborted(self, s: Ctrl) -> None:
+        s.phase = Phase.ABORTED
+        s.engine_cmd = 0
+        s.clutch_cmd = self.toward(s.clutch_cmd, 0, self.c["ABORT_STEP"])
+
+    def request_active(self, phase: int, pedal: int) -> int:
+        """Twin of request_active: 1 when engine_torque_cmd is a request."""
+        if phase in (Phase.IDLE, Phase.ABORTED):
+            return 0
+        return 0 if phase == Phase.LOCKED and pedal < self.c["PEDAL_ON"] else 1
 
     def _input(self, name: str, raw: int) -> int:
         sg = self.sig[name]
@@ -385,9 +426,10 @@ class Twin:
         """Twin of clutch_ctrl_step: raw inputs to raw outputs, updating s."""
         c = self.c
         pedal = self._input("pedal", inp["pedal"])
-        omega_bar = self._input("engine_speed_can", inp["engine_speed_can"]) * c["IN_SPEED_SCALE"]
-        gamma_e_raw = self._input("engine_torque_can", inp["engine_torque_can"])
         omega_g = self._input("gearbox_speed", inp["gearbox_speed"]) * c["IN_SPEED_SCALE"]
+        self.can_receive(s, inp["engine_frame_counter"], inp["engine_speed_can"], inp["engine_torque_can"])
+        omega_bar = self._input("engine_speed_can", s.can_speed) * c["IN_SPEED_SCALE"]
+        gamma_e_raw = self._input("engine_torque_can", s.can_torque)
         gamma_e_bar = self.delay_push(s.delay, gamma_e_raw) * c["IN_TORQUE_SCALE"]
         if s.phase == Phase.IDLE and s.clutch_cmd == 0:
             s.obs.omega_hat, s.obs.gamma_c_hat = omega_bar, 0
@@ -398,10 +440,11 @@ class Twin:
         s.engine_cmd = sat(s.engine_cmd, 0, c["ENGINE_CMD_MAX"])
         s.slip_ref = 0
         released = pedal < c["PEDAL_ON"]
+        timed_out = self.can_timed_out(s)
         if s.phase == Phase.OPEN_LOOP:
-            (self._idle if released else self._open_loop)(s, pedal, y1, omega_pred)
+            (self._idle if released else self._fallback if timed_out else self._open_loop)(s, pedal, y1, omega_pred)
         elif s.phase == Phase.OPTIMAL:
-            self._optimal(s, pedal, y1, omega_pred)
+            (self._fallback if timed_out else self._optimal)(s, pedal, y1, omega_pred)
         elif s.phase == Phase.LOCKED:
             self._locked(s, pedal)
         elif s.phase == Phase.FALLBACK:
@@ -409,6 +452,8 @@ class Twin:
                 self._idle(s, pedal, y1, omega_pred)
             else:
                 self._fallback(s, pedal, y1, omega_pred)
+        elif s.phase == Phase.ABORTED:
+            self._aborted(s)
         else:
             self._idle(s, pedal, y1, omega_pred)
         ts, ss = c["OUT_TORQUE_SHIFT"], c["OUT_SPEED_SHIFT"]
@@ -419,4 +464,6 @@ class Twin:
             "clutch_torque_est": self._output("clutch_torque_est", s.obs.gamma_c_hat, ts),
             "slip_ref": self._output("slip_ref", s.slip_ref, ss),
             "phase": int(s.phase),
+            "engine_torque_request_active": self.request_active(s.phase, pedal),
+            "can_frames_lost": s.can_lost,
         }

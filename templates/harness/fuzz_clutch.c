@@ -14,7 +14,7 @@
  * Operations (opcode % OP_COUNT): set every input and hold it; jump one input;
  * an edge value into one input; CAN frames frozen (stale) while the gearbox
  * speed moves; pedal released and pressed again; a ramp of every input; re-arm
- * with clutch_ctrl_init(); flip one byte of the state; overwrite the whole
+ * with clutch_ctrl_init() or abort with clutch_ctrl_abort(); flip one byte of the state; overwrite the whole
  * state; a closed-loop launch against a small plant model (with a CAN freeze
  * and a pedal release inside it); one call of a single block with arbitrary
  * arguments and an arbitrary block state; and the re-arm check: after
@@ -285,6 +285,7 @@ typedef struct {
     double hist_t[PL_HIST];
     double can_w;
     double can_t;
+    uint8_t can_n;    /* alive counter of the last frame received */
 } plant_t;
 
 static void plant_init(plant_t *p, double mu, double load, double est_gain, unsigned delay, double we0)
@@ -379,11 +380,13 @@ static void plant_step(plant_t *p, const clutch_ctrl_out_t *out, int freeze_can)
         unsigned d = (p->k + PL_HIST - p->delay) % PL_HIST;
         p->can_w = p->hist_w[d];
         p->can_t = p->hist_t[d];
+        p->can_n = (uint8_t)((p->can_n + 1U) & 15U);
     }
     p->k++;
     cur.engine_speed_can = to_raw(p->can_w, IFACE_FRAC_engine_speed_can, -32768L, 32767L);
     cur.engine_torque_can = to_raw(p->can_t, IFACE_FRAC_engine_torque_can, -32768L, 32767L);
     cur.gearbox_speed = to_raw(p->wg, IFACE_FRAC_gearbox_speed, -32768L, 32767L);
+    cur.engine_frame_counter = p->can_n;
 }
 
 typedef struct {
@@ -722,8 +725,13 @@ static void run_op(clutch_ctrl_t *c, rd_t *r)
         }
         break;
     }
-    case 6:
-        reinit(c);
+    case 6: /* re-arm, or abort the launch (phase 5 until the next re-arm) */
+        if ((rd_u8(r) & 1U) != 0U) {
+            clutch_ctrl_abort(c);
+            TRACE("A\n");
+        } else {
+            reinit(c);
+        }
         break;
     case 7: { /* one byte of the caller's memory changes */
         size_t at = rd_u16(r) % sizeof *c;

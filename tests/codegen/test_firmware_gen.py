@@ -177,18 +177,26 @@ def test_observer_gains_follow_the_double_pole_and_minimise_the_bound() -> None:
 def test_interface_json_and_header_agree(fw_default: Built) -> None:
     doc = json.loads(fw_default.fw.files["interface.json"])
     assert doc["period_s"] == load_vehicle().controller.period
-    assert [s["name"] for s in doc["inputs"]] == ["pedal", "engine_speed_can", "engine_torque_can", "gearbox_speed"]
+    assert [s["name"] for s in doc["inputs"]] == ["pedal", "engine_speed_can", "engine_torque_can", "gearbox_speed",
+                                                  "engine_frame_counter"]
     names = [s["name"] for s in doc["outputs"]]
-    assert names[:2] == ["clutch_torque_cmd", "engine_torque_cmd"] and names[-1] == "phase"
-    # The issue's four phases, plus the documented fallback of the robustness issue.
-    assert doc["phases"] == {"idle": 0, "open_loop": 1, "optimal": 2, "locked": 3, "fallback": 4}
-    assert doc["outputs"][-1]["max"] == max(doc["phases"].values())
+    assert names[:2] == ["clutch_torque_cmd", "engine_torque_cmd"]
+    assert names[-3:] == ["phase", "engine_torque_request_active", "can_frames_lost"]
+    # The issue's four phases, plus the documented fallback of the robustness issue and the abort (issue 11).
+    assert doc["phases"] == {"idle": 0, "open_loop": 1, "optimal": 2, "locked": 3, "fallback": 4, "aborted": 5}
+    out = {s["name"]: s for s in doc["outputs"]}
+    assert out["phase"]["max"] == max(doc["phases"].values())
+    # The integers: a 4-bit alive counter, a 0/1 flag, a saturating uint16 count; raw = value.
+    ints = {s["name"]: s for s in doc["inputs"] + doc["outputs"] if s["lsb"] == 1}
+    assert {n: (s["ctype"], s["raw_min"], s["raw_max"]) for n, s in ints.items()} == {
+        "engine_frame_counter": ("uint8_t", 0, 2**4 - 1), "phase": ("uint8_t", 0, 5),
+        "engine_torque_request_active": ("uint8_t", 0, 1), "can_frames_lost": ("uint16_t", 0, 2**16 - 1)}
     t = doc["tables"]["gamma_c_opt"]
     assert t["shape"] == [9, 8, 60] and t["axes"] == ["gamma_e0", "dgamma_c", "t"] and t["ctype"] == "int16_t"
     header = fw_default.fw.files["clutch_ctrl.h"].decode()
     for s in doc["inputs"] + doc["outputs"]:
         assert {"name", "ctype", "lsb", "offset", "unit", "min", "max"} <= set(s)
-        if s["name"] == "phase":
+        if s["lsb"] == 1:  # an integer signal: no binary point
             continue
         frac = int(re.search(rf"CLUTCH_{s['name'].upper()}_FRAC \((\d+)\)", header).group(1))
         assert s["lsb"] == 2.0**-frac

@@ -106,9 +106,9 @@ def test_cdef_sizes_agree_with_the_compiled_structs(fw_default: Built) -> None:
         fw_default.spec["design"]["delay_steps"])
 
 
-def test_phases_are_the_papers_order_then_the_fallback(fw_default: Built) -> None:
-    assert [p.key for p in sorted(Phase)] == ["idle", "open_loop", "optimal", "locked", "fallback"]
-    assert [int(p) for p in sorted(Phase)] == [0, 1, 2, 3, 4]
+def test_phases_are_the_papers_order_then_the_fallback_and_the_abort(fw_default: Built) -> None:
+    assert [p.key for p in sorted(Phase)] == ["idle", "open_loop", "optimal", "locked", "fallback", "aborted"]
+    assert [int(p) for p in sorted(Phase)] == [0, 1, 2, 3, 4, 5]
     doc = json.loads(fw_default.fw.files["interface.json"])
     assert doc["phases"] == {p.key: int(p) for p in Phase}
     header = fw_default.fw.files["clutch_ctrl.h"].decode()

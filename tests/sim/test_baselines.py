@@ -149,7 +149,7 @@ class SlamShut:
     def reset(self, n_cars: int) -> None:
         self.n = n_cars
 
-    def step(self, pedal, engine_speed_can, engine_torque_can, gearbox_speed):
+    def step(self, pedal, engine_speed_can, engine_torque_can, gearbox_speed, engine_frame_counter):
         return np.full(self.n, 250.0), np.zeros(self.n), np.full(self.n, Phase.LOCKED)
 
 

@@ -25,6 +25,9 @@ FAULTS = {
     # Broadcasts in [0.50, 0.70) s lost: the gearbox unit's engine speed is frozen for 200 ms,
     # inside the optimal phase (which starts at about 0.45 s in this scenario; checked below).
     "speed_frozen_200ms_phase2": replace(BASE, name="speed_frozen_200ms_phase2", frames_lost=(0.50, 0.70)),
+    # Broadcasts in [0.25, 1.25) s lost: no frame for 1 s from the open loop on, ten times can.timeout; the
+    # controller falls back without engine speed, then finds the frames again.
+    "frames_stop_1s_phase1": replace(BASE, name="frames_stop_1s_phase1", frames_lost=(0.25, 1.25)),
     "torque_estimate_plus20": replace(BASE, name="torque_estimate_plus20", torque_bias=0.20),
     "torque_estimate_minus20": replace(BASE, name="torque_estimate_minus20", torque_bias=-0.20),
     "friction_minus30": replace(BASE, name="friction_minus30", friction_factor=0.70),
@@ -107,11 +110,71 @@ def test_no_oscillation_of_the_clutch_command_in_the_optimal_phase(runs: tuple[A
         assert swings(cmd[phase == 2], VEH.stabiliser.limit / 4) < 5
 
 
-def test_frozen_speed_window_falls_in_the_optimal_phase(runs: tuple[Any, list[str]]) -> None:
-    """The 200 ms freeze must hit phase 2, else the scenario would not test what it claims."""
+def test_frozen_speed_window_falls_in_the_optimal_phase_then_times_out(runs: tuple[Any, list[str]]) -> None:
+    """The 200 ms freeze must hit phase 2, else the scenario would not test what it claims; it is longer
+    than can.timeout, so from can.timeout after the last frame received the controller is in phase 4."""
     _, tr = _car(runs, "speed_frozen_200ms_phase2")
     t = np.arange(len(tr["phase"])) * VEH.plant.step
     frozen = (t >= 0.50 + VEH.can.delay) & (t < 0.70 + VEH.can.delay)
-    assert np.mean(tr["phase"][frozen] == 2) > 0.5
     # The CAN engine speed is indeed constant there (no frame reaches the gearbox unit).
     assert np.ptp(tr["engine_speed_can"][frozen]) == 0.0
+    last = 0.50 - VEH.can.period + VEH.can.delay  # arrival of the last frame before the loss [s]
+    T = VEH.controller.period
+    held = frozen & (t < last + VEH.can.timeout - 1e-9)
+    timed_out = frozen & (t >= last + VEH.can.timeout + T)
+    assert np.all(tr["phase"][held] == 2)
+    assert np.all(tr["phase"][timed_out] == 4)
+
+
+# --------------------------------------------------------------------------- CAN timeout
+
+
+def _per_task(tr: dict[str, np.ndarray], name: str) -> np.ndarray:
+    return tr[name][:: round(VEH.controller.period / VEH.plant.step)]
+
+
+def _fastest_rate_step() -> float:
+    """The largest clutch torque change per period any rate-limited phase may make [N m], from the vehicle
+    file: the launch, close, fallback and abort rates times the period, plus one output lsb of rounding."""
+    c = VEH.controller
+    return max(VEH.launch.clutch_rate, c.close_rate, c.fallback_rate, c.abort_rate) * c.period + 2.0**-7
+
+
+@pytest.mark.parametrize("name", ["speed_frozen_200ms_phase2", "frames_stop_1s_phase1"])
+def test_a_can_timeout_moves_the_clutch_at_a_configured_rate_never_in_a_step(runs: tuple[Any, list[str]],
+                                                                           name: str) -> None:
+    """From the loss of the frames to the end of the run, including the switch out of phase 2 and the
+    return of the frames, the command moves by at most the fastest configured rate times the period; with
+    no frame, the command heads for fallback_ratio x the engine request (below the engine torque)."""
+    _, tr = _car(runs, name)
+    t = np.arange(len(_per_task(tr, "phase"))) * VEH.controller.period
+    cmd, req, phase = _per_task(tr, "clutch_cmd"), _per_task(tr, "engine_cmd"), _per_task(tr, "phase")
+    start = FAULTS[name].frames_lost[0] + VEH.can.delay  # no frame reaches the gearbox unit from here [s]
+    after = t[1:] >= start
+    assert np.max(np.abs(np.diff(cmd))[after]) <= _fastest_rate_step()
+    # The timeout itself: can.timeout after the last frame, phase 4.
+    last = start - VEH.can.period
+    k = int(np.argmax(t >= last + VEH.can.timeout - 1e-9))
+    assert phase[k] == 4 and np.all(phase[k: int(np.argmax(t >= start + 0.19))] == 4)
+    # Until the frames return the command converges on fallback_ratio x the request at the launch rate.
+    end = FAULTS[name].frames_lost[1] + VEH.can.delay
+    stale = (t >= last + VEH.can.timeout + 0.1) & (t < end)
+    assert np.all(np.abs(cmd[stale] - VEH.controller.fallback_ratio * req[stale]) <= 2.0**-6)
+
+
+def test_frames_that_never_return_end_the_launch_safely(fw_default: Built) -> None:
+    """Frames lost for good from inside phase 2: the controller stays in phase 4 with the clutch at
+    fallback_ratio x the engine request, below the engine's torque, so the engine never stalls; no step."""
+    sc = replace(BASE, name="frames_stop_forever", frames_lost=(0.50, 100.0))
+    ctrl = CController(fw_default.path, fw_default.spec, build_dir=fw_default.path.parent / "build")
+    res = simulate(ctrl, VEH, fleet_of(VEH, [sc]), duration=6.0, record=True, stop_when_settled=False)
+    m, tr = res.metrics.car(0), res.trace.car(0)
+    assert not m["stalled"] and m["min_engine_speed"] > VEH.plant.stall_speed
+    cmd, req, phase = _per_task(tr, "clutch_cmd"), _per_task(tr, "engine_cmd"), _per_task(tr, "phase")
+    t = np.arange(len(cmd)) * VEH.controller.period
+    after = t[1:] >= sc.frames_lost[0] + VEH.can.delay  # from the last frame on
+    assert np.max(np.abs(np.diff(cmd))[after]) <= _fastest_rate_step()
+    assert phase[-1] == 4
+    tail = slice(-round(1.0 / VEH.controller.period), None)
+    assert np.all(np.abs(cmd[tail] - VEH.controller.fallback_ratio * req[tail]) <= 2.0**-6)
+    assert np.all(cmd[tail] < req[tail])

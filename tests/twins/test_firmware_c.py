@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 from helpers.fwfixtures import Built
-from helpers.lockstep import py_cell, raw_of, run_both, scripted_launch
+from helpers.lockstep import fresh_frames, py_cell, raw_of, run_both, scripted_launch, set_inputs
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -109,7 +109,8 @@ def test_stabiliser_is_bit_exact(fw_default: Built, y1: int, y1_ref: int) -> Non
 
 
 STEP_INPUT = st.fixed_dictionaries({"pedal": I16, "engine_speed_can": I16,
-                                    "engine_torque_can": I16, "gearbox_speed": I16})
+                                    "engine_torque_can": I16, "gearbox_speed": I16,
+                                    "engine_frame_counter": st.integers(0, 255)})
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -131,8 +132,9 @@ def test_controller_is_bit_exact_over_a_launch_through_every_phase(fw_default: B
 
 def test_outputs_stay_inside_the_declared_ranges(fw_default: Built) -> None:
     rng = np.random.default_rng(7)
-    steps = [{k: int(v) for k, v in zip(("pedal", "engine_speed_can", "engine_torque_can", "gearbox_speed"),
-                                         rng.integers(-(2**15), 2**15, 4), strict=False)} for _ in range(3000)]
+    steps = [{**{k: int(v) for k, v in zip(("pedal", "engine_speed_can", "engine_torque_can", "gearbox_speed"),
+                                           rng.integers(-(2**15), 2**15, 4), strict=False)},
+              "engine_frame_counter": int(rng.integers(0, 256))} for _ in range(3000)]
     steps += scripted_launch(fw_default)
     outs, _ = run_both(fw_default, steps)
     for sg in fw_default.spec["outputs"]:
@@ -151,12 +153,12 @@ def test_init_rearms_exactly_like_a_fresh_instance(fw_default: Built) -> None:
     for _ in range(700):
         inp.pedal, inp.engine_speed_can, inp.engine_torque_can, inp.gearbox_speed = (
             int(v) for v in rng.integers(-(2**15), 2**15, 4))
+        inp.engine_frame_counter = int(rng.integers(0, 256))
         b.lib.clutch_ctrl_step(c, inp, out)
     b.lib.clutch_ctrl_init(c)
     again = []
     for x in launch:
-        inp.pedal, inp.engine_speed_can = x["pedal"], x["engine_speed_can"]
-        inp.engine_torque_can, inp.gearbox_speed = x["engine_torque_can"], x["gearbox_speed"]
+        set_inputs(inp, x)
         b.lib.clutch_ctrl_step(c, inp, out)
         again.append({k: getattr(out, k) for k in fresh[0]})
     assert again == fresh
@@ -315,9 +317,10 @@ def test_float_cell_agrees_with_paper_grid(fw_default: Built) -> None:
 
 
 def _held(b: Built, n: int, pedal: float, w_e: float, w_g: float, torque: float = 70.0) -> list[dict[str, int]]:
-    return [{"pedal": raw_of(b, "pedal", pedal), "engine_speed_can": raw_of(b, "engine_speed_can", w_e),
-             "engine_torque_can": raw_of(b, "engine_torque_can", torque),
-             "gearbox_speed": raw_of(b, "gearbox_speed", w_g)}] * n
+    """n periods of constant values, the engine frames fresh (the counter moves every CAN period)."""
+    return fresh_frames(b, [{"pedal": raw_of(b, "pedal", pedal), "engine_speed_can": raw_of(b, "engine_speed_can", w_e),
+                             "engine_torque_can": raw_of(b, "engine_torque_can", torque),
+                             "gearbox_speed": raw_of(b, "gearbox_speed", w_g)}] * n)
 
 
 def test_fallback_on_the_stall_guard_and_on_the_open_loop_timeout(fw_default: Built) -> None:
@@ -381,8 +384,9 @@ def test_other_layouts_are_bit_exact_with_their_twin(fw_root: Any, opts: dict[st
         assert b.lib.clutch_interp_y10(cc) == b.twin.interp_y10(cell)
         b.lib.clutch_interp_traj(cc, k, g, y)
         assert (g[0], y[0]) == b.twin.interp_traj(cell, k)
-    held = [{k: int(v) for k, v in zip(("pedal", "engine_speed_can", "engine_torque_can", "gearbox_speed"),
-                                        rng.integers(-(2**15), 2**15, 4), strict=True)}
+    held = [{**{k: int(v) for k, v in zip(("pedal", "engine_speed_can", "engine_torque_can", "gearbox_speed"),
+                                          rng.integers(-(2**15), 2**15, 4), strict=True)},
+             "engine_frame_counter": int(rng.integers(0, 256))}
             for _ in range(60) for _ in range(int(rng.integers(1, 40)))]
     run_both(b, held)
     outs, _ = run_both(b, scripted_launch(b))

@@ -19,11 +19,12 @@ import pytest
 from helpers.fwfixtures import Built
 from helpers.lockstep import c_ctrl_state
 
+from gen.codegen import layout
 from gen.codegen.fixedpoint import q, sat
 from gen.codegen.layout import phases
 from gen.twins.twin import Ctrl, Twin, cf_gain
 
-IN_KEYS = ("pedal", "engine_speed_can", "engine_torque_can", "gearbox_speed")
+IN_KEYS = tuple(s.name for s in layout.INPUTS)
 
 
 def _c_state(b: Built, s: Ctrl) -> Any:
@@ -35,7 +36,8 @@ def _c_state(b: Built, s: Ctrl) -> Any:
     c.delay.head = s.delay.head
     for f in ("ie", "ic", "we", "wc", "dg", "gcf"):
         setattr(c.cell, f, getattr(s.cell, f))
-    for f in ("clutch_cmd", "engine_cmd", "gamma_e0", "k_corr", "slip_ref", "k", "phase"):
+    for f in ("clutch_cmd", "engine_cmd", "gamma_e0", "k_corr", "slip_ref", "k", "phase",
+              "can_counter", "can_speed", "can_torque", "can_age", "can_lost"):
         setattr(c, f, getattr(s, f))
     return c
 
@@ -43,7 +45,8 @@ def _c_state(b: Built, s: Ctrl) -> Any:
 def step_both(b: Built, s: Ctrl, inp: dict[str, int]) -> tuple[Ctrl, dict[str, int]]:
     """One step of C and twin from the same state; they must agree; returns the new state and outputs."""
     c = _c_state(b, s)
-    i = b.ffi.new("clutch_ctrl_in_t *", {k: inp[k] for k in IN_KEYS})
+    inp = {k: inp.get(k, 0) for k in IN_KEYS}  # a state from ctrl_init takes its first frame whatever the counter
+    i = b.ffi.new("clutch_ctrl_in_t *", inp)
     o = b.ffi.new("clutch_ctrl_out_t *")
     b.lib.clutch_ctrl_step(c, i, o)
     s2 = copy.deepcopy(s)
