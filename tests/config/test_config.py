@@ -15,6 +15,7 @@ import hashlib
 import os
 import re
 import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -245,3 +246,34 @@ def test_schema_table_lists_every_key() -> None:
     rows = [r for r in schema_markdown().splitlines()[2:] if r.startswith("| ")]
     listed = {tuple(c.strip(" |`[]") for c in r.split(" | ")[:2]) for r in rows}
     assert listed == {(s, k) for s, keys in SCHEMA.items() for k in keys}
+
+
+@pytest.mark.parametrize(("value", "ok"), [(0.1, True), (0.02, True), (0.15, True), (0.01, False), (0.16, False),
+                                           (0.0525, False)])
+def test_can_timeout_lies_within_2_and_15_frames_and_is_whole_periods(tmp_path: Path, value: float,
+                                                                     ok: bool) -> None:
+    """[can] timeout: at least 2 CAN periods (one lost frame never times out), at most 15 (the 4-bit alive
+    counter reads 15 lost frames in a row as none), a whole number of controller periods."""
+    f = tmp_path / "v.toml"
+    f.write_text(f"[can]\ntimeout = {value!r}\n", encoding="utf-8")
+    if ok:
+        assert load_vehicle(f).can.timeout == value
+        return
+    with pytest.raises(UserError) as exc:
+        load_vehicle(f)
+    text = str(exc.value)
+    assert "can.timeout" in text and "\n" not in text and "15 CAN periods" in text
+
+
+def test_abort_rate_below_one_torque_lsb_per_period_is_refused_on_the_command_line(tmp_path: Path) -> None:
+    """controller.abort_rate x period must move the clutch torque by at least the interface lsb (2^-7 N m)."""
+    f = tmp_path / "v.toml"
+    f.write_text("[vehicle]\nplausibility = \"off\"\n[controller]\nabort_rate = 1.0\n", encoding="utf-8")
+    out = tmp_path / "fw"
+    done = subprocess.run([sys.executable, "-m", "gen.cli", "firmware", "--vehicle", str(f), "--out", str(out),
+                           "--quiet"], capture_output=True, text=True, check=False)
+    assert done.returncode == 2, done.stderr
+    assert "controller.abort_rate" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in done.stderr and not out.exists()
+    f.write_text("[controller]\nabort_rate = 400.0\n", encoding="utf-8")
+    assert load_vehicle(f).controller.abort_rate == 400.0

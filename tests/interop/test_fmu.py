@@ -33,7 +33,7 @@ from fmpy.validation import validate_fmu
 from helpers.fwfixtures import Built
 
 from gen.interop.fmu import build_fmu
-from gen.sim.hil import CController
+from gen.sim.hil import INPUTS, CController
 from gen.sim.simulate import run_scenario
 
 pytestmark = pytest.mark.slow
@@ -69,7 +69,8 @@ def launch_inputs(fw_default: Built) -> dict[str, np.ndarray]:
     task = round(fw_default.fw.vehicle.controller.period / fw_default.fw.vehicle.plant.step)
     car = res.trace.car(0)
     return {"pedal": car["pedal"][::task], "engine_speed_can": car["engine_speed_can"][::task],
-            "engine_torque_can": car["engine_torque_can"][::task], "gearbox_speed": car["omega_g"][::task]}
+            "engine_torque_can": car["engine_torque_can"][::task], "gearbox_speed": car["omega_g"][::task],
+            "engine_frame_counter": car["engine_frame_counter"][::task]}
 
 
 def cffi_outputs(fw: Built, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -79,8 +80,7 @@ def cffi_outputs(fw: Built, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarr
     n = len(inputs["pedal"])
     rows = []
     for k in range(n):
-        ctrl.step(*(np.array([inputs[name][k]]) for name in ("pedal", "engine_speed_can", "engine_torque_can",
-                                                             "gearbox_speed")))
+        ctrl.step(*(np.array([inputs[name][k]]) for name in INPUTS))
         rows.append({name: float(v[0]) for name, v in ctrl.outputs.items()})
     return {name: np.array([r[name] for r in rows]) for name in rows[0]}
 
@@ -231,6 +231,10 @@ def test_inputs_round_to_nearest_ties_to_even(unzipped: Path, interface: dict[st
     try:
         for sig in interface["inputs"]:
             lsb, lo, hi = sig["lsb"], sig["raw_min"], sig["raw_max"]
+            if s.types[sig["name"]] == "Integer":  # the frame counter: whole numbers only, nothing to round
+                for v in (lo, lo + 1, hi - 1, hi):
+                    assert s.set(sig["name"], v) == FMI_OK and s.get(sig["name"]) == v
+                continue
             for raw2 in (2 * lo + 1, 2 * lo + 3, 2 * lo + 2, 2 * hi - 1, 2 * hi - 3, 2 * lo + 7):
                 x = raw2 / 2  # an exact tie when raw2 is odd
                 assert s.set(sig["name"], x * lsb + sig["offset"]) == FMI_OK
@@ -243,6 +247,13 @@ def test_out_of_range_input_saturates_with_a_warning(unzipped: Path, interface: 
     s = Slave(unzipped)
     try:
         for sig in interface["inputs"]:
+            if s.types[sig["name"]] == "Integer":  # fmi2Integer: no infinity, no NaN; past the range saturates
+                for value, bound in ((sig["max"] + 10, sig["max"]), (sig["min"] - 10, sig["min"])):
+                    s.messages.clear()
+                    assert s.set(sig["name"], value) == FMI_WARNING and s.get(sig["name"]) == bound
+                    assert s.messages and "saturated" in s.messages[-1][1] and sig["name"] in s.messages[-1][1]
+                assert s.set(sig["name"], sig["min"]) == FMI_OK
+                continue
             for value, bound in ((sig["max"] + 10 * sig["lsb"], sig["max"]), (sig["min"] - 10 * sig["lsb"], sig["min"]),
                                  (float("inf"), sig["max"]), (-1e300, sig["min"])):
                 s.messages.clear()

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -283,6 +283,7 @@ def test_c_and_python_controllers_agree_within_the_format_bound_on_the_same_inpu
     pedal_lsb = 2.0**-15
     for i, name in enumerate(NAMES):
         s = matrix.log.series(i)
+        speed_held, torque_held = fresh_values(s, "in_engine_speed_can"), fresh_values(s, "in_engine_torque_can")
         ref = ReferenceController(b.fw.vehicle, b.fw.tables, d)
         n = len(s["in_pedal"])
         worst = 0.0
@@ -291,8 +292,8 @@ def test_c_and_python_controllers_agree_within_the_format_bound_on_the_same_inpu
         float_obs = []
         tie = None
         for k in range(n):
-            gamma_e_bar = s["in_engine_torque_can"][k - d.delay_steps] if k >= d.delay_steps else 0.0
-            innov = np.maximum(innov, [abs(s["in_engine_speed_can"][k] - ref.state.obs.omega_hat),
+            gamma_e_bar = torque_held[k - d.delay_steps] if k >= d.delay_steps else 0.0
+            innov = np.maximum(innov, [abs(speed_held[k] - ref.state.obs.omega_hat),
                                        abs(gamma_e_bar - ref.state.obs.gamma_c_hat)])
             o = ref.step(*(float(s[f"in_{x}"][k]) for x in INPUTS))
             float_obs.append((ref.state.obs.omega_hat, ref.state.obs.gamma_c_hat))
@@ -335,6 +336,15 @@ def test_c_and_python_controllers_agree_within_the_format_bound_on_the_same_inpu
             # on the slip; here the launch, with the pedal within one Q15 lsb of the threshold.
             assert s["out_phase"][tie - 1] == Phase.IDLE, (name, tie)
             assert abs(s["in_pedal"][tie] - d.pedal_on) <= pedal_lsb, (name, s["in_pedal"][tie])
+
+
+def fresh_values(s: dict[str, np.ndarray], name: str) -> np.ndarray:
+    """An engine input as the controller uses it: taken in the periods where the frame's alive counter moved
+    (and at the first), held in between (a lost frame's torque may reach the simulated gearbox unit before
+    the counter, which travels with the speed)."""
+    x, cnt = s[name], s["in_engine_frame_counter"]
+    take = np.concatenate([[True], cnt[1:] != cnt[:-1]])
+    return cast(np.ndarray, x[np.maximum.accumulate(np.where(take, np.arange(len(x)), 0))])
 
 
 # --------------------------------------------------------------------------- Theorem 1
@@ -445,13 +455,14 @@ def test_theorem_1_observer_error_within_the_l2_bound_of_the_run_disturbances(ma
         tr = matrix.car("optimal", name)
         s = matrix.log.series(i)
         t_lock = matrix.metrics("optimal", name)["t_lock"]
-        torque_in = s["in_engine_torque_can"]
+        torque_in = fresh_values(s, "in_engine_torque_can")
+        speed_in = fresh_values(s, "in_engine_speed_can")
         fs, lag = float(p.friction_scale[i]), float(p.actuator_lag[i])
         x_prev = np.zeros(2)  # clutch_ctrl_init: omega_hat = 0, Gamma_c_hat = 0
         rows: list[tuple[float, np.ndarray, float, float, float]] = []  # (s, w, G~, eps, u) per plant step
         jumps: list[tuple[float, float]] = []  # (s, ||r_k||) per update
         for k in range(len(s["in_pedal"])):
-            m = np.array([s["in_engine_speed_can"][k],
+            m = np.array([speed_in[k],
                           torque_in[k - d.delay_steps] if k >= d.delay_steps else 0.0])
             # The interval [s_k - T, s_k], s_k = t_k - tau_0, as plant-step indices (negative: before the start,
             # when the car stood at idle with no torque, the state of the first sample).
