@@ -300,7 +300,8 @@ def test_two_instances_are_independent(unzipped: Path, fw_default: Built, interf
     outputs = [o["name"] for o in interface["outputs"]]
     n = 200
     a_in = {k: v[:n] for k, v in launch_inputs.items()}
-    b_in = {k: (np.full(n, 0.8) if k == "pedal" else v[:n] * 0.9) for k, v in launch_inputs.items()}
+    b_in = {k: (np.full(n, 0.8) if k == "pedal" else v[:n] if k == "engine_frame_counter" else v[:n] * 0.9)
+            for k, v in launch_inputs.items()}
     a, b = Slave(unzipped, "a"), Slave(unzipped, "b")
     try:
         rows_a: dict[str, list[float]] = {o: [] for o in outputs}

@@ -228,7 +228,7 @@ def _bad(tmp_path: Path, log: Path, capsys: pytest.CaptureFixture[str], *extra: 
 def test_bad_logs_are_one_line_errors(logged: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                       fw_default: Built) -> None:
     inputs = {"clutch_ctrl_in.pedal", "clutch_ctrl_in.engine_speed_can", "clutch_ctrl_in.engine_torque_can",
-              "clutch_ctrl_in.gearbox_speed"}
+              "clutch_ctrl_in.gearbox_speed", "clutch_ctrl_in.engine_frame_counter"}
     # a missing channel
     _rewrite(logged, tmp_path / "a.mf4", only=inputs - {"clutch_ctrl_in.gearbox_speed"})
     err = _bad(tmp_path, tmp_path / "a.mf4", capsys)
