@@ -154,8 +154,11 @@ static int32_t can_timed_out(const clutch_ctrl_t *c)
 static void can_receive(clutch_ctrl_t *c, const clutch_ctrl_in_t *in)
 {
     uint32_t counter = (uint32_t)in->engine_frame_counter & CAN_COUNTER_MASK;
-    /* Frames since the last fresh one, modulo 16 (unsigned wrap, then the 4 bits). */
-    uint32_t moved = (counter - (uint32_t)c->can_counter) & CAN_COUNTER_MASK;
+    /* Frames since the last fresh one, modulo 16: both counters are 0..15, so adding 16
+     * first keeps the difference non-negative (no unsigned wrap). */
+    uint32_t moved =
+        ((counter + CAN_COUNTER_MASK + 1U) - ((uint32_t)c->can_counter & CAN_COUNTER_MASK)) &
+        CAN_COUNTER_MASK;
     uint32_t lost;
     if (((uint32_t)c->can_counter > CAN_COUNTER_MASK) || (moved != 0U)) {
         /* A skip of moved > 1 lost moved - 1 frames; none before the first frame. */

@@ -291,7 +291,7 @@ class Twin:
         """Twin of can_receive: take the frame when the alive counter moved, else age the held one."""
         mask = self.c["CAN_COUNTER_MASK"]
         counter = (counter_raw & 0xFF) & mask
-        moved = (counter - s.can_counter) & mask
+        moved = (counter + mask + 1 - (s.can_counter & mask)) & mask
         first = s.can_counter > mask
         if first or moved != 0:
             lost = (0 if first else moved - 1) + s.can_lost

@@ -41,7 +41,9 @@ def main(fw_dir: Path, build_dir: Path, examples: int) -> int:
         twin = Twin(spec_of())
     counts = {"steps": 0, "sequences": 0}
 
-    step_in = st.fixed_dictionaries({n: I16 for n in ins})
+    ranges = {"int16_t": (-(2**15), 2**15 - 1), "uint8_t": (0, 2**8 - 1), "uint16_t": (0, 2**16 - 1)}
+    ctype = {s["name"]: s["ctype"] for s in iface["inputs"]}
+    step_in = st.fixed_dictionaries({n: st.integers(*ranges[ctype[n]]) for n in ins})
 
     @settings(max_examples=examples, deadline=None, database=None, derandomize=True,
               suppress_health_check=list(HealthCheck))

@@ -228,7 +228,9 @@ def test_init_after_any_state_and_history_rearms_like_a_fresh_instance(fw_defaul
     ffi.memmove(c, data.draw(st.binary(min_size=size, max_size=size), label="state"), size)
     inp, out = ffi.new("clutch_ctrl_in_t *"), ffi.new("clutch_ctrl_out_t *")
     names = [s["name"] for s in b.spec["inputs"]]
-    for x, hold in data.draw(st.lists(st.tuples(st.fixed_dictionaries({n: I16 for n in names}),
+    raw = {s["name"]: st.integers(s["raw_min"], s["raw_max"]) if s["ctype"] == "uint8_t" else I16
+           for s in b.spec["inputs"]}
+    for x, hold in data.draw(st.lists(st.tuples(st.fixed_dictionaries({n: raw[n] for n in names}),
                                                 st.integers(1, 200)), max_size=8), label="prefix"):
         for n in names:
             setattr(inp, n, x[n])

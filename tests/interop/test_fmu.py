@@ -362,8 +362,10 @@ def test_cli_reference_and_variant(tmp_path: Path) -> None:
         assert float(md.defaultExperiment.stepSize) == period
         n = 40
         sig = np.zeros(n, dtype=[("time", np.float64), ("pedal", np.float64), ("engine_speed_can", np.float64),
-                                 ("engine_torque_can", np.float64), ("gearbox_speed", np.float64)])
+                                 ("engine_torque_can", np.float64), ("gearbox_speed", np.float64),
+                                 ("engine_frame_counter", np.int32)])
         sig["time"] = np.arange(n) * period
+        sig["engine_frame_counter"] = np.arange(n) % 16  # a fresh frame every period: no CAN timeout
         sig["pedal"] = np.linspace(0.0, 0.5, n)
         sig["engine_speed_can"] = 84.0
         sig["engine_torque_can"] = 20.0
