@@ -62,34 +62,53 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 1 if bad else 0
 
 
+def _work_target(args: argparse.Namespace) -> Any:
+    """The --out work folder of fuzz and prove, as a gen.output target (claimed before any work)."""
+    from gen.output import Target
+
+    return Target(Path(args.out), "--out", folder=True)
+
+
+def _final(text: str, work: Path, out: Path) -> str:
+    """``text`` with the staging folder's path replaced by the place it is swapped into."""
+    return text.replace(str(work.resolve()), str(out.resolve()))
+
+
 def cmd_fuzz(args: argparse.Namespace) -> int:
     """libFuzzer under ASan + UBSan, then the corpus through the twin with the declared ranges, then coverage."""
     from gen.checks.fuzz import campaign
+    from gen.output import work_folder
 
     fw_dir = _firmware_dir(args.dir)
-    res = campaign(fw_dir, Path(args.out), args.vehicle, seconds=args.time, runs=args.runs,
-                   min_steps=args.min_steps, seed=args.seed, replay_steps=args.replay_steps, say=_say)
+    target = _work_target(args)
+    with work_folder(target, args.force, keep=True) as work:  # the corpus grows run after run
+        res = campaign(fw_dir, work, args.vehicle, seconds=args.time, runs=args.runs,
+                       min_steps=args.min_steps, seed=args.seed, replay_steps=args.replay_steps, say=_say)
     if res.log:
-        print(res.log, file=sys.stderr)
+        print(_final(res.log, work, target.path), file=sys.stderr)
     for line in res.failures:
-        print(f"clutchgen fuzz: {line}", file=sys.stderr)
+        print(f"clutchgen fuzz: {_final(line, work, target.path)}", file=sys.stderr)
     return 1 if res.failures else 0
 
 
 def cmd_prove(args: argparse.Namespace) -> int:
     """Frama-C Eva from arbitrary state and inputs, in the four configurations of PROVE_RUNS."""
     from gen.checks.prove import prove_all
+    from gen.output import work_folder
 
     fw_dir = _firmware_dir(args.dir)
+    target = _work_target(args)
+    with work_folder(target, args.force) as work:
+        runs = prove_all(fw_dir, work)
     status, total = 0, 0
-    for run in prove_all(fw_dir, Path(args.out)):
+    for run in runs:
         r = run.result
-        _say(f"== Eva, {run.label}:\n{' '.join(r.command)}")
+        _say(f"== Eva, {run.label}:\n{_final(' '.join(r.command), work, target.path)}")
         _say(r.summary())
         for a in r.alarms:
             _say(f"  {'justified' if a not in run.unjustified else 'ALARM'}: {a}")
         if not r.completed:
-            print(r.log[-4000:], file=sys.stderr)
+            print(_final(r.log[-4000:], work, target.path), file=sys.stderr)
             print("clutchgen prove: the analysis did not complete", file=sys.stderr)
             status = 1
         total += len(run.unjustified)
@@ -160,7 +179,10 @@ def register(sub: Any) -> None:
                        "report source coverage.")
     fw(p)
     p.add_argument("--vehicle", metavar="FILE", default=None, help="vehicle of DIR (default: the reference)")
-    p.add_argument("--out", default="build/fuzz", metavar="DIR", help="work folder (default: build/fuzz)")
+    p.add_argument("--out", default="build/fuzz", metavar="DIR",
+                   help="work folder (default: build/fuzz): absent, empty or a previous output of fuzz")
+    p.add_argument("--force", action="store_true", help="replace --out even when it holds files clutchgen "
+                   "did not write")
     p.add_argument("--time", type=int, default=60, help="seconds per libFuzzer round")
     p.add_argument("--runs", type=int, default=None, help="inputs per libFuzzer round")
     p.add_argument("--min-steps", type=int, default=1_000_000, help="rounds until this many controller steps")
@@ -172,7 +194,10 @@ def register(sub: Any) -> None:
                        description="Run Eva on DIR (LP64, with RTE assertions, ILP32, 16-bit int); exit status 1 "
                        "for an alarm without a justification in DEVIATIONS.md.")
     fw(p)
-    p.add_argument("--out", default="build/prove", metavar="DIR", help="work folder (default: build/prove)")
+    p.add_argument("--out", default="build/prove", metavar="DIR",
+                   help="work folder (default: build/prove): absent, empty or a previous output of prove")
+    p.add_argument("--force", action="store_true", help="replace --out even when it holds files clutchgen "
+                   "did not write")
     p.set_defaults(func=cmd_prove)
 
     p = sub.add_parser("dist", help="pack a firmware folder as a reproducible tarball with SHA256SUMS")

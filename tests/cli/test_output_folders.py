@@ -9,8 +9,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from helpers.ecu_tools import need
 
-from gen.output import MANIFEST, Target, commit, foreign_entry, write_tree_atomic
+from gen.errors import UserError
+from gen.output import MANIFEST, Target, commit, foreign_entry, work_folder, write_tree_atomic
 
 REPO = Path(__file__).resolve().parents[2]
 CLUTCHGEN = [sys.executable, "-m", "gen.cli"]
@@ -41,6 +43,8 @@ def users_folder(tmp_path: Path) -> Path:
     ["simulate", "--scenario", "nominal_p40", "--strategy", "standard", "--plot", "{out}"],
     ["montecarlo", "--n", "2", "--out", "{out}"],
     ["report", "--out", "{out}"],
+    ["prove", "firmware", "--out", "{out}"],
+    ["fuzz", "firmware", "--out", "{out}", "--runs", "1", "--min-steps", "1"],
 ])
 def test_a_folder_of_the_users_files_survives(command: list[str], tmp_path: Path) -> None:
     out = users_folder(tmp_path)
@@ -76,6 +80,52 @@ def test_foreign_entry_judges_by_the_manifest(tmp_path: Path) -> None:
     assert foreign_entry(out) is None
     (out / "sub" / "c.h").write_text("mine")
     assert foreign_entry(out) == "sub/c.h"
+
+
+def test_a_work_folder_is_claimed_staged_and_swapped_in_whole(tmp_path: Path) -> None:
+    """fuzz and prove fill their --out while they run: claimed first, filled beside it, swapped in at the end."""
+    out = tmp_path / "work"
+    target = Target(out, "--out", folder=True)
+    with work_folder(target) as work:
+        assert not out.exists() and work.parent == tmp_path  # staged beside the place, which is untouched
+        (work / "corpus").mkdir()
+        (work / "corpus" / "a").write_bytes(b"input a")
+        (work / "artifacts").mkdir()  # empty at the end: not left behind (it would be foreign to the manifest)
+    assert sorted(snapshot(out)) == ["corpus/a", MANIFEST] and foreign_entry(out) is None
+    with work_folder(target, keep=True) as work:  # a previous output: its files carried over
+        assert (work / "corpus" / "a").read_bytes() == b"input a"
+        (work / "corpus" / "b").write_bytes(b"input b")
+    assert sorted(snapshot(out)) == ["corpus/a", "corpus/b", MANIFEST] and foreign_entry(out) is None
+    with pytest.raises(RuntimeError), work_folder(target) as work:  # a failing run writes nothing
+        (work / "half").write_bytes(b"half")
+        raise RuntimeError("the tool failed")
+    assert sorted(snapshot(out)) == ["corpus/a", "corpus/b", MANIFEST]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["work"]  # no staging folder left
+    (out / "corpus" / "mine.txt").write_text("my file\n")
+    with pytest.raises(UserError, match=r"corpus/mine\.txt was not written by clutchgen"), work_folder(target):
+        pytest.fail("the work must not start in a folder holding the user's file")
+    assert (out / "corpus" / "mine.txt").read_text() == "my file\n"
+    with work_folder(target, force=True, keep=True) as work:  # --force replaces, never carries the user's file
+        assert list(work.iterdir()) == []
+    assert sorted(snapshot(out)) == [MANIFEST]
+
+
+@pytest.mark.slow  # four Eva runs, about 25 s
+def test_prove_owns_its_work_folder(tmp_path: Path) -> None:
+    """A second `clutchgen prove` replaces its own --out; a file of the user's put there since stops it, exit 2."""
+    need("frama-c")
+    out = tmp_path / "prove"
+    res = clutchgen("prove", "firmware", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    files = snapshot(out)
+    assert {"x86_64/eva.csv", "x86_64-rte/eva-all.csv", MANIFEST} <= set(files) and foreign_entry(out) is None
+    assert ".tmp" not in res.stdout and f"-report-csv {out.resolve() / 'x86_64' / 'eva.csv'}" in res.stdout
+    (out / "x86_64" / "eva.csv").write_text("the user's own table\n")  # edited since: the user's
+    res = clutchgen("prove", "firmware", "--out", str(out))
+    assert res.returncode == 2, res.stderr
+    line, = res.stderr.strip().splitlines()
+    assert f"error: {out}: --out:" in line and "x86_64/eva.csv was not written by clutchgen" in line
+    assert (out / "x86_64" / "eva.csv").read_text() == "the user's own table\n"
 
 
 def test_out_dot_updates_the_current_folder(tmp_path: Path) -> None:

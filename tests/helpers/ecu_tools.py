@@ -17,6 +17,7 @@ PACKAGES = {
     "clang": "clang",
     "valgrind": "valgrind",
     "gcc": "build-essential",
+    "frama-c": "frama-c-base",
 }
 
 
