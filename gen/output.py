@@ -341,6 +341,20 @@ def _commit_in_place(folder: Path, files: dict[str, bytes]) -> None:
                 shutil.rmtree(d, ignore_errors=True)
 
 
+def _tree_content(t: Target, content: bytes | dict[str, bytes]) -> dict[str, bytes]:
+    """A folder output's {relative path: bytes}; TypeError (a caller's bug, not a user's) otherwise."""
+    if not isinstance(content, dict):
+        raise TypeError(f"the folder output {t.path} needs {{relative path: bytes}}, got {type(content).__name__}")
+    return content
+
+
+def _file_content(t: Target, content: bytes | dict[str, bytes]) -> bytes:
+    """A file output's bytes; TypeError (a caller's bug, not a user's) otherwise."""
+    if not isinstance(content, bytes):
+        raise TypeError(f"the file output {t.path} needs bytes, got {type(content).__name__}")
+    return content
+
+
 def commit(outputs: list[tuple[Target, bytes | dict[str, bytes]]], force: bool = False) -> None:
     """Write every output (file bytes, or {relative path: bytes} for a folder), all or nothing.
 
@@ -355,11 +369,9 @@ def commit(outputs: list[tuple[Target, bytes | dict[str, bytes]]], force: bool =
             if t.folder and _in_place(t.path):
                 continue
             if t.folder:
-                assert isinstance(content, dict)
-                swaps.append(_Swap(t.path, _stage_tree(t.path, content)))
+                swaps.append(_Swap(t.path, _stage_tree(t.path, _tree_content(t, content))))
             else:
-                assert isinstance(content, bytes)
-                swaps.append(_Swap(t.path, _stage_file(t.path, content)))
+                swaps.append(_Swap(t.path, _stage_file(t.path, _file_content(t, content))))
         if not in_place:
             with committing():
                 try:
@@ -374,8 +386,7 @@ def commit(outputs: list[tuple[Target, bytes | dict[str, bytes]]], force: bool =
                 raise UserError(str(in_place[0][0].path), in_place[0][0].option,
                                 "expected a folder that can be renamed when a command writes several outputs")
             t, content = in_place[0]
-            assert isinstance(content, dict)
-            _commit_in_place(t.path, content)
+            _commit_in_place(t.path, _tree_content(t, content))
     finally:
         for s in swaps:
             s.finish()

@@ -28,6 +28,8 @@ CTYPES: dict[str, tuple[int, int]] = {
     "int64_t": (-(2**63), 2**63 - 1),
     "uint64_t": (0, 2**64 - 1),
 }
+#: The binary points frac_bits computes: 2^f stays a normal double, with room for the scaling steps.
+FRAC_LIMIT_LO, FRAC_LIMIT_HI = -1000, 1000
 #: Largest magnitude shr_rnd accepts (|x| + 2^(s-1) must fit uint64 with margin).
 SHR_MAX = 2**62
 
@@ -50,6 +52,8 @@ def sat(x: int, lo: int, hi: int) -> int:
 def q(value: float, frac: int) -> int:
     """round(value * 2^frac), half away from zero."""
     y = abs(value * math.ldexp(1.0, frac))  # exact: a power-of-two scaling
+    if not math.isfinite(y):
+        raise OverflowError(f"value {value:g} times 2^{frac} is not a finite number")
     r = math.floor(y)
     if y - r >= 0.5:  # y - floor(y) is exact in binary floating point; y + 0.5 is not past 2^52
         r += 1
@@ -57,11 +61,21 @@ def q(value: float, frac: int) -> int:
 
 
 def frac_bits(max_abs: float, ctype: str, headroom: float = 1.0) -> int:
-    """Largest f such that max_abs * headroom * 2^f fits ctype (f may be negative)."""
+    """Largest f such that max_abs * headroom * 2^f fits ctype (f may be negative).
+
+    ValueError (turned into the one-line error of the value's key by the callers) for a magnitude
+    that no binary point of a double represents: NaN, infinity, or so close to 0 or so large that
+    2^f itself leaves the range of a double (|f| > 1000).
+    """
     hi = CTYPES[ctype][1]
+    if not math.isfinite(max_abs * headroom):
+        raise ValueError(f"magnitude {max_abs:g} (x {headroom:g} headroom) is not a finite number for {ctype}")
     if max_abs <= 0.0:
         return 0
-    f = math.floor(math.log2(hi / (max_abs * headroom)))
+    ratio = hi / (max_abs * headroom)
+    if not math.isfinite(ratio) or not FRAC_LIMIT_LO <= math.log2(ratio) <= FRAC_LIMIT_HI:
+        raise ValueError(f"magnitude {max_abs:g} needs a binary point 2^-f with |f| > {FRAC_LIMIT_HI} for {ctype}")
+    f = math.floor(math.log2(ratio))
     while max_abs * headroom * 2.0**f > hi:
         f -= 1
     while max_abs * headroom * 2.0 ** (f + 1) <= hi:

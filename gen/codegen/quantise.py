@@ -76,13 +76,20 @@ class QuantisedTables:
 
 
 def quantise_array(name: str, values: np.ndarray, word_length: int, unit: str,
-                   axes: tuple[str, ...], doc: str) -> QTable:
-    """Quantise with the finest binary point that holds the table's largest magnitude."""
+                   axes: tuple[str, ...], doc: str, where: str = "quantisation") -> QTable:
+    """Quantise with the finest binary point that holds the table's largest magnitude.
+
+    UserError (naming ``where``, the vehicle file, and the table) for values no format stores.
+    """
     ctype = WORD_CTYPE[word_length]
     if not np.all(np.isfinite(values)):
-        raise UserError("quantisation", f"tables.{name}", f"finite values to store as {ctype} (got NaN or infinity)")
+        raise UserError(where, f"tables.{name}", f"expected finite values to store as {ctype} (got NaN or infinity)")
     # frac_bits leaves |v| 2^f <= the type's largest value, an integer, so rounding to nearest cannot leave it
-    f = frac_bits(float(np.max(np.abs(values))), ctype)
+    try:
+        f = frac_bits(float(np.max(np.abs(values))), ctype)
+    except ValueError as exc:
+        raise UserError(where, f"tables.{name}", f"expected values a binary point can store ({exc}); "
+                        "the grid's torques set them") from exc
     scaled = values * 2.0**f
     raw = (np.sign(scaled) * np.floor(np.abs(scaled) + 0.5)).astype(np.int64)
     err = float(np.max(np.abs(raw * 2.0**-f - values)))
@@ -113,11 +120,11 @@ def quantise_tables(tab: Tables, word_length: int, layout: str, tol: float, wher
     """The tables of the chosen layout, quantised at the chosen word length."""
     full = {
         "y10": quantise_array("y10", tab.y10, word_length, "rad/s", ("gamma_e0", "dgamma_c"),
-                              "activation slip y10(Gamma_e0, dGamma_c)"),
+                              "activation slip y10(Gamma_e0, dGamma_c)", where),
         "gamma_c_opt": quantise_array("gamma_c_opt", tab.gamma_c_opt, word_length, "N m",
-                                      ("gamma_e0", "dgamma_c", "t"), "optimal clutch torque Gamma_c*(t)"),
+                                      ("gamma_e0", "dgamma_c", "t"), "optimal clutch torque Gamma_c*(t)", where),
         "y1_opt": quantise_array("y1_opt", tab.y1_opt, word_length, "rad/s",
-                                 ("gamma_e0", "dgamma_c", "t"), "optimal slip y1*(t)"),
+                                 ("gamma_e0", "dgamma_c", "t"), "optimal slip y1*(t)", where),
     }
     full_bytes = sum(t.nbytes for t in full.values())
     shapes, rel = separable_fit(tab)
@@ -129,10 +136,10 @@ def quantise_tables(tab: Tables, word_length: int, layout: str, tol: float, wher
                         f"these deviate by {rel:.3g}; use 'full'")
     sep = {
         "s_y10": quantise_array("s_y10", shapes["s_y10"], word_length, "rad/s per N m", ("one",),
-                                "activation slip per unit dGamma_c"),
+                                "activation slip per unit dGamma_c", where),
         "s_c": quantise_array("s_c", shapes["s_c"], word_length, "1", ("t",),
-                              "(Gamma_c*(t) - Gamma_cf) per unit dGamma_c"),
+                              "(Gamma_c*(t) - Gamma_cf) per unit dGamma_c", where),
         "s_y1": quantise_array("s_y1", shapes["s_y1"], word_length, "rad/s per N m", ("t",),
-                               "y1*(t) per unit dGamma_c"),
+                               "y1*(t) per unit dGamma_c", where),
     }
     return QuantisedTables("separable", word_length, sep, rel, full_bytes)

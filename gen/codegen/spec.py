@@ -78,6 +78,8 @@ class Builder:
     def gain(self, block: str, name: str, coef: float, f_in: int, f_out: int,
              in_max: int, unit: str, doc: str) -> tuple[int, int]:
         """A constant gain between formats; records c, s and the product's range."""
+        if not math.isfinite(coef):
+            raise OverflowError(f"constant {name} = {coef:g}: {doc} is not a finite number")
         s_best, c_best = 1, 0
         for s in range(62, 0, -1):
             c = q(coef, f_out - f_in + s)
@@ -85,7 +87,7 @@ class Builder:
                 s_best, c_best = s, c
                 break
         else:
-            raise OverflowError(f"{block}.{name}: no shift represents gain {coef}")
+            raise OverflowError(f"constant {name} = {coef:.9g}: no shift represents the gain in {block}")
         per = "" if unit == "1" else f" {unit}"  # a ratio has no unit to print
         self.consts.add(name, c_best, "int32_t", f"{doc} = {coef:.9g}{per} as c / 2^s")
         self.consts.shift(f"{name}_SHIFT", s_best, f"binary point of {name}")
@@ -348,7 +350,7 @@ def build_spec(veh: Vehicle, d: ControllerDesign, qt: QuantisedTables, version: 
         return _build_spec(veh, d, qt, version, tables_meta)
     except (OverflowError, ValueError) as exc:
         text = str(exc)
-        name = text.split()[1] if text.startswith("constant ") else text.split(":")[0]
+        name = text.split()[1] if text.startswith(("constant ", "shift ")) else text.split(":")[0]
         key = next((k for prefix, k in KEY_OF if name.upper().startswith(prefix.upper())), "")
         raise UserError(veh.source, key, f"expected values that fit the fixed-point formats ({text})") from exc
 

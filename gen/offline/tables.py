@@ -97,7 +97,10 @@ def sweep(
     uu = np.empty((ne, nc, N))
     times = np.empty(ne * nc)
     try:
-        qp = EngagementQP(spec)
+        # An absurd vehicle overflows numpy's scaling (RuntimeWarning lines on stderr): the finite check
+        # of the QP data reports it on the one line below instead.
+        with np.errstate(all="ignore"):
+            qp = EngagementQP(spec)
     except (ArithmeticError, ValueError) as exc:
         raise UserError(veh.source, "optimal",
                         "expected values for which the QP data are finite numbers "

@@ -23,6 +23,12 @@ CASES = {
     "speed_range_below_idle": ("[controller]\nspeed_max = 50.0\n", "controller.stall_guard"),
     "speed_range_tiny": ("[controller]\nspeed_max = 1e-3\n", "controller.stall_guard"),
     "torque_range_huge": ("[controller]\ntorque_max = 1e9\n", "controller.torque_max"),
+    # 1 / (axis step) = 8e30 cells per N m: no shift of an int32_t gain holds it (was misnamed speed_max).
+    "grid_step_tiny": ("[vehicle]\nplausibility = \"off\"\n[grid]\ngamma_e0 = { min = 1e-30, max = 2e-30, "
+                       "samples = 9 }\n", "grid.gamma_e0"),
+    # A subnormal axis: the QP's scaling divides by it (numpy's warnings must not reach stderr).
+    "grid_subnormal": ("[vehicle]\nplausibility = \"off\"\n[grid]\ndgamma_c = { min = 1e-310, max = 2e-310, "
+                       "samples = 8 }\n", "optimal"),
     "grid_beyond_torque_range": ("[grid]\ngamma_e0 = { min = 30.0, max = 300.0, samples = 9 }\n", "grid"),
     "clamp_not_above_engine": ("[controller]\nclamp_torque = 150.0\n", "controller.clamp_torque"),
     "model_and_plant_disagree": ("[driveline]\nJ_v = 0.8\n[plant]\nmass = 1175.0\n", "driveline.J_v"),

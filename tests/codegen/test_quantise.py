@@ -206,8 +206,34 @@ def test_a_non_finite_table_is_one_line_naming_the_table(bad: float) -> None:
     one-line error naming the table, never a ValueError from the binary-point search."""
     with pytest.raises(UserError) as exc:
         quantise_array("y1_opt", np.array([1.0, bad, -2.0]), 16, "rad/s", ("t",), "d")
-    assert str(exc.value) == ("clutchgen: error: quantisation: tables.y1_opt: finite values to store as int16_t "
-                              "(got NaN or infinity)")
+    assert str(exc.value) == ("clutchgen: error: quantisation: tables.y1_opt: expected finite values to store as "
+                              "int16_t (got NaN or infinity)")
+
+
+@pytest.mark.parametrize("tiny", [5e-324, 1e-310, 1e-305, 1e-300])
+@pytest.mark.parametrize("word_length", [16, 32])
+def test_a_magnitude_no_binary_point_holds_is_one_line_naming_the_table(tiny: float, word_length: int) -> None:
+    """A subnormal or near-subnormal largest magnitude needs f > 1000 (the type's top over it overflows a
+    double, or 2^f nears the largest double, 2^1023): the project's one-line error naming the file and
+    the table, never an OverflowError from math.floor(inf)."""
+    with pytest.raises(UserError) as exc:
+        quantise_array("gamma_c_opt", np.array([tiny, 0.0]), word_length, "N m", ("t",), "d",
+                       where="car.toml")
+    line = str(exc.value)
+    assert line.startswith("clutchgen: error: car.toml: tables.gamma_c_opt: expected values a binary point can "
+                           "store") and "\n" not in line, line
+
+
+@pytest.mark.parametrize("ctype", ["int16_t", "int32_t"])
+def test_frac_bits_at_the_edges_of_its_range(ctype: str) -> None:
+    """The largest f with m 2^f <= the type's top, from exact rationals, at both ends of the accepted range."""
+    top = CTYPES[ctype][1]
+    for m in (2.0**-900, 3.0 * 2.0**-950, 2.0**900, 1.5 * 2.0**960):
+        f = frac_bits(m, ctype)
+        assert Fraction(m) * Fraction(2) ** f <= top < Fraction(m) * Fraction(2) ** (f + 1), (m, f)
+    for bad in (math.nan, math.inf, -math.inf, 2.0**-1040, 2.0**-990):
+        with pytest.raises(ValueError, match="magnitude"):
+            frac_bits(bad, ctype)
 
 
 @settings(max_examples=200, deadline=None)
