@@ -110,6 +110,15 @@ def test_a_work_folder_is_claimed_staged_and_swapped_in_whole(tmp_path: Path) ->
     assert sorted(snapshot(out)) == [MANIFEST]
 
 
+def test_an_output_of_the_wrong_kind_is_a_type_error(tmp_path: Path) -> None:
+    """A caller's bug (bytes for a folder, a tree for a file) stops before anything is written."""
+    with pytest.raises(TypeError, match="folder output"):
+        commit([(Target(tmp_path / "dir", "--out", folder=True), b"not a tree")])
+    with pytest.raises(TypeError, match="file output"):
+        commit([(Target(tmp_path / "f.npz", "--out", folder=False), {"a": b"a tree"})])
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.slow  # four Eva runs, about 25 s
 def test_prove_owns_its_work_folder(tmp_path: Path) -> None:
     """A second `clutchgen prove` replaces its own --out; a file of the user's put there since stops it, exit 2."""

@@ -26,6 +26,9 @@ CASES = {
     # 1 / (axis step) = 8e30 cells per N m: no shift of an int32_t gain holds it (was misnamed speed_max).
     "grid_step_tiny": ("[vehicle]\nplausibility = \"off\"\n[grid]\ngamma_e0 = { min = 1e-30, max = 2e-30, "
                        "samples = 9 }\n", "grid.gamma_e0"),
+    # A subnormal axis step: its reciprocal is infinite, no gain at all (was a bare OverflowError's text, no key).
+    "grid_step_subnormal": ("[vehicle]\nplausibility = \"off\"\n[grid]\ngamma_e0 = { min = 1e-310, max = 2e-310, "
+                            "samples = 9 }\n", "grid.gamma_e0"),
     # A subnormal axis: the QP's scaling divides by it (numpy's warnings must not reach stderr).
     "grid_subnormal": ("[vehicle]\nplausibility = \"off\"\n[grid]\ndgamma_c = { min = 1e-310, max = 2e-310, "
                        "samples = 8 }\n", "optimal"),
