@@ -26,6 +26,7 @@ import hashlib
 import json
 import os
 import shutil
+import tarfile
 import tempfile
 import zipfile
 from collections.abc import Iterator
@@ -135,7 +136,7 @@ def foreign_file(path: Path) -> bool:
 
     clutchgen's files: an empty file, an .npz with clutchgen's metadata, an FMU whose
     modelDescription.xml names clutchgen as its generation tool, an MDF4 log whose header
-    comment names it.
+    comment names it, a firmware tarball of ``clutchgen dist``.
     """
     if not path.exists() or (path.is_file() and path.stat().st_size == 0):
         return False
@@ -155,7 +156,21 @@ def foreign_file(path: Path) -> bool:
             head = f.read(MDF_HEAD)
     except OSError:
         return True
+    if head.startswith(b"\x1f\x8b"):
+        return not _dist_tarball(path)
     return not (head.startswith(b"MDF     ") and b"<tool_id>clutchgen</tool_id>" in head)
+
+
+def _dist_tarball(path: Path) -> bool:
+    """Whether ``path`` is a tarball of ``clutchgen dist``: one top folder clutch-firmware-*, with SHA256SUMS."""
+    try:
+        with tarfile.open(path, "r:gz") as tar:
+            names = tar.getnames()
+    except (OSError, tarfile.TarError, EOFError):
+        return False
+    top = names[0] if names else ""
+    return (top.startswith("clutch-firmware-") and "/" not in top and f"{top}/SHA256SUMS" in names
+            and all(n == top or n.startswith(f"{top}/") for n in names))
 
 
 # --------------------------------------------------------------------------- targets

@@ -19,7 +19,7 @@ import tarfile
 from pathlib import Path
 
 from gen.errors import UserError
-from gen.output import write_file_atomic
+from gen.output import Target, check_targets, commit
 
 #: Name of the checksum file added to the archive.
 SUMS = "SHA256SUMS"
@@ -81,12 +81,18 @@ def tarball(files: dict[str, bytes], top: str) -> bytes:
     return out.getvalue()
 
 
-def make_dist(fw_dir: Path, out_dir: Path) -> Path:
-    """Write <out_dir>/<package>.tar.gz of fw_dir atomically; returns its path."""
+def make_dist(fw_dir: Path, out_dir: Path, force: bool = False) -> Path:
+    """Write <out_dir>/<package>.tar.gz of fw_dir atomically; returns its path.
+
+    A file of that name that is not a previous tarball of clutchgen dist is the user's: UserError,
+    nothing written, unless ``force``.
+    """
     top = package_name(fw_dir)
-    data = tarball(firmware_files(fw_dir), top)
     out_dir = Path(out_dir)
+    target = Target(out_dir / f"{top}.tar.gz", "--out", folder=False)
+    if out_dir.is_dir():
+        check_targets([target], force)  # before the work
+    data = tarball(firmware_files(fw_dir), top)
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"{top}.tar.gz"
-    write_file_atomic(path, data)
-    return path
+    commit([(target, data)], force)
+    return target.path

@@ -122,7 +122,7 @@ def cmd_dist(args: argparse.Namespace) -> int:
 
     from gen.checks.dist import make_dist
 
-    path = make_dist(_firmware_dir(args.dir), Path(args.out))
+    path = make_dist(_firmware_dir(args.dir), Path(args.out), args.force)
     _say(f"{path}  sha256 {hashlib.sha256(path.read_bytes()).hexdigest()}")
     return 0
 
@@ -203,6 +203,8 @@ def register(sub: Any) -> None:
     p = sub.add_parser("dist", help="pack a firmware folder as a reproducible tarball with SHA256SUMS")
     fw(p)
     p.add_argument("--out", default="dist", metavar="DIR", help="output folder (default: dist)")
+    p.add_argument("--force", action="store_true", help="replace the tarball even when a file of its name was "
+                   "not written by clutchgen")
     p.set_defaults(func=cmd_dist)
 
     p = sub.add_parser("bench", help="time every stage against its target and print PASS/MISS")

@@ -110,6 +110,26 @@ def test_a_work_folder_is_claimed_staged_and_swapped_in_whole(tmp_path: Path) ->
     assert sorted(snapshot(out)) == [MANIFEST]
 
 
+@pytest.mark.slow  # three tarballs of the firmware, about 5 s
+def test_dist_replaces_its_own_tarball_and_never_the_users_file(tmp_path: Path) -> None:
+    """`clutchgen dist` writes <package>.tar.gz: again over its own tarball, but a user's file of that name is
+    refused (one line, exit 2) and survives."""
+    from gen.checks.dist import package_name
+
+    out = tmp_path / "dist"
+    for _ in range(2):  # the second run replaces the first run's tarball
+        res = clutchgen("dist", "firmware", "--out", str(out))
+        assert res.returncode == 0, res.stderr
+    tarball = out / f"{package_name(REPO / 'firmware')}.tar.gz"
+    assert sorted(out.iterdir()) == [tarball]
+    tarball.write_bytes(b"\x1f\x8b the user's own gzip, by chance of the same name")
+    res = clutchgen("dist", "firmware", "--out", str(out))
+    assert res.returncode == 2, res.stderr
+    line, = res.stderr.strip().splitlines()
+    assert f"error: {tarball}: --out:" in line and "not written by clutchgen" in line, line
+    assert tarball.read_bytes().startswith(b"\x1f\x8b the user's own gzip")
+
+
 def test_an_output_of_the_wrong_kind_is_a_type_error(tmp_path: Path) -> None:
     """A caller's bug (bytes for a folder, a tree for a file) stops before anything is written."""
     with pytest.raises(TypeError, match="folder output"):
