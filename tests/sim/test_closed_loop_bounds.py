@@ -30,12 +30,12 @@ def nominal(fw_default: Built, fw_root) -> SimResult:  # type: ignore[no-untyped
     return simulate(ctrl, VEH, fleet_of(VEH, [SCENARIOS[n] for n in NOMINAL]), record=True)
 
 
-def _phase2_slipping(tr: dict[str, np.ndarray]) -> np.ndarray:
-    return (tr["phase"] == Phase.OPTIMAL) & (tr["locked"] < 0.5) & np.isfinite(tr["engine_speed_pred"])
+def _slipping_in(tr: dict[str, np.ndarray], phase: Phase) -> np.ndarray:
+    return (tr["phase"] == phase) & (tr["locked"] < 0.5) & np.isfinite(tr["engine_speed_pred"])
 
 
-def prediction_bound(tr: dict[str, np.ndarray], fw: Built) -> tuple[float, dict[str, float]]:
-    """The largest |omega_hat - omega_e| [rad/s] the physics allows in phase 2, and its terms.
+def prediction_bound(tr: dict[str, np.ndarray], fw: Built, phase: Phase) -> tuple[float, dict[str, float]]:
+    """The largest |omega_hat - omega_e| [rad/s] the physics allows in ``phase``, and its terms.
 
     omega_hat(t) = omega_obs + (tau_0 / J_e)(Gamma_e_bar - Gamma_c_hat), all taken tau_0 back, where the
     observer follows the CAN speed omega_bar. Against the true omega_e(t), with J_e omega_e' = Gamma_e -
@@ -54,7 +54,7 @@ def prediction_bound(tr: dict[str, np.ndarray], fw: Built) -> tuple[float, dict[
     * the formats: half an lsb of the CAN speed and of the torque estimate (times tau_0 / J_e), one
       internal speed lsb per rounding (observer, predictor: two) and half an lsb of the output.
 
-    The torques and speeds are the plant's (the car's physics), over phase 2 and the time before it
+    The torques and speeds are the plant's (the car's physics), over the phase and the time before it
     whose CAN data the observer still holds (tau_0, one revolution, a CAN period, two tasks and three
     observer time constants 1 / |lambda|).
     """
@@ -62,7 +62,7 @@ def prediction_bound(tr: dict[str, np.ndarray], fw: Built) -> tuple[float, dict[
     spec = fw.spec
     j_e, tau, t_can, t_task = VEH.driveline.J_e, VEH.can.delay, VEH.can.period, VEH.controller.period
     lam = abs(d.observer.lam)
-    sel = _phase2_slipping(tr)
+    sel = _slipping_in(tr, phase)
     t = tr["t"]
     i0, i1 = int(np.argmax(sel)), len(t) - 1 - int(np.argmax(sel[::-1]))
     w_min_2 = float(np.min(tr["omega_e"][i0:i1 + 1]))
@@ -87,16 +87,20 @@ def prediction_bound(tr: dict[str, np.ndarray], fw: Built) -> tuple[float, dict[
     return sum(terms.values()), terms
 
 
-def test_the_predicted_engine_speed_is_within_the_can_staleness_bound(nominal: SimResult, fw_default: Built) -> None:
-    """|engine_speed_pred - omega_e| over phase 2 while slipping, in every nominal launch, within
-    :func:`prediction_bound` (the CAN staleness and the predictor's and observer's model errors)."""
+@pytest.mark.parametrize("phase", [Phase.OPEN_LOOP, Phase.OPTIMAL])
+def test_the_predicted_engine_speed_is_within_the_can_staleness_bound(nominal: SimResult, fw_default: Built,
+                                                                      phase: Phase) -> None:
+    """|engine_speed_pred - omega_e| over phase 1 (the clutch ramping at launch.clutch_rate; the observer
+    starts from the measurement with the clutch open) and over phase 2 while slipping, in every nominal
+    launch, within :func:`prediction_bound` (the CAN staleness and the predictor's and observer's model
+    errors)."""
     for i, name in enumerate(NOMINAL):
         tr = nominal.trace.car(i)
-        sel = _phase2_slipping(tr)
+        sel = _slipping_in(tr, phase)
         assert sel.any(), name
         err = float(np.max(np.abs(tr["engine_speed_pred"] - tr["omega_e"])[sel]))
-        bound, terms = prediction_bound(tr, fw_default)
-        print(f"\n{name}: max |omega_hat - omega_e| = {err:.2f} rad/s <= {bound:.2f} "
+        bound, terms = prediction_bound(tr, fw_default, phase)
+        print(f"\n{name}, {phase.name}: max |omega_hat - omega_e| = {err:.2f} rad/s <= {bound:.2f} "
               + ", ".join(f"{k} {v:.2f}" for k, v in terms.items()))
         assert err <= bound, (name, err, terms)
 
