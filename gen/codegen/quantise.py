@@ -117,14 +117,16 @@ def separable_fit(tab: Tables) -> tuple[dict[str, np.ndarray], float]:
 
 
 def quantise_tables(tab: Tables, word_length: int, layout: str, tol: float, where: str) -> QuantisedTables:
-    """The tables of the chosen layout, quantised at the chosen word length."""
+    """The tables of the chosen layout, quantised at the chosen word length; errors name ``where``."""
+
+    def quant(name: str, values: np.ndarray, unit: str, axes: tuple[str, ...], doc: str) -> QTable:
+        return quantise_array(name, values, word_length, unit, axes, doc, where)
+
     full = {
-        "y10": quantise_array("y10", tab.y10, word_length, "rad/s", ("gamma_e0", "dgamma_c"),
-                              "activation slip y10(Gamma_e0, dGamma_c)", where),
-        "gamma_c_opt": quantise_array("gamma_c_opt", tab.gamma_c_opt, word_length, "N m",
-                                      ("gamma_e0", "dgamma_c", "t"), "optimal clutch torque Gamma_c*(t)", where),
-        "y1_opt": quantise_array("y1_opt", tab.y1_opt, word_length, "rad/s",
-                                 ("gamma_e0", "dgamma_c", "t"), "optimal slip y1*(t)", where),
+        "y10": quant("y10", tab.y10, "rad/s", ("gamma_e0", "dgamma_c"), "activation slip y10(Gamma_e0, dGamma_c)"),
+        "gamma_c_opt": quant("gamma_c_opt", tab.gamma_c_opt, "N m", ("gamma_e0", "dgamma_c", "t"),
+                             "optimal clutch torque Gamma_c*(t)"),
+        "y1_opt": quant("y1_opt", tab.y1_opt, "rad/s", ("gamma_e0", "dgamma_c", "t"), "optimal slip y1*(t)"),
     }
     full_bytes = sum(t.nbytes for t in full.values())
     shapes, rel = separable_fit(tab)
@@ -135,11 +137,8 @@ def quantise_tables(tab: Tables, word_length: int, layout: str, tol: float, wher
                         f"'separable' needs tables separable to {tol:g} (relative), "
                         f"these deviate by {rel:.3g}; use 'full'")
     sep = {
-        "s_y10": quantise_array("s_y10", shapes["s_y10"], word_length, "rad/s per N m", ("one",),
-                                "activation slip per unit dGamma_c", where),
-        "s_c": quantise_array("s_c", shapes["s_c"], word_length, "1", ("t",),
-                              "(Gamma_c*(t) - Gamma_cf) per unit dGamma_c", where),
-        "s_y1": quantise_array("s_y1", shapes["s_y1"], word_length, "rad/s per N m", ("t",),
-                               "y1*(t) per unit dGamma_c", where),
+        "s_y10": quant("s_y10", shapes["s_y10"], "rad/s per N m", ("one",), "activation slip per unit dGamma_c"),
+        "s_c": quant("s_c", shapes["s_c"], "1", ("t",), "(Gamma_c*(t) - Gamma_cf) per unit dGamma_c"),
+        "s_y1": quant("s_y1", shapes["s_y1"], "rad/s per N m", ("t",), "y1*(t) per unit dGamma_c"),
     }
     return QuantisedTables("separable", word_length, sep, rel, full_bytes)

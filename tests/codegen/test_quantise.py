@@ -221,7 +221,17 @@ def test_a_magnitude_no_binary_point_holds_is_one_line_naming_the_table(tiny: fl
                        where="car.toml")
     line = str(exc.value)
     assert line.startswith("clutchgen: error: car.toml: tables.gamma_c_opt: expected values a binary point can "
-                           "store") and "\n" not in line, line
+                           "store (magnitude ") and line.endswith("); the grid's torques set them"), line
+
+
+@pytest.mark.parametrize("layout", ["full", "separable"])
+def test_quantise_tables_names_the_vehicle_file_in_its_errors(layout: str) -> None:
+    """A table no format holds is refused naming the vehicle file it came from (and the table)."""
+    tab = _tables(2.0, S_C, S_Y1, 0.77)
+    bad = Tables(**{**tab.__dict__, "gamma_c_opt": tab.gamma_c_opt * 0.0 + 1e-310})
+    with pytest.raises(UserError) as exc:
+        quantise_tables(bad, 16, layout, 1e-6, "car.toml")
+    assert str(exc.value).startswith("clutchgen: error: car.toml: tables.gamma_c_opt: expected values"), exc.value
 
 
 @pytest.mark.parametrize("ctype", ["int16_t", "int32_t"])
