@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from gen.checks.stack import STEP
+from gen.codegen import layout
 from gen.codegen.layout import Phase
 from gen.codegen.render import render_harness
 from gen.codegen.spectypes import Spec
@@ -65,6 +66,7 @@ def driver_source(spec: Spec, veh: Any, idle_steps: int = 40, locked_steps: int 
         "min_etc": sig["engine_torque_can"]["min"], "max_etc": sig["engine_torque_can"]["max"],
         "min_gs": sig["gearbox_speed"]["min"], "max_gs": sig["gearbox_speed"]["max"],
         "lsb_out_c": sig["clutch_torque_cmd"]["lsb"], "lsb_out_e": sig["engine_torque_cmd"]["lsb"],
+        "inputs": [s.name for s in layout.INPUTS], "outputs": [s.name for s in layout.OUTPUTS],
     })
 
 
@@ -84,6 +86,55 @@ def _parts(callgrind_out: str) -> list[int]:
     return [int(line.split()[1]) for line in callgrind_out.splitlines() if line.startswith("summary:")]
 
 
+@dataclass(frozen=True)
+class TraceStep:
+    """One call of clutch_ctrl_step in the host driver: launch, step, phases, and the raw in/out values.
+
+    ``inputs`` and ``outputs`` are in interface order (:data:`gen.codegen.layout.INPUTS`, ``OUTPUTS``).
+    """
+
+    launch: int
+    step: int
+    phase_in: int
+    phase_out: int
+    inputs: tuple[int, ...]
+    outputs: tuple[int, ...]
+
+
+def build_driver(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any, cc: str = "gcc") -> Path:
+    """The host executable of the scripted launches: the firmware (:data:`STRICT_FLAGS`, -O2) and the driver."""
+    fw_dir, work_dir = Path(fw_dir).resolve(), Path(work_dir)
+    work_dir.mkdir(parents=True, exist_ok=True)
+    objs = [str(c.obj) for c in compile_objects(cc, [*STRICT_FLAGS, "-g"], c_sources(fw_dir), work_dir,
+                                                include=[fw_dir])]
+    drv = work_dir / "clutch_cg_driver.c"
+    drv.write_text(driver_source(spec, veh))
+    exe = work_dir / "clutch_cg_driver"
+    checked([cc, *HARNESS_WARN, HOST_OPT, "-I", str(fw_dir), str(drv), *objs, "-o", str(exe), "-lm"])
+    return exe
+
+
+def launch_args(launches: Sequence[tuple[float, float]]) -> list[str]:
+    """The driver's arguments: one 'pedal@friction' per launch."""
+    return [f"{float(p)!r}@{float(f)!r}" for p, f in launches]
+
+
+def parse_trace(stdout: str) -> list[TraceStep]:
+    """The driver's lines: launch, step, phase before and after, every input, every output."""
+    n_in = len(layout.INPUTS)
+    out = []
+    for line in stdout.splitlines():
+        if line.strip():
+            v = [int(x) for x in line.split()]
+            out.append(TraceStep(v[0], v[1], v[2], v[3], tuple(v[4:4 + n_in]), tuple(v[4 + n_in:])))
+    return out
+
+
+def host_trace(exe: Path, launches: Sequence[tuple[float, float]] = DEFAULT_LAUNCHES) -> list[TraceStep]:
+    """Every step of the scripted launches, run natively on the host build."""
+    return parse_trace(checked([exe, *launch_args(launches)], cwd=exe.parent).stdout)
+
+
 def callgrind_steps(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any,
                     launches: Sequence[tuple[float, float]] = DEFAULT_LAUNCHES, cc: str = "gcc",
                     valgrind: str = "valgrind") -> list[StepCost]:
@@ -94,25 +145,19 @@ def callgrind_steps(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any,
     (``--toggle-collect``) and dumps after every call (``--dump-after``), so each
     dump part holds exactly one call's instruction count.
     """
-    fw_dir, work_dir = Path(fw_dir).resolve(), Path(work_dir)
-    work_dir.mkdir(parents=True, exist_ok=True)
-    objs = [str(c.obj) for c in compile_objects(cc, [*STRICT_FLAGS, "-g"], c_sources(fw_dir), work_dir,
-                                                include=[fw_dir])]
-    drv = work_dir / "clutch_cg_driver.c"
-    drv.write_text(driver_source(spec, veh))
-    exe = work_dir / "clutch_cg_driver"
-    checked([cc, *HARNESS_WARN, HOST_OPT, "-I", str(fw_dir), str(drv), *objs, "-o", str(exe), "-lm"])
+    work_dir = Path(work_dir)
+    exe = build_driver(fw_dir, work_dir, spec, veh, cc)
     out_file = work_dir / "callgrind.out"
     res = run([valgrind, "--tool=callgrind", f"--toggle-collect={STEP}", f"--dump-after={STEP}",
                 "--combine-dumps=yes", f"--callgrind-out-file={out_file}", "-q", str(exe),
-                *(f"{float(p)!r}@{float(f)!r}" for p, f in launches)], cwd=work_dir)
+                *launch_args(launches)], cwd=work_dir)
     if res.returncode != 0:
         raise ToolError(f"valgrind failed ({res.returncode}):\n{res.stderr}")
-    steps = [tuple(int(x) for x in line.split()) for line in res.stdout.splitlines() if line.strip()]
+    steps = parse_trace(res.stdout)
     counts = _parts(out_file.read_text())
     if len(counts) < len(steps):
         raise ToolError(f"callgrind wrote {len(counts)} dumps for {len(steps)} steps")
-    return [StepCost(s[0], s[1], s[2], s[3], n) for s, n in zip(steps, counts, strict=False)]
+    return [StepCost(s.launch, s.step, s.phase_in, s.phase_out, n) for s, n in zip(steps, counts, strict=False)]
 
 
 def worst_per_phase(steps: Iterable[StepCost]) -> dict[int, tuple[int, int, float]]:

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from gen.checks.cost import STEP_BUDGET, callgrind_steps, launches_text, worst_per_phase
+from gen.checks.emulate import Emulation, emulate
 from gen.checks.stack import STEP, worst_stack_path
 from gen.checks.static import Deviation, Finding, clang_analyze, cppcheck_misra, parse_deviations, unexplained
 from gen.checks.target import TargetBuild, cross_compile
@@ -35,6 +36,7 @@ class EcuCheck:
     findings: list[Finding]
     deviations: list[Deviation]
     clang: list[str]
+    emulation: dict[str, Emulation]
 
     def uncovered(self) -> list[Finding]:
         """Findings no deviation of DEVIATIONS.md covers."""
@@ -61,8 +63,28 @@ class EcuCheck:
             covered = "deviation" if any(d.covers(f) for d in self.deviations) else "NOT COVERED"
             lines.append(f"  {f.file}:{f.line}:{f.column} {f.id} {f.symbol} ({covered})")
         lines.append(f"clang --analyze: {len(self.clang)} diagnostics")
-        lines.append(f"(instruction counts: clutchgen bench; interface of vehicle {self.vehicle})")
+        lines.append(f"instructions of one {STEP}, executed in unicorn over scripted standing starts at "
+                     f"{launches_text()} (vehicle {self.vehicle}):")
+        for em in self.emulation.values():
+            lines += em.lines()
         return lines
+
+    def failures(self) -> list[str]:
+        """What makes `clutchgen check` exit 1: each as one line."""
+        from gen.checks.target import forbidden
+
+        bad = [f"forbidden symbols on {t}: {', '.join(s)}" for t, b in self.builds.items()
+               if (s := forbidden(b.referenced_externals()))]
+        bad += [f"MISRA finding without a deviation: {f.file}:{f.line} {f.id} {f.symbol}" for f in self.uncovered()]
+        bad += [f"clang --analyze: {d}" for d in self.clang]
+        for t, em in self.emulation.items():
+            if em.mismatches:
+                launch, step, host, emu = em.mismatches[0]
+                bad.append(f"{t}: the emulated outputs differ from the host build's at {len(em.mismatches)} "
+                           f"steps (first: launch {launch} step {step}: host {host}, emulated {emu})")
+            if em.worst > em.budget:
+                bad.append(f"{t}: a step takes {em.worst} instructions, over the budget of {em.budget}")
+        return bad
 
     def as_json(self) -> dict[str, Any]:
         """The same figures as a JSON document."""
@@ -84,18 +106,20 @@ class EcuCheck:
             "cppcheck": {"version": self.cppcheck_version,
                          "findings": [{**asdict(f), "covered": f not in self.uncovered()} for f in self.findings]},
             "clang_analyze": self.clang,
+            "emulation": {"launches": launches_text(), **{t: em.as_json() for t, em in self.emulation.items()}},
         }
 
 
-def check(fw_dir: Path, work_dir: Path) -> EcuCheck:
-    """Cross-compile and analyse one firmware folder (work files into work_dir)."""
+def check(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> EcuCheck:
+    """Cross-compile, analyse and emulate one firmware folder, the firmware of spec (work files into work_dir)."""
     fw_dir = Path(fw_dir)
     builds = {target: cross_compile(fw_dir, work_dir / target, target) for target in TARGETS}
+    emulation = emulate(fw_dir, work_dir / "emulate", spec, veh, builds)
     version, findings = cppcheck_misra(fw_dir)
     dev_file = fw_dir / "DEVIATIONS.md"
     devs = parse_deviations(dev_file.read_text()) if dev_file.is_file() else []
     vehicle = json.loads((fw_dir / "interface.json").read_text())["vehicle"]["name"]
-    return EcuCheck(fw_dir, vehicle, builds, version, findings, devs, clang_analyze(fw_dir))
+    return EcuCheck(fw_dir, vehicle, builds, version, findings, devs, clang_analyze(fw_dir), emulation)
 
 
 #: The document, relative to the repository, that holds the measured block between the markers below.
@@ -106,7 +130,7 @@ README_END = "<!-- ecu-measured:end -->"
 
 def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> str:
     """The measured figures of a firmware folder as the markdown block of :data:`MEASURED_DOC`."""
-    ecu = check(fw_dir, work_dir)
+    ecu = check(fw_dir, work_dir, spec, veh)
     builds, findings, devs, clang = ecu.builds, ecu.findings, ecu.deviations, ecu.clang
     cpp_version = ecu.cppcheck_version
     steps = callgrind_steps(fw_dir, work_dir / "callgrind", spec, veh)

@@ -29,36 +29,57 @@ def _firmware_dir(path: str) -> Path:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    """Cross builds, stack, MISRA and clang --analyze of a firmware folder; --readme rewrites the README block."""
+    """Cross builds, stack, MISRA, clang --analyze and the emulated cost of a folder; --readme rewrites a block."""
     from gen.checks.ecu_report import check, readme_block, update_readme
-    from gen.checks.target import forbidden
+    from gen.checks.harness import spec_for
+    from gen.config import load_vehicle
 
     fw_dir = _firmware_dir(args.dir)
+    spec = spec_for(fw_dir, args.vehicle)
+    veh = load_vehicle(args.vehicle)
     if args.readme is not None:
-        from gen.checks.harness import spec_for
-        from gen.config import load_vehicle
-
         readme = Path(args.readme)
         if not readme.is_file():
             raise UserError(str(readme), "--readme", "expected an existing Markdown file")
-        spec = spec_for(fw_dir, args.vehicle)
         with tempfile.TemporaryDirectory(prefix="clutchgen-check-") as tmp:
-            update_readme(readme, readme_block(fw_dir, Path(tmp), spec, load_vehicle(args.vehicle)))
+            update_readme(readme, readme_block(fw_dir, Path(tmp), spec, veh))
         _say(f"updated {readme}")
         return 0
     with tempfile.TemporaryDirectory(prefix="clutchgen-check-") as tmp:
-        ecu = check(fw_dir, Path(tmp))
+        ecu = check(fw_dir, Path(tmp), spec, veh)
     if args.json:
         _say(json.dumps(ecu.as_json(), indent=1))
     else:
         for line in ecu.lines():
             _say(line)
-    bad = [f"forbidden symbols on {t}: {', '.join(s)}" for t, b in ecu.builds.items()
-           if (s := forbidden(b.referenced_externals()))]
-    bad += [f"MISRA finding without a deviation: {f.file}:{f.line} {f.id} {f.symbol}" for f in ecu.uncovered()]
-    bad += [f"clang --analyze: {d}" for d in ecu.clang]
+    bad = ecu.failures()
     for line in bad:
         print(f"clutchgen check: {line}", file=sys.stderr)
+    return 1 if bad else 0
+
+
+def cmd_emulate(args: argparse.Namespace) -> int:
+    """Only the emulated launches on both targets: instructions per step per phase and the painted stack."""
+    from gen.checks.emulate import emulate
+    from gen.checks.harness import spec_for
+    from gen.config import load_vehicle
+
+    fw_dir = _firmware_dir(args.dir)
+    spec = spec_for(fw_dir, args.vehicle)
+    with tempfile.TemporaryDirectory(prefix="clutchgen-emulate-") as tmp:
+        ems = emulate(fw_dir, Path(tmp), spec, load_vehicle(args.vehicle))
+    if args.json:
+        _say(json.dumps({t: em.as_json() for t, em in ems.items()}, indent=1))
+    else:
+        for em in ems.values():
+            for line in em.lines():
+                _say(line)
+    bad = [f"{t}: {'outputs differ from the host build' if em.mismatches else ''}"
+           f"{'; ' if em.mismatches and em.worst > em.budget else ''}"
+           f"{f'worst step {em.worst} instructions, over {em.budget}' if em.worst > em.budget else ''}"
+           for t, em in ems.items() if em.mismatches or em.worst > em.budget]
+    for line in bad:
+        print(f"clutchgen emulate: {line}", file=sys.stderr)
     return 1 if bad else 0
 
 
@@ -141,18 +162,32 @@ def register(sub: Any) -> None:
         p.add_argument("dir", metavar="DIR", nargs="?", default="firmware",
                        help="firmware folder written by `clutchgen firmware` (default: firmware)")
 
-    p = sub.add_parser("check", help="cross-compile and analyse a firmware folder (sizes, stack, MISRA, clang)",
+    p = sub.add_parser("check", help="cross-compile, analyse and emulate a firmware folder (sizes, stack, MISRA, "
+                       "clang, instructions per step on the Cortex-M4 and M0)",
                        description="Cross-compile DIR for the Cortex-M4 and M0 and report sections, symbols, "
-                       "stack frames and the worst stack path, then cppcheck's MISRA C 2012 findings against "
-                       "DEVIATIONS.md and clang --analyze. Exit status 1 when a finding has no deviation, a "
-                       "forbidden symbol is referenced or clang reports anything.")
+                       "stack frames and the worst stack path, cppcheck's MISRA C 2012 findings against "
+                       "DEVIATIONS.md and clang --analyze, then run both targets' code in unicorn over scripted "
+                       "standing starts: instructions per step per phase and phase change, the painted stack, "
+                       "the outputs against the host build. Exit status 1 when a finding has no deviation, a "
+                       "forbidden symbol is referenced, clang reports anything, an emulated output differs from "
+                       "the host's or a step is over its target's budget.")
     fw(p)
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--readme", metavar="FILE", default=None,
                    help="instead, rewrite the measured block of this README with DIR's figures (with the "
-                   "instruction counts); DIR must be the firmware of --vehicle")
-    p.add_argument("--vehicle", metavar="FILE", default=None, help="vehicle of DIR, for --readme")
+                   "x86 instruction counts)")
+    p.add_argument("--vehicle", metavar="FILE", default=None,
+                   help="vehicle of DIR (default: the reference); its plant drives the scripted launches")
     p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("emulate", help="instructions per step and stack of the Cortex-M4 and M0 code, in unicorn",
+                       description="Only the emulated part of `clutchgen check`: DIR's cross-compiled code run "
+                       "in unicorn over scripted standing starts. Exit status 1 when an output differs from the "
+                       "host build's or a step is over its target's budget (M4 1000, M0 2500 instructions).")
+    fw(p)
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument("--vehicle", metavar="FILE", default=None, help="vehicle of DIR (default: the reference)")
+    p.set_defaults(func=cmd_emulate)
 
     p = sub.add_parser("fuzz", help="libFuzzer under ASan + UBSan, then the corpus through the twin",
                        description="Fuzz the generated C of DIR in rounds until --min-steps controller steps, "

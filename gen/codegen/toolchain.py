@@ -41,6 +41,9 @@ TARGETS: dict[str, list[str]] = {
     "cortex-m4": ["-mcpu=cortex-m4", *ARM_COMMON],
     "cortex-m0": ["-mcpu=cortex-m0", *ARM_COMMON],
 }
+#: How the emulator's bare-metal image is linked (gen.checks.emulate): no start files (its driver has the
+#: vector table), newlib's stubs for the library helpers, unused sections dropped.
+EMU_LINK = ["-nostartfiles", "--specs=nosys.specs", "-Wl,--gc-sections"]
 #: The analysis flags added to every target compile.
 ANALYSIS_FLAGS = ["-fstack-usage", "-fcallgraph-info=su"]
 #: cppcheck's platform file closest to a 32-bit ARM target (int 32-bit, long 32-bit).
