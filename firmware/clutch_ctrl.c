@@ -114,15 +114,19 @@ void clutch_ctrl_init(clutch_ctrl_t *c)
 static int32_t launch_lookup(int32_t pedal, const int32_t y[], const int32_t slope[])
 {
     int32_t v = y[0];
-    uint32_t i;
-    for (i = 0U; i < LAUNCH_N; i++) {
-        if (pedal >= LAUNCH_PEDAL[i]) {
-            if ((i + 1U) < LAUNCH_N) {
-                v = y[i] + (int32_t)cf_gain(pedal - LAUNCH_PEDAL[i], slope[i], LAUNCH_SLOPE_SHIFT);
-            } else {
-                v = y[i];
-            }
-        }
+    uint32_t i = LAUNCH_N;
+    /* The last breakpoint at or below the pedal, searched from the top: one product per call
+     * (a 64-bit product is a library call on the Cortex-M0). */
+    while ((i > 0U) && (pedal < LAUNCH_PEDAL[i - 1U])) {
+        i--;
+    }
+    if (i == LAUNCH_N) {
+        v = y[LAUNCH_N - 1U]; /* at or beyond the last breakpoint: constant */
+    } else if (i > 0U) {
+        v = y[i - 1U] +
+            (int32_t)cf_gain(pedal - LAUNCH_PEDAL[i - 1U], slope[i - 1U], LAUNCH_SLOPE_SHIFT);
+    } else {
+        /* below the first breakpoint: y[0] */
     }
     return v;
 }
@@ -151,11 +155,21 @@ static int32_t k_corr_of(int32_t cmd, int32_t est)
     uint32_t bit;
     int32_t r = KCORR_MAX;
     if (est > 0) {
+        /* The remainder cmd 2^14 - k est (torque format + 14 fraction bits): the search's test
+         * (k + 2^b) est <= cmd 2^14 is 2^b est <= remainder, a shift and a compare instead of a
+         * 64-bit product per bit (a library call on the Cortex-M0). cmd < 0: no bit passes. */
+        int64_t rem =
+            (int64_t)cmd * 16384; /* x 2^14: to the Q14 of k_corr times the torque format */
+        /* est 2^(15 - bit), same format as rem, < 2^46: est > 0, so the shifts act on a positive
+         * value; halved each bit by a constant shift (a variable 64-bit shift is a library call on
+         * the M0), exactly, as its 15 low bits start at zero. */
+        uint64_t part = (uint64_t)est << 15U;
         for (bit = 0U; bit < 16U; bit++) {
-            uint32_t cand = k | (0x8000U >> bit);
-            if (cf_mul((int32_t)cand, est) <= cf_mul(cmd, 16384)) {
-                k = cand;
+            if ((int64_t)part <= rem) {
+                rem -= (int64_t)part;
+                k |= (0x8000U >> bit);
             }
+            part >>= 1U;
         }
         r = cf_sat32((int64_t)k, KCORR_MIN, KCORR_MAX);
     }

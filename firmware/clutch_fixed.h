@@ -94,7 +94,11 @@ static inline int64_t cf_gain(int32_t x, int32_t c, uint32_t s)
 /**
  * @brief Linear interpolation a + (b - a) w / 2^15.
  *
- * The difference is formed in 64 bits, so any two int32 values are safe.
+ * Exact for any two int32 values, without a 64-bit product (the Cortex-M0 has
+ * no 32 x 32 -> 64 multiply: a 64-bit product calls __aeabi_lmul, about 40
+ * instructions). The magnitude u = |b - a| < 2^32 is split into 16-bit halves,
+ * each times w <= 2^15 fits 32 bits, and round(u w / 2^15) is formed from them
+ * (see the comments); the result lies between a and b.
  * @param a value at weight 0, any format Q f
  * @param b value at weight 1, same format
  * @param w weight of b, Q15, 0..32768
@@ -102,8 +106,16 @@ static inline int64_t cf_gain(int32_t x, int32_t c, uint32_t s)
  */
 static inline int32_t cf_lerp(int32_t a, int32_t b, int32_t w)
 {
-    int64_t d = (int64_t)b - (int64_t)a;
-    return cf_sat32((int64_t)a + cf_shr_rnd(d * (int64_t)w, 15U), INT32_MIN, INT32_MAX);
+    int64_t d = (int64_t)b - (int64_t)a;          /* Q f, |d| < 2^32 */
+    uint32_t u = (uint32_t)((d >= 0) ? d : -d);   /* |d|, exact in 32 bits */
+    uint32_t uw = (uint32_t)w;                    /* Q15, <= 2^15 */
+    uint32_t hi = (u >> 16U) * uw;                /* (u div 2^16) w, Q(f - 16 + 15), < 2^31 */
+    uint32_t lo = ((u & 0xFFFFU) * uw) + 0x4000U; /* (u mod 2^16) w + half lsb, Q(f + 15), < 2^31 */
+    /* u w = hi 2^16 + (lo - 2^14): divided by 2^15 (back to Q f) and rounded half up, hi 2^16 is
+     * exact (hi << 1) and the rest rounds alone; the sum is round(u w / 2^15) <= u < 2^32. */
+    uint32_t r = (hi << 1U) + (lo >> 15U);
+    int64_t step = (d >= 0) ? (int64_t)r : -(int64_t)r; /* Q f, rounded half away from zero */
+    return cf_sat32((int64_t)a + step, INT32_MIN, INT32_MAX);
 }
 
 #endif /* CLUTCH_FIXED_H */

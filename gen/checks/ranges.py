@@ -168,13 +168,13 @@ class ProbedTwin(Twin):
 
     def k_corr_of(self, cmd: int, est: int) -> int:
         if est > 0:
-            k = 0
+            rem = cmd * 16384
             for bit in range(16):
-                cand = k | (0x8000 >> bit)
-                self.probe.see("k_corr_candidate_times_est", cand * est)
-                self.probe.see("cmd_times_2e14", cmd * 16384)
-                if cand * est <= cmd * 16384:
-                    k = cand
+                part = est << (15 - bit)
+                self.probe.see("k_corr_search_part", part)
+                self.probe.see("k_corr_search_remainder", rem)
+                if part <= rem:
+                    rem -= part
         return super().k_corr_of(cmd, est)
 
     def _optimal(self, s: Ctrl, pedal: int, y1: int, omega_pred: int) -> None:

@@ -295,10 +295,10 @@ def _ctrl_consts(b: Builder, veh: Vehicle, d: ControllerDesign, inputs: list[Sig
     r.add("ctrl", "y1", "int32_t", fs, "rad/s", -sm - q(d.speed_max, fs), sm + q(d.speed_max, fs),
           "slip: predicted engine speed (clamped) minus gearbox speed (saturated input)")
     r.add("ctrl", "dgamma_c", "int32_t", ft, "N m", -2 * tm, 2 * tm, "Gamma_c_hat - Gamma_cf(Gamma_e)")
-    r.product("ctrl", "k_corr_candidate_times_est", (0, 0xFFFF), (1, tm), ft + KCORR_FRAC, "N m",
-              "k_corr search: candidate times Gamma_c_hat")
-    r.product("ctrl", "cmd_times_2e14", (0, q(d.clamp_torque, ft)), (2**KCORR_FRAC, 2**KCORR_FRAC),
-              ft + KCORR_FRAC, "N m", "k_corr search: the command times 2^14")
+    r.product("ctrl", "k_corr_search_part", (1, 2**15), (1, tm), ft + KCORR_FRAC, "N m",
+              "k_corr search: Gamma_c_hat times the bit tried, 2^15 .. 1")
+    r.product("ctrl", "k_corr_search_remainder", (0, q(d.clamp_torque, ft)), (2**KCORR_FRAC, 2**KCORR_FRAC),
+              ft + KCORR_FRAC, "N m", "k_corr search: the command times 2^14 less k Gamma_c_hat, never below 0")
     # Gamma_c* never exceeds Gamma_c0 <= Gamma_cf(Gamma_e0 max) + dGamma_c max (u <= 0, verified per grid
     # point), nor goes below 0 by more than the solver's tolerance: 1 N m of margin covers both.
     gmax = c.items["GCF_MAX"]["value"] + c.items["DG_MAX"]["value"] + q(1.0, ft)

@@ -278,12 +278,14 @@ class Twin:
         la = self.launch
         p = la["pedal"]
         y, slope = (la["engine"], la["engine_slope"]) if key == "engine" else (la["clutch"], la["clutch_slope"])
-        n = len(p)
-        v = y[0]
-        for i in range(n):
-            if pedal >= p[i]:
-                v = y[i] + cf_gain(pedal - p[i], slope[i], self.c["LAUNCH_SLOPE_SHIFT"]) if i + 1 < n else y[i]
-        return v
+        n = i = len(p)
+        while i > 0 and pedal < p[i - 1]:
+            i -= 1
+        if i == n:
+            return y[n - 1]
+        if i > 0:
+            return y[i - 1] + cf_gain(pedal - p[i - 1], slope[i - 1], self.c["LAUNCH_SLOPE_SHIFT"])
+        return y[0]
 
     @staticmethod
     def toward(x: int, target: int, step: int) -> int:
@@ -297,11 +299,12 @@ class Twin:
         c = self.c
         if est <= 0:
             return c["KCORR_MAX"]
-        k = 0
+        k, rem = 0, cmd * 16384
         for bit in range(16):
-            cand = k | (0x8000 >> bit)
-            if cand * est <= cmd * 16384:
-                k = cand
+            part = est << (15 - bit)
+            if part <= rem:
+                rem -= part
+                k |= 0x8000 >> bit
         return sat(k, c["KCORR_MIN"], c["KCORR_MAX"])
 
     def _locked(self, s: Ctrl, pedal: int) -> None:
