@@ -302,7 +302,7 @@ static int32_t input(int16_t raw, int16_t lo, int16_t hi, int32_t scale)
 /* Internal torque to the raw interface format, rounded and saturated. */
 static int16_t output(int32_t x, int16_t lo, int16_t hi, uint32_t shift)
 {
-    return (int16_t)cf_sat32(cf_shr_rnd((int64_t)x, shift), (int32_t)lo, (int32_t)hi);
+    return (int16_t)cf_sat32((int64_t)cf_shr_rnd32(x, shift), (int32_t)lo, (int32_t)hi);
 }
 
 void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_out_t *out)

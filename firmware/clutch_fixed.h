@@ -49,6 +49,29 @@ static inline int64_t cf_shr_rnd(int64_t x, uint32_t s)
 }
 
 /**
+ * @brief cf_shr_rnd of a 32-bit value, in 32-bit arithmetic (the same result).
+ *
+ * The magnitude |x| <= 2^31 plus the half lsb 2^(s - 1) <= 2^30 stays below
+ * 2^32 unsigned, so no 64-bit shift is needed (a Cortex-M0 builds those from
+ * several instructions or a library call).
+ * @param x value of any format Q f, int32
+ * @param s shift, 1 <= s <= 31
+ * @return x in the format Q (f - s), rounded to nearest, |result| < 2^31
+ */
+static inline int32_t cf_shr_rnd32(int32_t x, uint32_t s)
+{
+    uint32_t m = (uint32_t)((x >= 0) ? (int64_t)x : -(int64_t)x); /* |x| <= 2^31, Q f */
+    uint32_t below = s - 1U;                                      /* the half lsb is 2^(s - 1) */
+    int32_t r;
+    m = (m + (1U << below)) >> s; /* rounded magnitude, Q (f - s), <= 2^30 + 2^29 */
+    r = (int32_t)m;
+    if (x < 0) {
+        r = -r;
+    }
+    return r;
+}
+
+/**
  * @brief x limited to [lo, hi]: every narrowing to 32 bits goes through here.
  * @param x value of any format Q f
  * @param lo lower bound, same format, lo <= hi
