@@ -141,7 +141,29 @@ def _firmware() -> list[str]:
     return [verdict("wall time, console script start to exit", wall, TARGET_FIRMWARE_S)]
 
 
-@section("clutch_ctrl_step instructions per phase (valgrind callgrind, host build)")
+@section("clutch_ctrl_step instructions per phase on the Cortex-M4 and M0 code (unicorn, issue 11)")
+def _target_instructions() -> list[str]:
+    from gen.checks import cost
+    from gen.checks.emulate import emulate
+    from gen.codegen.firmware import generate
+    from gen.config import load_vehicle
+    from gen.output import write_tree_atomic
+
+    missing = [t for t in ("gcc", "arm-none-eabi-gcc") if shutil.which(t) is None]
+    if missing:
+        return [f"  skipped: {', '.join(missing)} not installed"]
+    veh = load_vehicle(None)
+    fw = generate(veh)
+    with tempfile.TemporaryDirectory(prefix="clutchgen-bench-") as tmp:
+        write_tree_atomic(Path(tmp) / "firmware", fw.files)
+        ems = emulate(Path(tmp) / "firmware", Path(tmp) / "work", fw.spec, veh)
+    lines = [f"  scripted standing starts at {cost.launches_text()}, replayed on the cross-compiled objects"]
+    for em in ems.values():
+        lines += em.lines()
+    return lines
+
+
+@section("clutch_ctrl_step instructions per phase (valgrind callgrind, x86 host build: a second opinion)")
 def _step_instructions() -> list[str]:
     from gen.checks import cost
     from gen.codegen.firmware import generate

@@ -139,7 +139,7 @@ def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> str:
     out = [README_BEGIN, "", "### Measured on the ECU build", "",
            f"Measured on the reference vehicle's firmware by `clutchgen check --readme {MEASURED_DOC}` "
            f"(arm-none-eabi-gcc {m4.gcc_version}, `{' '.join(ARM_COMMON)}` with the strict warning set; "
-           "the tests in `tests/checks/` (test_target, test_static, test_cost) check the same facts on every "
+           "the tests in `tests/checks/` (test_target, test_static, test_emulate, test_cost) check the same facts on every "
            "run).", "",
            "Flash (.text + .rodata) and RAM (.data + .bss) per object [bytes]:", "",
            "| file | M4 .text | M4 .rodata | M4 flash | M4 RAM | M0 .text | M0 .rodata | M0 flash | M0 RAM |",
@@ -177,7 +177,30 @@ def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> str:
                    + " -> ".join(f"`{n}` {b}" for n, b in p.chain) + ".")
         out.append("")
     names = {int(p): p.key for p in Phase}
-    out += [f"Instructions of one `{STEP}` (valgrind callgrind, host build with `{' '.join(STRICT_FLAGS)}`, "
+    m4e, m0e = ecu.emulation["cortex-m4"], ecu.emulation["cortex-m0"]
+    out += [f"Instructions of one `{STEP}` on the targets' own code: the objects above linked with the "
+            "emulator driver (`templates/harness/emu_driver.c.j2`) and executed in unicorn "
+            f"(`gen/checks/emulate.py`), replaying the scripted standing starts at {launches_text()} "
+            f"({len(m4e.steps)} steps; every output bit-exact with the host build: "
+            f"{'yes' if not (m4e.mismatches or m0e.mismatches) else 'NO'}); library helpers included; "
+            "instructions, not cycles (the cycles depend on each part's flash wait states and, on the M0, "
+            "on its multiplier option):", "",
+            f"| phase | steps | M4 worst | M4 mean | M0 worst | M0 mean | target M4 <= {m4e.budget}, "
+            f"M0 <= {m0e.budget} |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    p4, p0 = m4e.phases(), m0e.phases()
+    for phase in p4:
+        a, b = p4[phase], p0[phase]
+        ok = a["worst"] <= m4e.budget and b["worst"] <= m0e.budget
+        out.append(f"| {phase} {names.get(phase, '?')} | {int(a['steps'])} | {int(a['worst'])} | "
+                   f"{a['mean']:.0f} | {int(b['worst'])} | {b['mean']:.0f} | {'PASS' if ok else 'MISS'} |")
+    c4, c0 = m4e.changes(), m0e.changes()
+    out += ["", "Steps that change phase, worst M4 / M0: " + "; ".join(
+        f"{names.get(a, a)} -> {names.get(b, b)} {int(c4[(a, b)]['worst'])} / {int(c0[(a, b)]['worst'])}"
+        for (a, b) in c4) + ".", "",
+        f"Stack high-water mark of `{STEP}`, painted in the emulator: Cortex-M4 **{m4e.stack_high_water} "
+        f"bytes**, Cortex-M0 **{m0e.stack_high_water} bytes** (the static worst paths above: "
+        f"{m4e.static_stack} and {m0e.static_stack}).", ""]
+    out += [f"Second opinion, x86: instructions of one `{STEP}` (valgrind callgrind, host build with `{' '.join(STRICT_FLAGS)}`, "
             f"x86-64) over scripted standing starts at "
             + launches_text() + f" ({len(steps)} steps; `make bench`):", "",
             f"| phase | steps | worst | mean | worst staying in the phase | target <= {STEP_BUDGET} |",
@@ -192,12 +215,6 @@ def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> str:
             changes.setdefault((s.phase_in, s.phase_out), []).append(s.instructions)
     out += ["", "Steps that change phase, worst: " + "; ".join(
         f"{names.get(a, a)} -> {names.get(b, b)} {max(v)}" for (a, b), v in sorted(changes.items())) + ".", ""]
-    activation = changes.get((Phase.OPEN_LOOP, Phase.OPTIMAL), [])
-    if activation and max(activation) > STEP_BUDGET:
-        out += ["The step over the target is the activation of the optimal phase: in one period it runs the "
-                "open loop, locates the grid cell, interpolates y10, searches k_corr bit by bit (16 iterations, "
-                "no division) and computes the first trajectory sample. Every step that stays in its phase is "
-                "within the target.", ""]
     covered = sorted({d.rule for d in devs if any(d.covers(f) for f in findings)})
     out += [f"Static analysis: {cpp_version} with the MISRA C 2012 addon reports {len(findings)} findings, "
             f"all covered by the deviations of `firmware/DEVIATIONS.md` (rules {', '.join(covered)}); "

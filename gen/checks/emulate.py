@@ -4,8 +4,9 @@ The objects of a target build (:func:`gen.checks.target.cross_compile`, the
 hand-off flags of :func:`gen.codegen.toolchain.strict_target_flags`) are linked
 with a small driver (``templates/harness/emu_driver.c.j2``, linker script
 ``emu.ld.j2``) into a bare-metal ELF, which is loaded into unicorn
-(``UC_ARCH_ARM``, ``UC_MODE_THUMB | UC_MODE_MCLASS``, the target's CPU model,
-so that a Thumb-2 instruction faults on the M0). The emulator replays the
+(``UC_ARCH_ARM``, ``UC_MODE_THUMB | UC_MODE_MCLASS``, the target's CPU model;
+unicorn's M0 model also decodes Thumb-2, so the M0 code's instruction set is the
+compiler's ``-mcpu=cortex-m0``, checked in the tests). The emulator replays the
 scripted standing starts of the host driver (:mod:`gen.checks.cost`): the
 inputs of every step as the host build received them in closed loop, with
 ``clutch_ctrl_init`` at each launch, and compares every output of every step
