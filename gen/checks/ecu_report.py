@@ -139,8 +139,8 @@ def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> str:
     out = [README_BEGIN, "", "### Measured on the ECU build", "",
            f"Measured on the reference vehicle's firmware by `clutchgen check --readme {MEASURED_DOC}` "
            f"(arm-none-eabi-gcc {m4.gcc_version}, `{' '.join(ARM_COMMON)}` with the strict warning set; "
-           "the tests in `tests/checks/` (test_target, test_static, test_emulate, test_cost) check the same facts on every "
-           "run).", "",
+           "the tests in `tests/checks/` (test_target, test_static, test_emulate, test_cost) check the same facts "
+           "on every run).", "",
            "Flash (.text + .rodata) and RAM (.data + .bss) per object [bytes]:", "",
            "| file | M4 .text | M4 .rodata | M4 flash | M4 RAM | M0 .text | M0 .rodata | M0 flash | M0 RAM |",
            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -189,10 +189,10 @@ def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> str:
             f"M0 <= {m0e.budget} |", "| --- | --- | --- | --- | --- | --- | --- |"]
     p4, p0 = m4e.phases(), m0e.phases()
     for phase in p4:
-        a, b = p4[phase], p0[phase]
-        ok = a["worst"] <= m4e.budget and b["worst"] <= m0e.budget
-        out.append(f"| {phase} {names.get(phase, '?')} | {int(a['steps'])} | {int(a['worst'])} | "
-                   f"{a['mean']:.0f} | {int(b['worst'])} | {b['mean']:.0f} | {'PASS' if ok else 'MISS'} |")
+        r4, r0 = p4[phase], p0[phase]
+        ok = r4["worst"] <= m4e.budget and r0["worst"] <= m0e.budget
+        out.append(f"| {phase} {names.get(phase, '?')} | {int(r4['steps'])} | {int(r4['worst'])} | "
+                   f"{r4['mean']:.0f} | {int(r0['worst'])} | {r0['mean']:.0f} | {'PASS' if ok else 'MISS'} |")
     c4, c0 = m4e.changes(), m0e.changes()
     out += ["", "Steps that change phase, worst M4 / M0: " + "; ".join(
         f"{names.get(a, a)} -> {names.get(b, b)} {int(c4[(a, b)]['worst'])} / {int(c0[(a, b)]['worst'])}"
@@ -200,7 +200,8 @@ def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> str:
         f"Stack high-water mark of `{STEP}`, painted in the emulator: Cortex-M4 **{m4e.stack_high_water} "
         f"bytes**, Cortex-M0 **{m0e.stack_high_water} bytes** (the static worst paths above: "
         f"{m4e.static_stack} and {m0e.static_stack}).", ""]
-    out += [f"Second opinion, x86: instructions of one `{STEP}` (valgrind callgrind, host build with `{' '.join(STRICT_FLAGS)}`, "
+    out += [f"Second opinion, x86: instructions of one `{STEP}` (valgrind callgrind, host build with "
+            f"`{' '.join(STRICT_FLAGS)}`, "
             f"x86-64) over scripted standing starts at "
             + launches_text() + f" ({len(steps)} steps; `make bench`):", "",
             f"| phase | steps | worst | mean | worst staying in the phase | target <= {STEP_BUDGET} |",

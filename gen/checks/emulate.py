@@ -168,12 +168,15 @@ class Image:
     """A linked emulator image loaded into unicorn: calls into it, its inputs and outputs by symbol."""
 
     def __init__(self, elf: Path, target: str) -> None:
-        import unicorn
+        import importlib
+
         from elftools.elf.elffile import ELFFile
         from elftools.elf.sections import SymbolTableSection
-        from unicorn import arm_const
 
-        self.uc = unicorn.Uc(unicorn.UC_ARCH_ARM, unicorn.UC_MODE_THUMB | unicorn.UC_MODE_MCLASS)
+        # unicorn ships partial annotations that mypy --strict rejects: its API is used as Any here.
+        unicorn: Any = importlib.import_module("unicorn")
+        arm_const: Any = importlib.import_module("unicorn.arm_const")
+        self.uc: Any = unicorn.Uc(unicorn.UC_ARCH_ARM, unicorn.UC_MODE_THUMB | unicorn.UC_MODE_MCLASS)
         self.cpu = CPU_MODELS[target]
         self.uc.ctl_set_cpu_model(getattr(arm_const, self.cpu))
         self.uc.mem_map(FLASH_BASE, FLASH_BYTES, unicorn.UC_PROT_READ | unicorn.UC_PROT_EXEC)
