@@ -398,3 +398,25 @@ def write_tree_atomic(out_dir: Path, files: dict[str, bytes], force: bool = Fals
         raise UserError(str(out_dir), "", f"the folder {_parent(out_dir)} does not exist")
     commit([(Target(out_dir, "", folder=True), with_manifest(files, vehicle))], force)
 
+
+
+def rewrite_listed_file(path: Path, data: bytes) -> None:
+    """Write ``data`` to the file ``path``, keeping its folder's clutchgen manifest true.
+
+    When the folder is a clutchgen output whose manifest lists the file (and holds nothing
+    foreign), the file and the manifest's SHA-256 of it are replaced together, the folder
+    swapped in at once: the folder stays clutchgen's, so a later run may replace it. Any
+    other file is simply replaced.
+    """
+    path = Path(path)
+    folder = _parent(path)
+    listed = _listed(folder)
+    if listed is None or path.name not in listed or foreign_entry(folder) is not None:
+        write_file_atomic(path, data)
+        return
+    files = {name: (folder / name).read_bytes() for name in listed}
+    files[path.name] = data
+    doc = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
+    doc["files"][path.name] = hashlib.sha256(data).hexdigest()
+    files[MANIFEST] = (json.dumps(doc, indent=2) + "\n").encode()
+    commit([(Target(folder, "", folder=True), files)])

@@ -22,7 +22,7 @@ from gen.checks.target import TargetBuild, cross_compile
 from gen.codegen.layout import Phase
 from gen.codegen.spectypes import Spec
 from gen.codegen.toolchain import ARM_COMMON, STRICT_FLAGS, TARGETS, checked
-from gen.output import write_file_atomic
+from gen.output import rewrite_listed_file
 
 
 @dataclass
@@ -223,14 +223,51 @@ def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> str:
     return "\n".join(out) + "\n"
 
 
-def update_readme(readme: Path, block: str) -> None:
-    """Replace the measured block of ``readme`` (or append it to the end)."""
+def firmware_block(ecu: EcuCheck) -> str:
+    """The measured block of a firmware folder's README.md (between the package's target-figures markers)."""
+    from gen.codegen.handoff import TARGET_FIGURES_BEGIN, TARGET_FIGURES_END
+
+    names = {int(p): p.key for p in Phase}
+    m4, m0 = ecu.builds["cortex-m4"], ecu.builds["cortex-m0"]
+    e4, e0 = ecu.emulation["cortex-m4"], ecu.emulation["cortex-m0"]
+    exact = "yes" if not (e4.mismatches or e0.mismatches) else "NO"
+    out = [TARGET_FIGURES_BEGIN,
+           f"Measured on this folder (vehicle `{ecu.vehicle}`) with arm-none-eabi-gcc {m4.gcc_version}, "
+           f"over scripted standing starts at {launches_text()} ({len(e4.steps)} steps; every output "
+           f"bit-exact with the host build: {exact}):", "",
+           "| figure | Cortex-M4 | Cortex-M0 |", "| --- | --- | --- |",
+           f"| flash (.text + .rodata) [bytes] | {m4.flash} | {m0.flash} |",
+           f"| static RAM (.data + .bss) [bytes] | {m4.ram} | {m0.ram} |",
+           f"| worst stack path of `{STEP}` (gcc's frames and call graph) [bytes] | "
+           f"{worst_stack_path(m4).bytes} | {worst_stack_path(m0).bytes} |",
+           f"| stack high-water of `{STEP}`, painted in the emulator [bytes] | {e4.stack_high_water} | "
+           f"{e0.stack_high_water} |",
+           f"| instructions of one step, worst (target) | {e4.worst} (<= {e4.budget}) | "
+           f"{e0.worst} (<= {e0.budget}) |"]
+    p4, p0 = e4.phases(), e0.phases()
+    for phase in p4:
+        out.append(f"| phase {phase} {names.get(phase, '?')}: instructions worst / mean | "
+                   f"{int(p4[phase]['worst'])} / {p4[phase]['mean']:.0f} | "
+                   f"{int(p0[phase]['worst'])} / {p0[phase]['mean']:.0f} |")
+    c4, c0 = e4.changes(), e0.changes()
+    for a, b in c4:
+        out.append(f"| step from {names.get(a, a)} to {names.get(b, b)}: instructions worst | "
+                   f"{int(c4[(a, b)]['worst'])} | {int(c0[(a, b)]['worst'])} |")
+    out.append(TARGET_FIGURES_END)
+    return "\n".join(out) + "\n"
+
+
+def update_readme(readme: Path, block: str, begin: str = README_BEGIN, end: str = README_END) -> None:
+    """Replace the block between begin and end of ``readme`` (or append it to the end).
+
+    A README listed in its folder's clutchgen manifest keeps the manifest true
+    (:func:`gen.output.rewrite_listed_file`).
+    """
     text = readme.read_text()
-    if README_BEGIN in text:
-        head, rest = text.split(README_BEGIN, 1)
-        tail = rest.split(README_END, 1)[1].lstrip("\n")
+    if begin in text:
+        head, rest = text.split(begin, 1)
+        tail = rest.split(end, 1)[1].lstrip("\n")
         text = head + block + "\n" + tail
     else:
         text = text.rstrip("\n") + "\n\n" + block
-    write_file_atomic(readme, text.encode())
-
+    rewrite_listed_file(readme, text.encode())

@@ -30,8 +30,9 @@ def _firmware_dir(path: str) -> Path:
 
 def cmd_check(args: argparse.Namespace) -> int:
     """Cross builds, stack, MISRA, clang --analyze and the emulated cost of a folder; --readme rewrites a block."""
-    from gen.checks.ecu_report import check, readme_block, update_readme
+    from gen.checks.ecu_report import check, firmware_block, readme_block, update_readme
     from gen.checks.harness import spec_for
+    from gen.codegen.handoff import TARGET_FIGURES_BEGIN, TARGET_FIGURES_END
     from gen.config import load_vehicle
 
     fw_dir = _firmware_dir(args.dir)
@@ -42,7 +43,11 @@ def cmd_check(args: argparse.Namespace) -> int:
         if not readme.is_file():
             raise UserError(str(readme), "--readme", "expected an existing Markdown file")
         with tempfile.TemporaryDirectory(prefix="clutchgen-check-") as tmp:
-            update_readme(readme, readme_block(fw_dir, Path(tmp), spec, veh))
+            if TARGET_FIGURES_BEGIN in readme.read_text():  # a firmware package's README.md
+                update_readme(readme, firmware_block(check(fw_dir, Path(tmp), spec, veh)),
+                              TARGET_FIGURES_BEGIN, TARGET_FIGURES_END)
+            else:
+                update_readme(readme, readme_block(fw_dir, Path(tmp), spec, veh))
         _say(f"updated {readme}")
         return 0
     with tempfile.TemporaryDirectory(prefix="clutchgen-check-") as tmp:
@@ -174,8 +179,9 @@ def register(sub: Any) -> None:
     fw(p)
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--readme", metavar="FILE", default=None,
-                   help="instead, rewrite the measured block of this README with DIR's figures (with the "
-                   "x86 instruction counts)")
+                   help="instead, rewrite the measured block of this Markdown file with DIR's figures: "
+                   "DIR/README.md's target figures, or the block of docs/firmware-and-formats.md (with the x86 "
+                   "instruction counts)")
     p.add_argument("--vehicle", metavar="FILE", default=None,
                    help="vehicle of DIR (default: the reference); its plant drives the scripted launches")
     p.set_defaults(func=cmd_check)

@@ -147,11 +147,18 @@ def _table_view(t: Table) -> dict[str, Any]:
             "phys_min": lo * t["lsb"], "phys_max": hi * t["lsb"]}
 
 
+#: The markers of the measured block of the package's README.md, which `clutchgen check DIR --readme
+#: DIR/README.md` (gen.checks.ecu_report) rewrites with the figures measured on the folder.
+TARGET_FIGURES_BEGIN = "<!-- target-figures:begin (clutchgen check DIR --readme DIR/README.md rewrites this block) -->"
+TARGET_FIGURES_END = "<!-- target-figures:end -->"
+
+
 def handoff_context(spec: Spec, file_names: list[str]) -> dict[str, Any]:
     """The template variables of the hand-off documents."""
     ctx = context(spec)
     ctx["file_list"] = [(n, FILE_DOCS.get(n, "")) for n in sorted(file_names)]
     ctx["allowed_symbols"] = ALLOWED_SYMBOLS
+    ctx["measured_begin"], ctx["measured_end"] = TARGET_FIGURES_BEGIN, TARGET_FIGURES_END
     ctx["targets"] = {name: " ".join(flags) for name, flags in TARGETS.items()}
     ctx["strict_flags"] = " ".join(STRICT_WARNINGS)
     ctx["host_flags"] = " ".join(STRICT_FLAGS)

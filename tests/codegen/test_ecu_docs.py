@@ -139,6 +139,53 @@ def test_firmware_doc_figures_are_regenerated_numbers(fw_default: Built, tmp_pat
     assert re.findall(pattern, doc) == re.findall(pattern, fresh)
 
 
+@pytest.mark.slow
+def test_firmware_readme_figures_are_regenerated_numbers(fw_default: Built, tmp_path: Path) -> None:
+    """Every number of firmware/README.md's measured block (flash, RAM, stack path and painted stack,
+    instructions per phase and phase change on both targets) equals a fresh `clutchgen check` of the
+    committed firmware/, and the block is there: the package states the figures, not a promise of them."""
+    from helpers.ecu_tools import need
+
+    from gen.checks.ecu_report import check, firmware_block
+    from gen.codegen.handoff import TARGET_FIGURES_BEGIN, TARGET_FIGURES_END
+
+    for tool in ("gcc", "arm-none-eabi-gcc", "cppcheck", "clang"):
+        need(tool)
+    need_module("unicorn", "unicorn")
+    repo = Path(__file__).resolve().parents[2]
+    text = (repo / "firmware" / "README.md").read_text()
+    doc = text.split(TARGET_FIGURES_BEGIN, 1)[1].split(TARGET_FIGURES_END, 1)[0]
+    assert "| instructions of one step, worst (target) |" in doc, "run clutchgen check firmware --readme " \
+        "firmware/README.md"
+    fresh = firmware_block(check(repo / "firmware", tmp_path, fw_default.spec, fw_default.fw.vehicle))
+    fresh = fresh.split(TARGET_FIGURES_BEGIN, 1)[1].split(TARGET_FIGURES_END, 1)[0]
+    pattern = r"-?\d+(?:\.\d+)*"
+    assert re.findall(pattern, doc) == re.findall(pattern, fresh)
+
+
+def test_readme_block_in_a_clutchgen_folder_keeps_its_manifest_true(tmp_path: Path) -> None:
+    """Rewriting a README listed in a clutchgen manifest updates the manifest too: the folder stays
+    clutchgen's (nothing foreign in it), so the next `clutchgen firmware --out` may replace it."""
+    import hashlib
+
+    from gen.checks.ecu_report import update_readme
+    from gen.codegen.handoff import TARGET_FIGURES_BEGIN, TARGET_FIGURES_END
+    from gen.output import foreign_entry, write_tree_atomic
+
+    folder = tmp_path / "fw"
+    readme = f"# Package\n\n{TARGET_FIGURES_BEGIN}\nnot yet\n{TARGET_FIGURES_END}\n\n## After\n"
+    write_tree_atomic(folder, {"README.md": readme.encode(), "a.c": b"int a;\n"})
+    block = f"{TARGET_FIGURES_BEGIN}\n| figure | 1 |\n{TARGET_FIGURES_END}\n"
+    update_readme(folder / "README.md", block, TARGET_FIGURES_BEGIN, TARGET_FIGURES_END)
+    new = (folder / "README.md").read_bytes()
+    assert new.decode() == f"# Package\n\n{block}\n## After\n"
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["files"]["README.md"] == hashlib.sha256(new).hexdigest()
+    assert manifest["files"]["a.c"] == hashlib.sha256(b"int a;\n").hexdigest()
+    assert foreign_entry(folder) is None
+    assert sorted(p.name for p in folder.iterdir()) == ["README.md", "a.c", "manifest.json"]
+
+
 def test_measured_block_writer_replaces_or_appends(tmp_path: Path) -> None:
     """update_readme swaps the block between the markers and keeps the rest; without markers it appends."""
     from gen.checks.ecu_report import README_BEGIN, README_END, update_readme

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import re
@@ -34,8 +35,29 @@ def test_committed_firmware_is_up_to_date(fw_default: Built) -> None:
     """firmware/ must be exactly what the generator makes for the default vehicle: run `make firmware`."""
     committed = {p.name: p.read_bytes() for p in (REPO / "firmware").iterdir() if p.is_file()}
     assert sorted(committed) == sorted(fw_default.fw.files), "firmware/ has missing or extra files"
-    stale = [name for name, data in fw_default.fw.files.items() if committed[name] != data]
+    # README.md's measured block is clutchgen check's (tests/codegen/test_ecu_docs.py checks its figures),
+    # and the manifest's SHA-256 of README.md follows it: both compared with the block as generated.
+    generated = dict(fw_default.fw.files)
+    committed["README.md"] = _generated_block(committed["README.md"], generated["README.md"])
+    manifest = json.loads(committed["manifest.json"])
+    assert manifest["files"]["README.md"] == hashlib.sha256((REPO / "firmware" / "README.md").read_bytes()).hexdigest()
+    manifest["files"]["README.md"] = hashlib.sha256(committed["README.md"]).hexdigest()
+    committed["manifest.json"] = (json.dumps(manifest, indent=2) + "\n").encode()
+    stale = [name for name, data in generated.items() if committed[name] != data]
     assert not stale, f"firmware/ is stale ({', '.join(stale)}): run `make firmware` and commit"
+
+
+def _generated_block(committed: bytes, generated: bytes) -> bytes:
+    """The committed README with its measured block replaced by the generated one."""
+    from gen.codegen.handoff import TARGET_FIGURES_BEGIN, TARGET_FIGURES_END
+
+    def parts(text: bytes) -> tuple[str, str, str]:
+        head, rest = text.decode().split(TARGET_FIGURES_BEGIN, 1)
+        block, tail = rest.split(TARGET_FIGURES_END, 1)
+        return head, block, tail
+
+    head, _, tail = parts(committed)
+    return (head + TARGET_FIGURES_BEGIN + parts(generated)[1] + TARGET_FIGURES_END + tail).encode()
 
 
 def test_generation_is_byte_identical_and_records_hashes(fw_default: Built) -> None:
