@@ -22,7 +22,7 @@ def _run(*args: str, cwd: Path = REPO) -> subprocess.CompletedProcess[str]:
     return subprocess.run([*CLUTCHGEN, *args], cwd=cwd, capture_output=True, text=True, check=False)
 
 
-@pytest.mark.parametrize("command", ["check", "fuzz", "prove", "dist"])
+@pytest.mark.parametrize("command", ["check", "emulate", "fuzz", "prove", "dist"])
 def test_a_folder_that_is_no_firmware_is_one_line(tmp_path: Path, command: str) -> None:
     res = _run(command, str(tmp_path))
     assert res.returncode == 2, res.stderr
@@ -58,6 +58,16 @@ def test_check_json_states_the_targets_sizes_and_findings(fw_default: Built) -> 
         assert t["worst_stack_path"]["bytes"] == sum(b for _, b in t["worst_stack_path"]["chain"])
     assert all(f["covered"] for f in doc["cppcheck"]["findings"])
     assert doc["clang_analyze"] == []
+    # the emulated launches: every figure per target, the outputs bit-exact with the host build
+    emu = doc["emulation"]
+    for target, budget in (("cortex-m4", 1000), ("cortex-m0", 2500)):
+        e = emu[target]
+        assert e["bit_exact"] and e["mismatches"] == 0 and e["budget"] == budget
+        assert e["worst"] == max(p["worst"] for p in e["phases"].values()) <= budget
+        assert set(e["phases"]) == set(fw_default.spec["phases"])
+        assert all(c["worst"] <= e["worst"] for c in e["changes"].values())
+        static = doc["targets"][target]["worst_stack_path"]["bytes"]
+        assert 0 < e["stack_high_water"] <= e["static_worst_stack"] == static
     assert doc["vehicle"] == fw_default.spec["vehicle"]["name"]
 
 
