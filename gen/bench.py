@@ -157,7 +157,7 @@ def _target_instructions() -> list[str]:
     with tempfile.TemporaryDirectory(prefix="clutchgen-bench-") as tmp:
         write_tree_atomic(Path(tmp) / "firmware", fw.files)
         ems = emulate(Path(tmp) / "firmware", Path(tmp) / "work", fw.spec, veh)
-    lines = [f"  scripted standing starts at {cost.launches_text()}, replayed on the cross-compiled objects"]
+    lines = [f"  scripted standing starts at {cost.launches_text(cost.EMU_LAUNCHES)}, replayed on the targets' objects"]
     for em in ems.values():
         lines += em.lines()
     return lines

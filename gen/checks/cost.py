@@ -31,17 +31,31 @@ from gen.errors import ToolError
 #: The callgrind driver's template (``templates/harness/``).
 DRIVER_TEMPLATE = "callgrind_driver.c.j2"
 
+#: One scripted launch: (pedal, clutch friction factor), or with (abort step, frames stop step,
+#: stop length) after them, -1 for none.
+Launch = tuple[float, ...]
+
 #: The scripted standing starts (one launch each, re-armed by clutch_ctrl_init): (pedal, clutch friction
 #: factor). The last one's clutch is too weak for the launch table: the open loop times out and the
 #: fallback (phase 4) closes the clutch until it holds, so that every phase is measured.
-DEFAULT_LAUNCHES = ((0.3, 1.0), (0.6, 1.0), (1.0, 1.0), (1.0, 0.6))
+DEFAULT_LAUNCHES: tuple[Launch, ...] = ((0.3, 1.0), (0.6, 1.0), (1.0, 1.0), (1.0, 0.6))
+#: The fault launches the emulator adds (``(pedal, friction, abort step, frames stop step, stop length)``,
+#: -1 for none): clutch_ctrl_abort in the optimal phase of a 0.6 launch (phase 5), and the engine frames
+#: stopped for 60 periods of the open loop of a 0.6 launch (longer than the reference's 0.1 s CAN
+#: timeout: the timeout path, then the frames coming back).
+FAULT_LAUNCHES: tuple[Launch, ...] = ((0.6, 1.0, 140, -1, 0), (0.6, 1.0, -1, 60, 60))
+#: Every launch the emulator replays.
+EMU_LAUNCHES = DEFAULT_LAUNCHES + FAULT_LAUNCHES
 
 
-def launches_text(launches: Sequence[tuple[float, float]] = DEFAULT_LAUNCHES) -> str:
+def launches_text(launches: Sequence[Launch] = DEFAULT_LAUNCHES) -> str:
     """E.g. 'pedal 0.3, 0.6, 1 and 1 with the clutch friction x 0.6'."""
-    nominal = [f"{p:g}" for p, f in launches if f == 1.0]
-    weak = [f"{p:g} with the clutch friction x {f:g}" for p, f in launches if f != 1.0]
-    return "pedal " + ", ".join(nominal) + "".join(f" and {w}" for w in weak)
+    nominal = [f"{la[0]:g}" for la in launches if la[1] == 1.0 and len(la) == 2]
+    weak = [f"{la[0]:g} with the clutch friction x {la[1]:g}" for la in launches if la[1] != 1.0]
+    faults = [f"{la[0]:g} aborted at step {la[2]}" if la[2] >= 0 else
+              f"{la[0]:g} with the engine frames stopped for {la[4]} periods from step {la[3]}"
+              for la in launches if len(la) == 5]
+    return "pedal " + ", ".join(nominal) + "".join(f" and {w}" for w in weak + faults)
 
 
 def driver_source(spec: Spec, veh: Any, idle_steps: int = 40, locked_steps: int = 40) -> str:
@@ -97,6 +111,7 @@ class TraceStep:
     step: int
     phase_in: int
     phase_out: int
+    aborted: bool
     inputs: tuple[int, ...]
     outputs: tuple[int, ...]
 
@@ -114,29 +129,30 @@ def build_driver(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any, cc: str = "
     return exe
 
 
-def launch_args(launches: Sequence[tuple[float, float]]) -> list[str]:
-    """The driver's arguments: one 'pedal@friction' per launch."""
-    return [f"{float(p)!r}@{float(f)!r}" for p, f in launches]
+def launch_args(launches: Sequence[Launch]) -> list[str]:
+    """The driver's arguments: one 'pedal@friction[@abort@stop@stop_len]' per launch."""
+    return ["@".join([f"{float(la[0])!r}", f"{float(la[1])!r}", *(str(int(x)) for x in la[2:])])
+            for la in launches]
 
 
 def parse_trace(stdout: str) -> list[TraceStep]:
-    """The driver's lines: launch, step, phase before and after, every input, every output."""
+    """The driver's lines: launch, step, phase before and after, abort called, every input, every output."""
     n_in = len(layout.INPUTS)
     out = []
     for line in stdout.splitlines():
         if line.strip():
             v = [int(x) for x in line.split()]
-            out.append(TraceStep(v[0], v[1], v[2], v[3], tuple(v[4:4 + n_in]), tuple(v[4 + n_in:])))
+            out.append(TraceStep(v[0], v[1], v[2], v[3], v[4] != 0, tuple(v[5:5 + n_in]), tuple(v[5 + n_in:])))
     return out
 
 
-def host_trace(exe: Path, launches: Sequence[tuple[float, float]] = DEFAULT_LAUNCHES) -> list[TraceStep]:
+def host_trace(exe: Path, launches: Sequence[Launch] = DEFAULT_LAUNCHES) -> list[TraceStep]:
     """Every step of the scripted launches, run natively on the host build."""
     return parse_trace(checked([exe, *launch_args(launches)], cwd=exe.parent).stdout)
 
 
 def callgrind_steps(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any,
-                    launches: Sequence[tuple[float, float]] = DEFAULT_LAUNCHES, cc: str = "gcc",
+                    launches: Sequence[Launch] = DEFAULT_LAUNCHES, cc: str = "gcc",
                     valgrind: str = "valgrind") -> list[StepCost]:
     """Instructions of every clutch_ctrl_step over scripted standing starts, on a host build.
 

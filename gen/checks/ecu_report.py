@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from gen.checks.cost import STEP_BUDGET, callgrind_steps, launches_text, worst_per_phase
+from gen.checks.cost import EMU_LAUNCHES, STEP_BUDGET, callgrind_steps, launches_text, worst_per_phase
 from gen.checks.emulate import Emulation, emulate
 from gen.checks.stack import STEP, worst_stack_path
 from gen.checks.static import Deviation, Finding, clang_analyze, cppcheck_misra, parse_deviations, unexplained
@@ -64,7 +64,7 @@ class EcuCheck:
             lines.append(f"  {f.file}:{f.line}:{f.column} {f.id} {f.symbol} ({covered})")
         lines.append(f"clang --analyze: {len(self.clang)} diagnostics")
         lines.append(f"instructions of one {STEP}, executed in unicorn over scripted standing starts at "
-                     f"{launches_text()} (vehicle {self.vehicle}):")
+                     f"{launches_text(EMU_LAUNCHES)} (vehicle {self.vehicle}):")
         for em in self.emulation.values():
             lines += em.lines()
         return lines
@@ -106,7 +106,8 @@ class EcuCheck:
             "cppcheck": {"version": self.cppcheck_version,
                          "findings": [{**asdict(f), "covered": f not in self.uncovered()} for f in self.findings]},
             "clang_analyze": self.clang,
-            "emulation": {"launches": launches_text(), **{t: em.as_json() for t, em in self.emulation.items()}},
+            "emulation": {"launches": launches_text(EMU_LAUNCHES),
+                          **{t: em.as_json() for t, em in self.emulation.items()}},
         }
 
 
@@ -180,7 +181,7 @@ def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> str:
     m4e, m0e = ecu.emulation["cortex-m4"], ecu.emulation["cortex-m0"]
     out += [f"Instructions of one `{STEP}` on the targets' own code: the objects above linked with the "
             "emulator driver (`templates/harness/emu_driver.c.j2`) and executed in unicorn "
-            f"(`gen/checks/emulate.py`), replaying the scripted standing starts at {launches_text()} "
+            f"(`gen/checks/emulate.py`), replaying the scripted standing starts at {launches_text(EMU_LAUNCHES)} "
             f"({len(m4e.steps)} steps; every output bit-exact with the host build: "
             f"{'yes' if not (m4e.mismatches or m0e.mismatches) else 'NO'}); library helpers included; "
             "instructions, not cycles (the cycles depend on each part's flash wait states and, on the M0, "
@@ -233,7 +234,7 @@ def firmware_block(ecu: EcuCheck) -> str:
     exact = "yes" if not (e4.mismatches or e0.mismatches) else "NO"
     out = [TARGET_FIGURES_BEGIN,
            f"Measured on this folder (vehicle `{ecu.vehicle}`) with arm-none-eabi-gcc {m4.gcc_version}, "
-           f"over scripted standing starts at {launches_text()} ({len(e4.steps)} steps; every output "
+           f"over scripted standing starts at {launches_text(EMU_LAUNCHES)} ({len(e4.steps)} steps; every output "
            f"bit-exact with the host build: {exact}):", "",
            "| figure | Cortex-M4 | Cortex-M0 |", "| --- | --- | --- |",
            f"| flash (.text + .rodata) [bytes] | {m4.flash} | {m0.flash} |",

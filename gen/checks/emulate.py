@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from gen.checks.cost import DEFAULT_LAUNCHES, StepCost, TraceStep, build_driver, host_trace
+from gen.checks.cost import EMU_LAUNCHES, Launch, StepCost, TraceStep, build_driver, host_trace
 from gen.checks.stack import STEP, worst_stack_path
 from gen.checks.target import TargetBuild, cross_compile
 from gen.codegen import layout
@@ -261,6 +261,8 @@ def emulate_trace(image: Image, trace: Sequence[TraceStep], target: str, static_
         if t.launch != launch:
             image.call("clutch_ctrl_init", ctrl)
             launch = t.launch
+        if t.aborted:
+            image.call("clutch_ctrl_abort", ctrl)
         image.write_inputs(t.inputs)
         n, used = image.call(STEP, ctrl, cin, cout)
         out = image.read_outputs()
@@ -273,7 +275,7 @@ def emulate_trace(image: Image, trace: Sequence[TraceStep], target: str, static_
 
 def emulate(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any,
             builds: dict[str, TargetBuild] | None = None,
-            launches: Sequence[tuple[float, float]] = DEFAULT_LAUNCHES) -> dict[str, Emulation]:
+            launches: Sequence[Launch] = EMU_LAUNCHES) -> dict[str, Emulation]:
     """Both targets: cross-compile (unless builds are given), link, and replay the host's scripted launches."""
     fw_dir, work_dir = Path(fw_dir).resolve(), Path(work_dir).resolve()
     trace = host_trace(build_driver(fw_dir, work_dir / "host", spec, veh), launches)

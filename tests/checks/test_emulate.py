@@ -16,6 +16,7 @@ import pytest
 from helpers.ecu_tools import need, need_module
 from helpers.fwfixtures import Built, build_firmware
 
+from gen.checks.cost import EMU_LAUNCHES
 from gen.checks.emulate import Emulation, Image, emulate, thumb_instructions
 from gen.config import load_vehicle, with_overrides
 
@@ -77,7 +78,14 @@ def test_every_phase_and_change_occurs_within_budget(which: str, request: pytest
         p = phases
         assert set(em.changes()) >= {(p["idle"], p["open_loop"]), (p["open_loop"], p["optimal"]),
                                      (p["open_loop"], p["fallback"]), (p["optimal"], p["locked"]),
-                                     (p["fallback"], p["locked"])}
+                                     (p["fallback"], p["locked"]), (p["optimal"], p["aborted"])}
+        # the launch whose engine frames stop for longer than the CAN timeout takes the safe path: fallback
+        stopped = [i for i, la in enumerate(EMU_LAUNCHES, 1) if len(la) == 5 and la[3] >= 0]
+        assert stopped and all(la[4] * fw_default.spec["period_s"] > fw_default.fw.vehicle.can.timeout
+                               for la in EMU_LAUNCHES if len(la) == 5 and la[3] >= 0)
+        for launch in stopped:
+            assert (p["open_loop"], p["fallback"]) in {(s.phase_in, s.phase_out) for s in em.steps
+                                                       if s.launch == launch}
         over = [s for s in em.steps if s.instructions > BUDGETS[target]]
         assert not over, f"{target}: {len(over)} steps over {BUDGETS[target]}, worst {em.worst}: {over[:3]}"
 
