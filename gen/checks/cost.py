@@ -39,11 +39,11 @@ Launch = tuple[float, ...]
 #: factor). The last one's clutch is too weak for the launch table: the open loop times out and the
 #: fallback (phase 4) closes the clutch until it holds, so that every phase is measured.
 DEFAULT_LAUNCHES: tuple[Launch, ...] = ((0.3, 1.0), (0.6, 1.0), (1.0, 1.0), (1.0, 0.6))
-#: The fault launches the emulator adds (``(pedal, friction, abort step, frames stop step, stop length)``,
-#: -1 for none): clutch_ctrl_abort in the optimal phase of a 0.6 launch (phase 5), and the engine frames
-#: stopped for 60 periods of the open loop of a 0.6 launch (longer than the reference's 0.1 s CAN
-#: timeout: the timeout path, then the frames coming back).
-FAULT_LAUNCHES: tuple[Launch, ...] = ((0.6, 1.0, 140, -1, 0), (0.6, 1.0, -1, 60, 60))
+#: The fault launches the emulator adds (``(pedal, friction, abort, frames stop step, stop length)``,
+#: -1 for none): clutch_ctrl_abort 20 periods into the optimal phase of a 0.6 launch (phase 5), and
+#: the engine frames stopped for 60 periods of the open loop of a 0.6 launch (longer than the
+#: reference's 0.1 s CAN timeout: the timeout path, then the frames coming back).
+FAULT_LAUNCHES: tuple[Launch, ...] = ((0.6, 1.0, 20, -1, 0), (0.6, 1.0, -1, 60, 60))
 #: Every launch the emulator replays.
 EMU_LAUNCHES = DEFAULT_LAUNCHES + FAULT_LAUNCHES
 
@@ -52,7 +52,7 @@ def launches_text(launches: Sequence[Launch] = DEFAULT_LAUNCHES) -> str:
     """E.g. 'pedal 0.3, 0.6, 1 and 1 with the clutch friction x 0.6'."""
     nominal = [f"{la[0]:g}" for la in launches if la[1] == 1.0 and len(la) == 2]
     weak = [f"{la[0]:g} with the clutch friction x {la[1]:g}" for la in launches if la[1] != 1.0]
-    faults = [f"{la[0]:g} aborted at step {la[2]}" if la[2] >= 0 else
+    faults = [f"{la[0]:g} aborted {la[2]} periods into the optimal phase" if la[2] >= 0 else
               f"{la[0]:g} with the engine frames stopped for {la[4]} periods from step {la[3]}"
               for la in launches if len(la) == 5]
     return "pedal " + ", ".join(nominal) + "".join(f" and {w}" for w in weak + faults)
