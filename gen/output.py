@@ -29,8 +29,6 @@ import shutil
 import tarfile
 import tempfile
 import zipfile
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -433,65 +431,23 @@ def write_tree_atomic(out_dir: Path, files: dict[str, bytes], force: bool = Fals
 
 
 
-# --------------------------------------------------------------------------- a work folder
+def rewrite_listed_file(path: Path, data: bytes) -> None:
+    """Write ``data`` to the file ``path``, keeping its folder's clutchgen manifest true.
 
-
-def _prune_empty(folder: Path) -> None:
-    """Remove the empty folders below ``folder`` (a manifest lists files: an empty folder would be foreign)."""
-    for d in sorted((p for p in folder.rglob("*") if p.is_dir() and not p.is_symlink()),
-                    key=lambda p: len(p.parts), reverse=True):
-        if not any(True for _ in d.iterdir()):
-            d.rmdir()
-
-
-def _tree_files(folder: Path) -> dict[str, bytes]:
-    """{relative path: bytes} of every regular file below ``folder`` but its manifest."""
-    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
-            if p.is_file() and not p.is_symlink() and p.relative_to(folder).as_posix() != MANIFEST}
-
-
-@contextmanager
-def work_folder(target: Target, force: bool = False, keep: bool = False) -> Iterator[Path]:
-    """A folder output filled by a tool while it runs: yields the folder to work in, puts it in place at the end.
-
-    ``target`` is claimed first (:func:`check_targets`: absent, empty or a previous clutchgen
-    output, unless ``force``); the work happens in a staging folder beside it, which replaces
-    ``target`` with a manifest of every file when the block ends without an exception (and
-    nothing is written when it raises). ``keep`` starts the staging folder as a copy of a
-    previous clutchgen output (a fuzzing corpus that grows run after run); never of a folder
-    replaced by ``force``.
+    When the folder is a clutchgen output whose manifest lists the file (and holds nothing
+    foreign), the file and the manifest's SHA-256 of it are replaced together, the folder
+    swapped in at once: the folder stays clutchgen's, so a later run may replace it. Any
+    other file is simply replaced.
     """
-    check_targets([target], force)
-    place = target.path
-    in_place = _in_place(place)
-    # Beside the place, so that one rename swaps it in; a folder that cannot be renamed is updated from
-    # a staging folder in the temporary directory.
-    stage = Path(tempfile.mkdtemp(prefix=f".{place.resolve().name}.", suffix=".tmp",
-                                  dir=None if in_place else _parent(place)))
-    try:
-        os.chmod(stage, 0o777 & ~_umask())  # mkdtemp makes it private; give it the usual mode
-        if keep and place.is_dir() and foreign_entry(place) is None:
-            for p in sorted(place.iterdir()):
-                if p.name == MANIFEST:
-                    continue
-                if p.is_dir() and not p.is_symlink():
-                    shutil.copytree(p, stage / p.name, symlinks=True)
-                else:
-                    shutil.copy2(p, stage / p.name, follow_symlinks=False)
-        yield stage
-        _prune_empty(stage)
-        files = _tree_files(stage)
-        if in_place:  # the current folder or a mount point: updated file by file
-            commit([(target, with_manifest(files))], force)
-            return
-        (stage / MANIFEST).write_bytes(tree_manifest(files))
-        check_targets([target], force)  # the user may have put files there while the work ran
-        swap = _Swap(place, stage)
-        try:
-            with committing():
-                swap.apply()
-        finally:
-            swap.finish()
-    finally:
-        if stage.exists():
-            shutil.rmtree(stage, ignore_errors=True)
+    path = Path(path)
+    folder = _parent(path)
+    listed = _listed(folder)
+    if listed is None or path.name not in listed or foreign_entry(folder) is not None:
+        write_file_atomic(path, data)
+        return
+    files = {name: (folder / name).read_bytes() for name in listed}
+    files[path.name] = data
+    doc = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
+    doc["files"][path.name] = hashlib.sha256(data).hexdigest()
+    files[MANIFEST] = (json.dumps(doc, indent=2) + "\n").encode()
+    commit([(Target(folder, "", folder=True), files)])

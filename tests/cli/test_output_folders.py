@@ -12,7 +12,8 @@ import pytest
 from helpers.ecu_tools import need
 
 from gen.errors import UserError
-from gen.output import MANIFEST, Target, commit, foreign_entry, work_folder, write_tree_atomic
+from gen.output import MANIFEST, Target, commit, foreign_entry, write_tree_atomic
+from gen.workfolder import work_folder
 
 REPO = Path(__file__).resolve().parents[2]
 CLUTCHGEN = [sys.executable, "-m", "gen.cli"]
