@@ -12,6 +12,11 @@ folder) and swaps them all in with SIGINT blocked (:func:`gen.interrupt.committi
 renameat2(RENAME_EXCHANGE) each where Linux has it; if one swap fails, those already made are
 swapped back. A folder that holds the current directory (``--out .``) or is a mount point cannot
 be renamed: it is updated file by file in place, each file atomically.
+
+:func:`work_folder` is the same for a tool that fills its output while it runs (``clutchgen fuzz``
+and ``prove``: builds, corpus, reports): it is claimed like any folder output before the work, the
+work happens in a staging folder beside it, and the whole folder, with its manifest, is swapped in
+when the work ends.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import hashlib
 import json
 import os
 import shutil
+import tarfile
 import tempfile
 import zipfile
 from dataclasses import dataclass
@@ -128,7 +134,7 @@ def foreign_file(path: Path) -> bool:
 
     clutchgen's files: an empty file, an .npz with clutchgen's metadata, an FMU whose
     modelDescription.xml names clutchgen as its generation tool, an MDF4 log whose header
-    comment names it.
+    comment names it, a firmware tarball of ``clutchgen dist``.
     """
     if not path.exists() or (path.is_file() and path.stat().st_size == 0):
         return False
@@ -148,7 +154,21 @@ def foreign_file(path: Path) -> bool:
             head = f.read(MDF_HEAD)
     except OSError:
         return True
+    if head.startswith(b"\x1f\x8b"):
+        return not _dist_tarball(path)
     return not (head.startswith(b"MDF     ") and b"<tool_id>clutchgen</tool_id>" in head)
+
+
+def _dist_tarball(path: Path) -> bool:
+    """Whether ``path`` is a tarball of ``clutchgen dist``: one top folder clutch-firmware-*, with SHA256SUMS."""
+    try:
+        with tarfile.open(path, "r:gz") as tar:
+            names = tar.getnames()
+    except (OSError, tarfile.TarError, EOFError):
+        return False
+    top = names[0] if names else ""
+    return (top.startswith("clutch-firmware-") and "/" not in top and f"{top}/SHA256SUMS" in names
+            and all(n == top or n.startswith(f"{top}/") for n in names))
 
 
 # --------------------------------------------------------------------------- targets
@@ -334,6 +354,20 @@ def _commit_in_place(folder: Path, files: dict[str, bytes]) -> None:
                 shutil.rmtree(d, ignore_errors=True)
 
 
+def _tree_content(t: Target, content: bytes | dict[str, bytes]) -> dict[str, bytes]:
+    """A folder output's {relative path: bytes}; TypeError (a caller's bug, not a user's) otherwise."""
+    if not isinstance(content, dict):
+        raise TypeError(f"the folder output {t.path} needs {{relative path: bytes}}, got {type(content).__name__}")
+    return content
+
+
+def _file_content(t: Target, content: bytes | dict[str, bytes]) -> bytes:
+    """A file output's bytes; TypeError (a caller's bug, not a user's) otherwise."""
+    if not isinstance(content, bytes):
+        raise TypeError(f"the file output {t.path} needs bytes, got {type(content).__name__}")
+    return content
+
+
 def commit(outputs: list[tuple[Target, bytes | dict[str, bytes]]], force: bool = False) -> None:
     """Write every output (file bytes, or {relative path: bytes} for a folder), all or nothing.
 
@@ -348,11 +382,9 @@ def commit(outputs: list[tuple[Target, bytes | dict[str, bytes]]], force: bool =
             if t.folder and _in_place(t.path):
                 continue
             if t.folder:
-                assert isinstance(content, dict)
-                swaps.append(_Swap(t.path, _stage_tree(t.path, content)))
+                swaps.append(_Swap(t.path, _stage_tree(t.path, _tree_content(t, content))))
             else:
-                assert isinstance(content, bytes)
-                swaps.append(_Swap(t.path, _stage_file(t.path, content)))
+                swaps.append(_Swap(t.path, _stage_file(t.path, _file_content(t, content))))
         if not in_place:
             with committing():
                 try:
@@ -367,8 +399,7 @@ def commit(outputs: list[tuple[Target, bytes | dict[str, bytes]]], force: bool =
                 raise UserError(str(in_place[0][0].path), in_place[0][0].option,
                                 "expected a folder that can be renamed when a command writes several outputs")
             t, content = in_place[0]
-            assert isinstance(content, dict)
-            _commit_in_place(t.path, content)
+            _commit_in_place(t.path, _tree_content(t, content))
     finally:
         for s in swaps:
             s.finish()
@@ -398,3 +429,25 @@ def write_tree_atomic(out_dir: Path, files: dict[str, bytes], force: bool = Fals
         raise UserError(str(out_dir), "", f"the folder {_parent(out_dir)} does not exist")
     commit([(Target(out_dir, "", folder=True), with_manifest(files, vehicle))], force)
 
+
+
+def rewrite_listed_file(path: Path, data: bytes) -> None:
+    """Write ``data`` to the file ``path``, keeping its folder's clutchgen manifest true.
+
+    When the folder is a clutchgen output whose manifest lists the file (and holds nothing
+    foreign), the file and the manifest's SHA-256 of it are replaced together, the folder
+    swapped in at once: the folder stays clutchgen's, so a later run may replace it. Any
+    other file is simply replaced.
+    """
+    path = Path(path)
+    folder = _parent(path)
+    listed = _listed(folder)
+    if listed is None or path.name not in listed or foreign_entry(folder) is not None:
+        write_file_atomic(path, data)
+        return
+    files = {name: (folder / name).read_bytes() for name in listed}
+    files[path.name] = data
+    doc = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
+    doc["files"][path.name] = hashlib.sha256(data).hexdigest()
+    files[MANIFEST] = (json.dumps(doc, indent=2) + "\n").encode()
+    commit([(Target(folder, "", folder=True), files)])

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from gen.checks.stack import STEP
+from gen.codegen import layout
 from gen.codegen.layout import Phase
 from gen.codegen.render import render_harness
 from gen.codegen.spectypes import Spec
@@ -30,17 +31,31 @@ from gen.errors import ToolError
 #: The callgrind driver's template (``templates/harness/``).
 DRIVER_TEMPLATE = "callgrind_driver.c.j2"
 
+#: One scripted launch: (pedal, clutch friction factor), or with (abort step, frames stop step,
+#: stop length) after them, -1 for none.
+Launch = tuple[float, ...]
+
 #: The scripted standing starts (one launch each, re-armed by clutch_ctrl_init): (pedal, clutch friction
 #: factor). The last one's clutch is too weak for the launch table: the open loop times out and the
 #: fallback (phase 4) closes the clutch until it holds, so that every phase is measured.
-DEFAULT_LAUNCHES = ((0.3, 1.0), (0.6, 1.0), (1.0, 1.0), (1.0, 0.6))
+DEFAULT_LAUNCHES: tuple[Launch, ...] = ((0.3, 1.0), (0.6, 1.0), (1.0, 1.0), (1.0, 0.6))
+#: The fault launches the emulator adds (``(pedal, friction, abort, frames stop step, stop length)``,
+#: -1 for none): clutch_ctrl_abort 20 periods into the optimal phase of a 0.6 launch (phase 5), and
+#: the engine frames stopped for 60 periods of the open loop of a 0.6 launch (longer than the
+#: reference's 0.1 s CAN timeout: the timeout path, then the frames coming back).
+FAULT_LAUNCHES: tuple[Launch, ...] = ((0.6, 1.0, 20, -1, 0), (0.6, 1.0, -1, 60, 60))
+#: Every launch the emulator replays.
+EMU_LAUNCHES = DEFAULT_LAUNCHES + FAULT_LAUNCHES
 
 
-def launches_text(launches: Sequence[tuple[float, float]] = DEFAULT_LAUNCHES) -> str:
+def launches_text(launches: Sequence[Launch] = DEFAULT_LAUNCHES) -> str:
     """E.g. 'pedal 0.3, 0.6, 1 and 1 with the clutch friction x 0.6'."""
-    nominal = [f"{p:g}" for p, f in launches if f == 1.0]
-    weak = [f"{p:g} with the clutch friction x {f:g}" for p, f in launches if f != 1.0]
-    return "pedal " + ", ".join(nominal) + "".join(f" and {w}" for w in weak)
+    nominal = [f"{la[0]:g}" for la in launches if la[1] == 1.0 and len(la) == 2]
+    weak = [f"{la[0]:g} with the clutch friction x {la[1]:g}" for la in launches if la[1] != 1.0]
+    faults = [f"{la[0]:g} aborted {la[2]} periods into the optimal phase" if la[2] >= 0 else
+              f"{la[0]:g} with the engine frames stopped for {la[4]} periods from step {la[3]}"
+              for la in launches if len(la) == 5]
+    return "pedal " + ", ".join(nominal) + "".join(f" and {w}" for w in weak + faults)
 
 
 def driver_source(spec: Spec, veh: Any, idle_steps: int = 40, locked_steps: int = 40) -> str:
@@ -65,6 +80,7 @@ def driver_source(spec: Spec, veh: Any, idle_steps: int = 40, locked_steps: int 
         "min_etc": sig["engine_torque_can"]["min"], "max_etc": sig["engine_torque_can"]["max"],
         "min_gs": sig["gearbox_speed"]["min"], "max_gs": sig["gearbox_speed"]["max"],
         "lsb_out_c": sig["clutch_torque_cmd"]["lsb"], "lsb_out_e": sig["engine_torque_cmd"]["lsb"],
+        "inputs": [s.name for s in layout.INPUTS], "outputs": [s.name for s in layout.OUTPUTS],
     })
 
 
@@ -84,16 +100,24 @@ def _parts(callgrind_out: str) -> list[int]:
     return [int(line.split()[1]) for line in callgrind_out.splitlines() if line.startswith("summary:")]
 
 
-def callgrind_steps(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any,
-                    launches: Sequence[tuple[float, float]] = DEFAULT_LAUNCHES, cc: str = "gcc",
-                    valgrind: str = "valgrind") -> list[StepCost]:
-    """Instructions of every clutch_ctrl_step over scripted standing starts, on a host build.
+@dataclass(frozen=True)
+class TraceStep:
+    """One call of clutch_ctrl_step in the host driver: launch, step, phases, and the raw in/out values.
 
-    The firmware is compiled with the host's strict flags (:data:`gen.codegen.toolchain.STRICT_FLAGS`,
-    -O2); valgrind's callgrind collects only inside clutch_ctrl_step
-    (``--toggle-collect``) and dumps after every call (``--dump-after``), so each
-    dump part holds exactly one call's instruction count.
+    ``inputs`` and ``outputs`` are in interface order (:data:`gen.codegen.layout.INPUTS`, ``OUTPUTS``).
     """
+
+    launch: int
+    step: int
+    phase_in: int
+    phase_out: int
+    aborted: bool
+    inputs: tuple[int, ...]
+    outputs: tuple[int, ...]
+
+
+def build_driver(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any, cc: str = "gcc") -> Path:
+    """The host executable of the scripted launches: the firmware (:data:`STRICT_FLAGS`, -O2) and the driver."""
     fw_dir, work_dir = Path(fw_dir).resolve(), Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
     objs = [str(c.obj) for c in compile_objects(cc, [*STRICT_FLAGS, "-g"], c_sources(fw_dir), work_dir,
@@ -102,17 +126,54 @@ def callgrind_steps(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any,
     drv.write_text(driver_source(spec, veh))
     exe = work_dir / "clutch_cg_driver"
     checked([cc, *HARNESS_WARN, HOST_OPT, "-I", str(fw_dir), str(drv), *objs, "-o", str(exe), "-lm"])
+    return exe
+
+
+def launch_args(launches: Sequence[Launch]) -> list[str]:
+    """The driver's arguments: one 'pedal@friction[@abort@stop@stop_len]' per launch."""
+    return ["@".join([f"{float(la[0])!r}", f"{float(la[1])!r}", *(str(int(x)) for x in la[2:])])
+            for la in launches]
+
+
+def parse_trace(stdout: str) -> list[TraceStep]:
+    """The driver's lines: launch, step, phase before and after, abort called, every input, every output."""
+    n_in = len(layout.INPUTS)
+    out = []
+    for line in stdout.splitlines():
+        if line.strip():
+            v = [int(x) for x in line.split()]
+            out.append(TraceStep(v[0], v[1], v[2], v[3], v[4] != 0, tuple(v[5:5 + n_in]), tuple(v[5 + n_in:])))
+    return out
+
+
+def host_trace(exe: Path, launches: Sequence[Launch] = DEFAULT_LAUNCHES) -> list[TraceStep]:
+    """Every step of the scripted launches, run natively on the host build."""
+    return parse_trace(checked([exe, *launch_args(launches)], cwd=exe.parent).stdout)
+
+
+def callgrind_steps(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any,
+                    launches: Sequence[Launch] = DEFAULT_LAUNCHES, cc: str = "gcc",
+                    valgrind: str = "valgrind") -> list[StepCost]:
+    """Instructions of every clutch_ctrl_step over scripted standing starts, on a host build.
+
+    The firmware is compiled with the host's strict flags (:data:`gen.codegen.toolchain.STRICT_FLAGS`,
+    -O2); valgrind's callgrind collects only inside clutch_ctrl_step
+    (``--toggle-collect``) and dumps after every call (``--dump-after``), so each
+    dump part holds exactly one call's instruction count.
+    """
+    work_dir = Path(work_dir)
+    exe = build_driver(fw_dir, work_dir, spec, veh, cc)
     out_file = work_dir / "callgrind.out"
     res = run([valgrind, "--tool=callgrind", f"--toggle-collect={STEP}", f"--dump-after={STEP}",
                 "--combine-dumps=yes", f"--callgrind-out-file={out_file}", "-q", str(exe),
-                *(f"{float(p)!r}@{float(f)!r}" for p, f in launches)], cwd=work_dir)
+                *launch_args(launches)], cwd=work_dir)
     if res.returncode != 0:
         raise ToolError(f"valgrind failed ({res.returncode}):\n{res.stderr}")
-    steps = [tuple(int(x) for x in line.split()) for line in res.stdout.splitlines() if line.strip()]
+    steps = parse_trace(res.stdout)
     counts = _parts(out_file.read_text())
     if len(counts) < len(steps):
         raise ToolError(f"callgrind wrote {len(counts)} dumps for {len(steps)} steps")
-    return [StepCost(s[0], s[1], s[2], s[3], n) for s, n in zip(steps, counts, strict=False)]
+    return [StepCost(s.launch, s.step, s.phase_in, s.phase_out, n) for s, n in zip(steps, counts, strict=False)]
 
 
 def worst_per_phase(steps: Iterable[StepCost]) -> dict[int, tuple[int, int, float]]:

@@ -14,14 +14,15 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from gen.checks.cost import STEP_BUDGET, callgrind_steps, launches_text, worst_per_phase
+from gen.checks.cost import EMU_LAUNCHES, STEP_BUDGET, callgrind_steps, launches_text, worst_per_phase
+from gen.checks.emulate import Emulation, emulate
 from gen.checks.stack import STEP, worst_stack_path
 from gen.checks.static import Deviation, Finding, clang_analyze, cppcheck_misra, parse_deviations, unexplained
 from gen.checks.target import TargetBuild, cross_compile
 from gen.codegen.layout import Phase
 from gen.codegen.spectypes import Spec
 from gen.codegen.toolchain import ARM_COMMON, STRICT_FLAGS, TARGETS, checked
-from gen.output import write_file_atomic
+from gen.output import rewrite_listed_file
 
 
 @dataclass
@@ -35,6 +36,7 @@ class EcuCheck:
     findings: list[Finding]
     deviations: list[Deviation]
     clang: list[str]
+    emulation: dict[str, Emulation]
 
     def uncovered(self) -> list[Finding]:
         """Findings no deviation of DEVIATIONS.md covers."""
@@ -61,8 +63,28 @@ class EcuCheck:
             covered = "deviation" if any(d.covers(f) for d in self.deviations) else "NOT COVERED"
             lines.append(f"  {f.file}:{f.line}:{f.column} {f.id} {f.symbol} ({covered})")
         lines.append(f"clang --analyze: {len(self.clang)} diagnostics")
-        lines.append(f"(instruction counts: clutchgen bench; interface of vehicle {self.vehicle})")
+        lines.append(f"instructions of one {STEP}, executed in unicorn over scripted standing starts at "
+                     f"{launches_text(EMU_LAUNCHES)} (vehicle {self.vehicle}):")
+        for em in self.emulation.values():
+            lines += em.lines()
         return lines
+
+    def failures(self) -> list[str]:
+        """What makes `clutchgen check` exit 1: each as one line."""
+        from gen.checks.target import forbidden
+
+        bad = [f"forbidden symbols on {t}: {', '.join(s)}" for t, b in self.builds.items()
+               if (s := forbidden(b.referenced_externals()))]
+        bad += [f"MISRA finding without a deviation: {f.file}:{f.line} {f.id} {f.symbol}" for f in self.uncovered()]
+        bad += [f"clang --analyze: {d}" for d in self.clang]
+        for t, em in self.emulation.items():
+            if em.mismatches:
+                launch, step, host, emu = em.mismatches[0]
+                bad.append(f"{t}: the emulated outputs differ from the host build's at {len(em.mismatches)} "
+                           f"steps (first: launch {launch} step {step}: host {host}, emulated {emu})")
+            if em.worst > em.budget:
+                bad.append(f"{t}: a step takes {em.worst} instructions, over the budget of {em.budget}")
+        return bad
 
     def as_json(self) -> dict[str, Any]:
         """The same figures as a JSON document."""
@@ -84,18 +106,21 @@ class EcuCheck:
             "cppcheck": {"version": self.cppcheck_version,
                          "findings": [{**asdict(f), "covered": f not in self.uncovered()} for f in self.findings]},
             "clang_analyze": self.clang,
+            "emulation": {"launches": launches_text(EMU_LAUNCHES),
+                          **{t: em.as_json() for t, em in self.emulation.items()}},
         }
 
 
-def check(fw_dir: Path, work_dir: Path) -> EcuCheck:
-    """Cross-compile and analyse one firmware folder (work files into work_dir)."""
+def check(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> EcuCheck:
+    """Cross-compile, analyse and emulate one firmware folder, the firmware of spec (work files into work_dir)."""
     fw_dir = Path(fw_dir)
     builds = {target: cross_compile(fw_dir, work_dir / target, target) for target in TARGETS}
+    emulation = emulate(fw_dir, work_dir / "emulate", spec, veh, builds)
     version, findings = cppcheck_misra(fw_dir)
     dev_file = fw_dir / "DEVIATIONS.md"
     devs = parse_deviations(dev_file.read_text()) if dev_file.is_file() else []
     vehicle = json.loads((fw_dir / "interface.json").read_text())["vehicle"]["name"]
-    return EcuCheck(fw_dir, vehicle, builds, version, findings, devs, clang_analyze(fw_dir))
+    return EcuCheck(fw_dir, vehicle, builds, version, findings, devs, clang_analyze(fw_dir), emulation)
 
 
 #: The document, relative to the repository, that holds the measured block between the markers below.
@@ -106,7 +131,7 @@ README_END = "<!-- ecu-measured:end -->"
 
 def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> str:
     """The measured figures of a firmware folder as the markdown block of :data:`MEASURED_DOC`."""
-    ecu = check(fw_dir, work_dir)
+    ecu = check(fw_dir, work_dir, spec, veh)
     builds, findings, devs, clang = ecu.builds, ecu.findings, ecu.deviations, ecu.clang
     cpp_version = ecu.cppcheck_version
     steps = callgrind_steps(fw_dir, work_dir / "callgrind", spec, veh)
@@ -115,8 +140,8 @@ def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> str:
     out = [README_BEGIN, "", "### Measured on the ECU build", "",
            f"Measured on the reference vehicle's firmware by `clutchgen check --readme {MEASURED_DOC}` "
            f"(arm-none-eabi-gcc {m4.gcc_version}, `{' '.join(ARM_COMMON)}` with the strict warning set; "
-           "the tests in `tests/checks/` (test_target, test_static, test_cost) check the same facts on every "
-           "run).", "",
+           "the tests in `tests/checks/` (test_target, test_static, test_emulate, test_cost) check the same facts "
+           "on every run).", "",
            "Flash (.text + .rodata) and RAM (.data + .bss) per object [bytes]:", "",
            "| file | M4 .text | M4 .rodata | M4 flash | M4 RAM | M0 .text | M0 .rodata | M0 flash | M0 RAM |",
            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -153,7 +178,31 @@ def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> str:
                    + " -> ".join(f"`{n}` {b}" for n, b in p.chain) + ".")
         out.append("")
     names = {int(p): p.key for p in Phase}
-    out += [f"Instructions of one `{STEP}` (valgrind callgrind, host build with `{' '.join(STRICT_FLAGS)}`, "
+    m4e, m0e = ecu.emulation["cortex-m4"], ecu.emulation["cortex-m0"]
+    out += [f"Instructions of one `{STEP}` on the targets' own code: the objects above linked with the "
+            "emulator driver (`templates/harness/emu_driver.c.j2`) and executed in unicorn "
+            f"(`gen/checks/emulate.py`), replaying the scripted standing starts at {launches_text(EMU_LAUNCHES)} "
+            f"({len(m4e.steps)} steps; every output bit-exact with the host build: "
+            f"{'yes' if not (m4e.mismatches or m0e.mismatches) else 'NO'}); library helpers included; "
+            "instructions, not cycles (the cycles depend on each part's flash wait states and, on the M0, "
+            "on its multiplier option):", "",
+            f"| phase | steps | M4 worst | M4 mean | M0 worst | M0 mean | target M4 <= {m4e.budget}, "
+            f"M0 <= {m0e.budget} |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    p4, p0 = m4e.phases(), m0e.phases()
+    for phase in p4:
+        r4, r0 = p4[phase], p0[phase]
+        ok = r4["worst"] <= m4e.budget and r0["worst"] <= m0e.budget
+        out.append(f"| {phase} {names.get(phase, '?')} | {int(r4['steps'])} | {int(r4['worst'])} | "
+                   f"{r4['mean']:.0f} | {int(r0['worst'])} | {r0['mean']:.0f} | {'PASS' if ok else 'MISS'} |")
+    c4, c0 = m4e.changes(), m0e.changes()
+    out += ["", "Steps that change phase, worst M4 / M0: " + "; ".join(
+        f"{names.get(a, a)} -> {names.get(b, b)} {int(c4[(a, b)]['worst'])} / {int(c0[(a, b)]['worst'])}"
+        for (a, b) in c4) + ".", "",
+        f"Stack high-water mark of `{STEP}`, painted in the emulator: Cortex-M4 **{m4e.stack_high_water} "
+        f"bytes**, Cortex-M0 **{m0e.stack_high_water} bytes** (the static worst paths above: "
+        f"{m4e.static_stack} and {m0e.static_stack}).", ""]
+    out += [f"Second opinion, x86: instructions of one `{STEP}` (valgrind callgrind, host build with "
+            f"`{' '.join(STRICT_FLAGS)}`, "
             f"x86-64) over scripted standing starts at "
             + launches_text() + f" ({len(steps)} steps; `make bench`):", "",
             f"| phase | steps | worst | mean | worst staying in the phase | target <= {STEP_BUDGET} |",
@@ -168,12 +217,6 @@ def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> str:
             changes.setdefault((s.phase_in, s.phase_out), []).append(s.instructions)
     out += ["", "Steps that change phase, worst: " + "; ".join(
         f"{names.get(a, a)} -> {names.get(b, b)} {max(v)}" for (a, b), v in sorted(changes.items())) + ".", ""]
-    activation = changes.get((Phase.OPEN_LOOP, Phase.OPTIMAL), [])
-    if activation and max(activation) > STEP_BUDGET:
-        out += ["The step over the target is the activation of the optimal phase: in one period it runs the "
-                "open loop, locates the grid cell, interpolates y10, searches k_corr bit by bit (16 iterations, "
-                "no division) and computes the first trajectory sample. Every step that stays in its phase is "
-                "within the target.", ""]
     covered = sorted({d.rule for d in devs if any(d.covers(f) for f in findings)})
     out += [f"Static analysis: {cpp_version} with the MISRA C 2012 addon reports {len(findings)} findings, "
             f"all covered by the deviations of `firmware/DEVIATIONS.md` (rules {', '.join(covered)}); "
@@ -181,14 +224,51 @@ def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any) -> str:
     return "\n".join(out) + "\n"
 
 
-def update_readme(readme: Path, block: str) -> None:
-    """Replace the measured block of ``readme`` (or append it to the end)."""
+def firmware_block(ecu: EcuCheck) -> str:
+    """The measured block of a firmware folder's README.md (between the package's target-figures markers)."""
+    from gen.codegen.handoff import TARGET_FIGURES_BEGIN, TARGET_FIGURES_END
+
+    names = {int(p): p.key for p in Phase}
+    m4, m0 = ecu.builds["cortex-m4"], ecu.builds["cortex-m0"]
+    e4, e0 = ecu.emulation["cortex-m4"], ecu.emulation["cortex-m0"]
+    exact = "yes" if not (e4.mismatches or e0.mismatches) else "NO"
+    out = [TARGET_FIGURES_BEGIN,
+           f"Measured on this folder (vehicle `{ecu.vehicle}`) with arm-none-eabi-gcc {m4.gcc_version}, "
+           f"over scripted standing starts at {launches_text(EMU_LAUNCHES)} ({len(e4.steps)} steps; every output "
+           f"bit-exact with the host build: {exact}):", "",
+           "| figure | Cortex-M4 | Cortex-M0 |", "| --- | --- | --- |",
+           f"| flash (.text + .rodata) [bytes] | {m4.flash} | {m0.flash} |",
+           f"| static RAM (.data + .bss) [bytes] | {m4.ram} | {m0.ram} |",
+           f"| worst stack path of `{STEP}` (gcc's frames and call graph) [bytes] | "
+           f"{worst_stack_path(m4).bytes} | {worst_stack_path(m0).bytes} |",
+           f"| stack high-water of `{STEP}`, painted in the emulator [bytes] | {e4.stack_high_water} | "
+           f"{e0.stack_high_water} |",
+           f"| instructions of one step, worst (target) | {e4.worst} (<= {e4.budget}) | "
+           f"{e0.worst} (<= {e0.budget}) |"]
+    p4, p0 = e4.phases(), e0.phases()
+    for phase in p4:
+        out.append(f"| phase {phase} {names.get(phase, '?')}: instructions worst / mean | "
+                   f"{int(p4[phase]['worst'])} / {p4[phase]['mean']:.0f} | "
+                   f"{int(p0[phase]['worst'])} / {p0[phase]['mean']:.0f} |")
+    c4, c0 = e4.changes(), e0.changes()
+    for a, b in c4:
+        out.append(f"| step from {names.get(a, a)} to {names.get(b, b)}: instructions worst | "
+                   f"{int(c4[(a, b)]['worst'])} | {int(c0[(a, b)]['worst'])} |")
+    out.append(TARGET_FIGURES_END)
+    return "\n".join(out) + "\n"
+
+
+def update_readme(readme: Path, block: str, begin: str = README_BEGIN, end: str = README_END) -> None:
+    """Replace the block between begin and end of ``readme`` (or append it to the end).
+
+    A README listed in its folder's clutchgen manifest keeps the manifest true
+    (:func:`gen.output.rewrite_listed_file`).
+    """
     text = readme.read_text()
-    if README_BEGIN in text:
-        head, rest = text.split(README_BEGIN, 1)
-        tail = rest.split(README_END, 1)[1].lstrip("\n")
+    if begin in text:
+        head, rest = text.split(begin, 1)
+        tail = rest.split(end, 1)[1].lstrip("\n")
         text = head + block + "\n" + tail
     else:
         text = text.rstrip("\n") + "\n\n" + block
-    write_file_atomic(readme, text.encode())
-
+    rewrite_listed_file(readme, text.encode())

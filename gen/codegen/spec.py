@@ -80,6 +80,8 @@ class Builder:
     def gain(self, block: str, name: str, coef: float, f_in: int, f_out: int,
              in_max: int, unit: str, doc: str) -> tuple[int, int]:
         """A constant gain between formats; records c, s and the product's range."""
+        if not math.isfinite(coef):
+            raise OverflowError(f"constant {name} = {coef:g}: {doc} is not a finite number")
         s_best, c_best = 1, 0
         for s in range(62, 0, -1):
             c = q(coef, f_out - f_in + s)
@@ -87,7 +89,7 @@ class Builder:
                 s_best, c_best = s, c
                 break
         else:
-            raise OverflowError(f"{block}.{name}: no shift represents gain {coef}")
+            raise OverflowError(f"constant {name} = {coef:.9g}: no shift represents the gain in {block}")
         per = "" if unit == "1" else f" {unit}"  # a ratio has no unit to print
         self.consts.add(name, c_best, "int32_t", f"{doc} = {coef:.9g}{per} as c / 2^s")
         self.consts.shift(f"{name}_SHIFT", s_best, f"binary point of {name}")
@@ -299,10 +301,10 @@ def _ctrl_consts(b: Builder, veh: Vehicle, d: ControllerDesign, inputs: list[Sig
     r.add("ctrl", "y1", "int32_t", fs, "rad/s", -sm - q(d.speed_max, fs), sm + q(d.speed_max, fs),
           "slip: predicted engine speed (clamped) minus gearbox speed (saturated input)")
     r.add("ctrl", "dgamma_c", "int32_t", ft, "N m", -2 * tm, 2 * tm, "Gamma_c_hat - Gamma_cf(Gamma_e)")
-    r.product("ctrl", "k_corr_candidate_times_est", (0, 0xFFFF), (1, tm), ft + KCORR_FRAC, "N m",
-              "k_corr search: candidate times Gamma_c_hat")
-    r.product("ctrl", "cmd_times_2e14", (0, q(d.clamp_torque, ft)), (2**KCORR_FRAC, 2**KCORR_FRAC),
-              ft + KCORR_FRAC, "N m", "k_corr search: the command times 2^14")
+    r.product("ctrl", "k_corr_search_part", (1, 2**15), (1, tm), ft + KCORR_FRAC, "N m",
+              "k_corr search: Gamma_c_hat times the bit tried, 2^15 .. 1")
+    r.product("ctrl", "k_corr_search_remainder", (0, q(d.clamp_torque, ft)), (2**KCORR_FRAC, 2**KCORR_FRAC),
+              ft + KCORR_FRAC, "N m", "k_corr search: the command times 2^14 less k Gamma_c_hat, never below 0")
     # Gamma_c* never exceeds Gamma_c0 <= Gamma_cf(Gamma_e0 max) + dGamma_c max (u <= 0, verified per grid
     # point), nor goes below 0 by more than the solver's tolerance: 1 N m of margin covers both.
     gmax = c.items["GCF_MAX"]["value"] + c.items["DG_MAX"]["value"] + q(1.0, ft)
@@ -367,7 +369,7 @@ def build_spec(veh: Vehicle, d: ControllerDesign, qt: QuantisedTables, version: 
         return _build_spec(veh, d, qt, version, tables_meta)
     except (OverflowError, ValueError) as exc:
         text = str(exc)
-        name = text.split()[1] if text.startswith("constant ") else text.split(":")[0]
+        name = text.split()[1] if text.startswith(("constant ", "shift ")) else text.split(":")[0]
         key = next((k for prefix, k in KEY_OF if name.upper().startswith(prefix.upper())), "")
         raise UserError(veh.source, key, f"expected values that fit the fixed-point formats ({text})") from exc
 
