@@ -11,14 +11,11 @@
  * @brief The implementation of clutch_stab.h (documented there).
  */
 #include "clutch_stab.h"
+#include "clutch_cal.h"
 #include "clutch_fixed.h"
 
-/** K_p = J_s / T_cl = 1.23428571 N m per rad/s as c / 2^s */
-#define STAB_KP ((int32_t)1325304194)
 /** binary point of STAB_KP */
-#define STAB_KP_SHIFT (28U)
-/** |Gamma_stab| bound 20 N m, Q21 */
-#define STAB_LIMIT ((int32_t)41943040)
+#define STAB_KP_SHIFT (24U)
 /** slip bound -2 speed_max, Q19 */
 #define SLIP_MIN ((int32_t)-838860800)
 /** slip bound 2 speed_max, Q19 */
@@ -30,6 +27,7 @@ int32_t clutch_stab(int32_t y1, int32_t y1_ref)
      * and its product with the gain stay within the range table. */
     int32_t e =
         cf_sat32((int64_t)y1, SLIP_MIN, SLIP_MAX) - cf_sat32((int64_t)y1_ref, SLIP_MIN, SLIP_MAX);
-    /* K_p: a gain from speed Q19 to torque Q21. */
-    return cf_sat32(cf_gain(e, STAB_KP, STAB_KP_SHIFT), -STAB_LIMIT, STAB_LIMIT);
+    /* K_p (calibration): a gain from speed Q19 to torque Q21, binary point STAB_KP_SHIFT. */
+    return cf_sat32(cf_gain(e, clutch_cal.stab_kp, STAB_KP_SHIFT), -clutch_cal.stab_limit,
+                    clutch_cal.stab_limit);
 }

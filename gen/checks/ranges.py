@@ -90,7 +90,6 @@ class ProbedTwin(Twin):
         self.probe = probe
         c = self.c
         self.gains = {(c[n], c[f"{n}_SHIFT"]): n.lower() for n in c if f"{n}_SHIFT" in c}
-        self.launch_slopes = set(self.launch["engine_slope"]) | set(self.launch["clutch_slope"])
         self._table = ""
 
     @contextlib.contextmanager
@@ -101,8 +100,6 @@ class ProbedTwin(Twin):
 
         def probed_gain(x: int, c: int, s: int) -> int:
             name = self.gains.get((c, s))
-            if name is None and s == self.c.get("LAUNCH_SLOPE_SHIFT") and c in self.launch_slopes:
-                name = "launch_slope"
             r = gain(x, c, s)
             if name is None:
                 self.probe.unknown.add(f"gain c={c} s={s}")
@@ -125,6 +122,10 @@ class ProbedTwin(Twin):
     def _axis_pos(self, pos: int, last_cell: int) -> tuple[int, int]:  # type: ignore[override]
         self.probe.see("axis_position", pos)
         return Twin._axis_pos(pos, last_cell)
+
+    def launch_lookup(self, pedal: int, key: str) -> int:
+        self._table = "launch"  # its cf_lerp's difference is the row launch_lerp_diff
+        return super().launch_lookup(pedal, key)
 
     def _sample(self, name: str, *idx: int) -> int:
         v = super()._sample(name, *idx)

@@ -201,3 +201,78 @@ OUTPUTS: tuple[Signal, ...] = (
 )
 #: The in/out structs' C names.
 IN_STRUCT, OUT_STRUCT = "clutch_ctrl_in_t", "clutch_ctrl_out_t"
+
+
+# --------------------------------------------------------------------------- the calibration
+
+
+#: The C macro of the launch tables' length (``clutch_cal.h``).
+LAUNCH_LENGTH = "CLUTCH_LAUNCH_N"
+
+
+@dataclass(frozen=True)
+class CalMember:
+    """One member of the calibration struct ``clutch_cal_t`` (its one global ``clutch_cal``).
+
+    ``quantity`` picks its fixed-point format and physical conversion (see
+    :mod:`gen.codegen.calibration`): 'weight' Q15 [1], 'speed' / 'torque' the internal formats,
+    'torque_step' a torque per controller period shown as a rate [N m/s], 'kcorr' Q14 [1],
+    'ratio' Q30 [1], 'stab_gain' the stabiliser gain's format [N m per rad/s], 'periods'
+    controller periods shown in seconds. ``const`` names the spec constant holding its value
+    (scalars; the launch tables come from ``spec["launch"]``); ``lo`` / ``hi`` name its
+    calibration limits (see ``calibration.LIMITS``); ``axis`` is the member a curve is
+    tabulated over.
+    """
+
+    name: str
+    ctype: str
+    quantity: str
+    unit: str
+    const: str
+    lo: str
+    hi: str
+    doc: str
+    length: str | None = None
+    axis: str | None = None
+
+
+CAL_MEMBERS: tuple[CalMember, ...] = (
+    CalMember("launch_pedal", "int16_t", "weight", "1", "pedal", "0", "pedal_max",
+              "pedal breakpoints of the launch tables, strictly increasing", length=LAUNCH_LENGTH),
+    CalMember("launch_engine", "int32_t", "torque", "N m", "engine", "0", "torque_max",
+              "open-loop engine torque request over the pedal", length=LAUNCH_LENGTH, axis="launch_pedal"),
+    CalMember("launch_clutch", "int32_t", "torque", "N m", "clutch", "0", "torque_max",
+              "open-loop clutch torque target over the pedal (the command saturates at clamp_torque)", length=LAUNCH_LENGTH, axis="launch_pedal"),
+    CalMember("pedal_on", "int32_t", "weight", "1", "PEDAL_ON", "step_weight", "pedal_max",
+              "pedal at or above which a launch starts (and below which it ends in phases 1 and 4)"),
+    CalMember("clutch_step", "int32_t", "torque_step", "N m/s", "CLUTCH_STEP", "step_min", "step_max",
+              "clutch torque rate of phases 0, 1 and the fallback's backing off; engine request rate of phase 3"),
+    CalMember("close_step", "int32_t", "torque_step", "N m/s", "CLOSE_STEP", "step_min", "step_max",
+              "clutch torque rate of phase 3, closing to clamp_torque"),
+    CalMember("fallback_step", "int32_t", "torque_step", "N m/s", "FALLBACK_STEP", "step_min", "step_max",
+              "clutch torque rate of the fallback's closing above the stall guard plus margin"),
+    CalMember("clamp_torque", "int32_t", "torque", "N m", "CLAMP_TORQUE", "step_min", "clamp_torque",
+              "clutch torque once locked, and the largest clutch torque command"),
+    CalMember("lock_slip", "int32_t", "speed", "rad/s", "LOCK_SLIP", "0", "speed_max",
+              "slip at or below which the clutch counts as engaged (to phase 3)"),
+    CalMember("stall_guard", "int32_t", "speed", "rad/s", "STALL_GUARD", "0", "speed_max",
+              "engine speed estimate under which phases 1 and 2 go to the fallback"),
+    CalMember("stall_margin", "int32_t", "speed", "rad/s", "STALL_MARGIN", "0", "speed_max",
+              "hysteresis: the fallback closes the clutch once the engine speed is this far above the guard"),
+    CalMember("fallback_ratio", "int32_t", "ratio", "1", "FALLBACK_RATIO", "0", "1",
+              "fallback clutch torque over engine torque while the engine speed is under the guard"),
+    CalMember("kcorr_min", "int32_t", "kcorr", "1", "KCORR_MIN", "0", "kcorr_top",
+              "lower bound of the friction correction k_corr fixed at activation"),
+    CalMember("kcorr_max", "int32_t", "kcorr", "1", "KCORR_MAX", "0", "kcorr_top",
+              "upper bound of the friction correction k_corr fixed at activation"),
+    CalMember("stab_kp", "int32_t", "stab_gain", "N m s/rad", "STAB_KP", "0", "kp_max",
+              "stabiliser gain K_p = J_s / T_cl"),
+    CalMember("stab_limit", "int32_t", "torque", "N m", "STAB_LIMIT", "0", "torque_max",
+              "bound of the stabiliser's correction |Gamma_stab|"),
+    CalMember("open_loop_timeout", "uint16_t", "periods", "s", "OPEN_LOOP_TIMEOUT", "one_period", "timeout_max",
+              "time in phase 1 after which the fallback takes over"),
+)
+#: The calibration struct and its global.
+CAL_STRUCT, CAL_GLOBAL = "clutch_cal_t", "clutch_cal"
+CAL = Struct(CAL_STRUCT, "clutch_cal.h", tuple(
+    Field(m.name, m.ctype, m.doc, length=m.length) for m in CAL_MEMBERS), width=40)

@@ -22,14 +22,14 @@ import jinja2
 
 from gen.codegen.cformat import column_limit, format_c
 from gen.codegen.fixedpoint import CTYPES
-from gen.codegen.layout import BY_NAME
+from gen.codegen.layout import BY_NAME, LAUNCH_LENGTH
 from gen.codegen.spectypes import Const, Range, Spec
 
 #: The templates: package data ``gen.templates`` (the repository's top-level ``templates/``).
 TEMPLATE_DIR = Path(str(resources.files("gen.templates")))
 #: C sources and headers, in build order.
 C_TEMPLATES = (
-    "clutch_fixed.h", "clutch_consts.h", "clutch_tables.h", "clutch_tables.c", "clutch_interp.h", "clutch_interp.c",
+    "clutch_fixed.h", "clutch_consts.h", "clutch_cal.h", "clutch_cal.c", "clutch_tables.h", "clutch_tables.c", "clutch_interp.h", "clutch_interp.c",
     "clutch_observer.h", "clutch_observer.c", "clutch_predictor.h", "clutch_predictor.c",
     "clutch_stab.h", "clutch_stab.c", "clutch_ctrl.h", "clutch_ctrl.c",
 )
@@ -105,6 +105,7 @@ def context(spec: Spec) -> dict[str, Any]:
     ctx["c_init"] = c_init
     ctx["t_step_cells"] = spec["design"]["t_step_cells"]
     ctx["structs"] = BY_NAME
+    ctx["cal_length"] = LAUNCH_LENGTH
     return ctx
 
 

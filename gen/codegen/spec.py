@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gen.codegen import layout
+from gen.codegen.calibration import KCORR_TOP, cal_entries, kp_max
 from gen.codegen.fixedpoint import CTYPES, Fmt, RangeTable, frac_bits, q
 from gen.codegen.layout import INPUTS, OUTPUTS, Phase, phases
 from gen.codegen.quantise import QuantisedTables
@@ -76,22 +77,30 @@ class Builder:
     ranges: RangeTable = field(default_factory=RangeTable)
 
     def gain(self, block: str, name: str, coef: float, f_in: int, f_out: int,
-             in_max: int, unit: str, doc: str) -> tuple[int, int]:
-        """A constant gain between formats; records c, s and the product's range."""
+             in_max: int, unit: str, doc: str, coef_max: float | None = None) -> tuple[int, int]:
+        """A constant gain between formats; records c, s and the product's range.
+
+        With coef_max (a calibratable gain, 0 <= coef <= coef_max), the shift is the one that
+        represents coef_max and the ranges hold for every c in 0 .. round(coef_max 2^s):
+        any calibration inside the limits keeps them.
+        """
+        top = coef if coef_max is None else coef_max
         s_best, c_best = 1, 0
         for s in range(62, 0, -1):
-            c = q(coef, f_out - f_in + s)
+            c = q(top, f_out - f_in + s)
             if abs(c) <= CTYPES["int32_t"][1] and abs(c) * in_max + 2 ** (s - 1) <= 2**62:
                 s_best, c_best = s, c
                 break
         else:
-            raise OverflowError(f"{block}.{name}: no shift represents gain {coef}")
+            raise OverflowError(f"{block}.{name}: no shift represents gain {top}")
+        c_lo, c_hi = (c_best, c_best) if coef_max is None else (0, c_best)
+        c_best = q(coef, f_out - f_in + s_best)
         per = "" if unit == "1" else f" {unit}"  # a ratio has no unit to print
         self.consts.add(name, c_best, "int32_t", f"{doc} = {coef:.9g}{per} as c / 2^s")
         self.consts.shift(f"{name}_SHIFT", s_best, f"binary point of {name}")
-        self.ranges.product(block, f"{name.lower()}_product", (-in_max, in_max), (c_best, c_best),
+        self.ranges.product(block, f"{name.lower()}_product", (-in_max, in_max), (c_lo, c_hi),
                             f_out + s_best, unit, f"{doc}: input times c, before the shift by {s_best}")
-        out = -(-(abs(c_best) * in_max) >> s_best)  # ceil
+        out = -(-(max(abs(c_lo), abs(c_hi)) * in_max) >> s_best)  # ceil
         self.ranges.add(block, f"{name.lower()}_out", "int64_t", f_out, unit, -out - 1, out + 1,
                         f"{doc}, after the rounding shift")
         return c_best, s_best
@@ -224,7 +233,8 @@ def _stab_consts(b: Builder, d: ControllerDesign, fs: int, ft: int) -> None:
     b.consts.add("STAB_LIMIT", q(d.stab_limit, ft), "int32_t", f"|Gamma_stab| bound {d.stab_limit:g} N m, Q{ft}")
     e = q(4.0 * sm, fs)
     b.ranges.add("stab", "e", "int32_t", fs, "rad/s", -e, e, "tracking error y1 - y1*")
-    b.gain("stab", "STAB_KP", d.kp, fs, ft, e, "N m per rad/s", "K_p = J_s / T_cl")
+    # Calibratable up to T_cl = one controller period (calibration.LIMITS): the shift represents that.
+    b.gain("stab", "STAB_KP", d.kp, fs, ft, e, "N m per rad/s", "K_p = J_s / T_cl", coef_max=kp_max(d))
 
 
 def _ctrl_consts(b: Builder, veh: Vehicle, d: ControllerDesign, inputs: list[Signal],
@@ -250,8 +260,9 @@ def _ctrl_consts(b: Builder, veh: Vehicle, d: ControllerDesign, inputs: list[Sig
     c.add("KCORR_MAX", q(d.k_corr_max, KCORR_FRAC), "int32_t", "upper bound of k_corr, Q14")
     c.add("KCORR_ONE", q(1.0, KCORR_FRAC), "int32_t", "k_corr = 1, Q14")
     c.add("STALL_GUARD", q(d.stall_guard, fs), "int32_t", f"stall guard {d.stall_guard:g} rad/s, Q{fs}")
-    c.add("STALL_RESUME", q(d.stall_guard + d.stall_margin, fs), "int32_t",
-          f"stall guard plus its margin, {d.stall_guard + d.stall_margin:g} rad/s, Q{fs}")
+    c.add("STALL_MARGIN", q(d.stall_margin, fs), "int32_t", f"stall guard's margin {d.stall_margin:g} rad/s, Q{fs}")
+    c.add("STALL_RESUME", c.items["STALL_GUARD"]["value"] + c.items["STALL_MARGIN"]["value"], "int32_t",
+          f"stall guard plus its margin (the C adds the two), {d.stall_guard + d.stall_margin:g} rad/s, Q{fs}")
     c.add("FALLBACK_STEP", max(1, q(d.fallback_rate * d.period, ft)), "int32_t",
           f"fallback clutch torque change per period ({d.fallback_rate:g} N m/s), Q{ft}")
     timeout = round(d.open_loop_timeout / d.period)
@@ -261,35 +272,20 @@ def _ctrl_consts(b: Builder, veh: Vehicle, d: ControllerDesign, inputs: list[Sig
     c.add("OPEN_LOOP_TIMEOUT", timeout, "uint32_t",
           f"open-loop periods before the fallback ({d.open_loop_timeout:g} s)")
     b.gain("ctrl", "FALLBACK_RATIO", d.fallback_ratio, ft, ft, q(d.torque_max, ft), "1",
-           "fallback clutch over engine torque")
+           "fallback clutch over engine torque", coef_max=1.0)
     n = len(d.launch_pedal)
     c.add("LAUNCH_N", n, "uint32_t", "breakpoints of the launch tables")
-    pedal = [q(p, WEIGHT_FRAC) for p in d.launch_pedal]
-    tables: dict[str, list[int]] = {"pedal": pedal}
-    slopes: dict[str, list[float]] = {}
-    for key, ys in (("engine", d.launch_engine), ("clutch", d.launch_clutch)):
-        tables[key] = [q(y, ft) for y in ys]
-        slopes[key] = [(ys[i + 1] - ys[i]) / (d.launch_pedal[i + 1] - d.launch_pedal[i]) for i in range(n - 1)] + [0.0]
-    shift = 62
-    for key in slopes:
-        for s in slopes[key]:
-            while shift > 1 and (abs(q(s, ft - WEIGHT_FRAC + shift)) > CTYPES["int32_t"][1]
-                                 or abs(q(s, ft - WEIGHT_FRAC + shift)) * 2**15 > 2**61):
-                shift -= 1
-    c.shift("LAUNCH_SLOPE_SHIFT", shift, "binary point of the launch table slopes")
-    for key in slopes:
-        tables[f"{key}_slope"] = [q(s, ft - WEIGHT_FRAC + shift) for s in slopes[key]]
-    # launch_lookup: (pedal - breakpoint) times the segment's slope, for the pedals at or past it.
-    p_max = sig["pedal"]["raw_max"]
-    ends = [0] + [(p_max - pedal[i]) * sl for key in slopes for i, sl in enumerate(tables[f"{key}_slope"])
-                  if pedal[i] <= p_max]
-    b.ranges.add("ctrl", "launch_slope_product", "int64_t", ft + shift, "N m", min(ends), max(ends),
-                 f"launch table segment: pedal above the breakpoint times the slope, before the shift by {shift}")
-    b.ranges.add("ctrl", "launch_slope_out", "int64_t", ft, "N m", -(max(-min(ends), 0) >> shift) - 1,
-                 (max(ends) >> shift) + 1, "launch table segment, after the rounding shift")
+    # Breakpoints are int16_t Q15 (clutch_cal_t): a full pedal (1.0) is the interface's largest pedal.
+    pedal = [min(q(p, WEIGHT_FRAC), sig["pedal"]["raw_max"]) for p in d.launch_pedal]
     if pedal[0] < 0 or any(b2 <= b1 for b1, b2 in itertools.pairwise(pedal)):
         raise UserError(veh.source, "launch.pedal", "expected breakpoints distinct at Q15 resolution")
-    kmax = q(d.k_corr_max, KCORR_FRAC)
+    engine = [q(y, ft) for y in d.launch_engine]
+    clutch = [q(y, ft) for y in d.launch_clutch]
+    # launch_lookup: cf_lerp of two samples, each calibratable in 0 .. torque_max, then saturated.
+    tq = q(d.torque_max, ft)
+    b.ranges.add("ctrl", "launch_lerp_diff", "int64_t", ft, "N m", -tq - 2, tq + 2,
+                 "difference of two launch table samples inside cf_lerp (any samples within the limits)")
+    kmax = KCORR_TOP  # the calibration limit of kcorr_max: the ranges hold for any calibration
     r = b.ranges
     sm, tm = q(1.5 * d.speed_max, fs), q(1.5 * d.torque_max, ft)
     r.add("ctrl", "y1", "int32_t", fs, "rad/s", -sm - q(d.speed_max, fs), sm + q(d.speed_max, fs),
@@ -304,13 +300,12 @@ def _ctrl_consts(b: Builder, veh: Vehicle, d: ControllerDesign, inputs: list[Sig
     gmax = c.items["GCF_MAX"]["value"] + c.items["DG_MAX"]["value"] + q(1.0, ft)
     r.product("ctrl", "k_corr_times_gamma_c_ref", (0, kmax), (-gmax, gmax), ft + KCORR_FRAC, "N m",
               "k_corr Gamma_c*(t), before the shift by 14")
-    stab = q(d.stab_limit, ft)
+    stab = q(d.torque_max, ft)  # the calibration limit of stab_limit
     r.add("ctrl", "cmd", "int64_t", ft, "N m", -(kmax * gmax >> KCORR_FRAC) - stab - 1,
           (kmax * gmax >> KCORR_FRAC) + stab + 1, "k_corr Gamma_c* + Gamma_stab, before saturation")
-    if kmax > 0xFFFF:
+    if c.items["KCORR_MAX"]["value"] > KCORR_TOP:
         raise UserError(veh.source, "stabiliser.k_corr_max", "expected at most 3.99 (Q14 in 16 bits)")
-    return LaunchTables(pedal=tables["pedal"], engine=tables["engine"], clutch=tables["clutch"],
-                        engine_slope=tables["engine_slope"], clutch_slope=tables["clutch_slope"])
+    return LaunchTables(pedal=pedal, engine=engine, clutch=clutch)
 
 
 #: Constants that more than one C source uses: defined once, in clutch_consts.h.
@@ -320,10 +315,8 @@ SHARED_CONSTS = (
 )
 #: Constants private to clutch_ctrl.c.
 CTRL_CONSTS = (
-    "IN_SPEED_SCALE", "IN_TORQUE_SCALE", "OUT_TORQUE_SHIFT", "OUT_SPEED_SHIFT", "PEDAL_ON", "CLUTCH_STEP",
-    "CLOSE_STEP", "CLAMP_TORQUE", "ENGINE_CMD_MAX", "LOCK_SLIP", "ACT_DG_MIN", "KCORR_MIN", "KCORR_MAX",
-    "KCORR_ONE", "LAUNCH_N", "LAUNCH_SLOPE_SHIFT", "STALL_GUARD", "OPEN_LOOP_TIMEOUT", "FALLBACK_RATIO",
-    "FALLBACK_RATIO_SHIFT", "STALL_RESUME", "FALLBACK_STEP",
+    "IN_SPEED_SCALE", "IN_TORQUE_SCALE", "OUT_TORQUE_SHIFT", "OUT_SPEED_SHIFT",
+    "ENGINE_CMD_MAX", "ACT_DG_MIN", "KCORR_ONE", "FALLBACK_RATIO_SHIFT",
 )
 
 
@@ -336,6 +329,7 @@ KEY_OF = (
     ("FALLBACK_STEP", "controller.fallback_rate"), ("FALLBACK_RATIO", "controller.fallback_ratio"),
     ("STALL", "controller.stall_guard"), ("LAUNCH", "launch"), ("KCORR", "stabiliser.k_corr_max"),
     ("CLAMP", "controller.clamp_torque"), ("LOCK_SLIP", "controller.lock_slip"), ("PEDAL_ON", "controller.pedal_on"),
+    ("OPEN_LOOP", "controller.open_loop_timeout"),
     ("interp.", "controller.speed_max"), ("observer.", "controller.speed_max"), ("predictor.", "controller.speed_max"),
     ("stab.", "controller.speed_max"), ("ctrl.", "controller.torque_max"),
 )
@@ -401,6 +395,7 @@ def _build_spec(veh: Vehicle, d: ControllerDesign, qt: QuantisedTables, version:
         "shared_consts": list(SHARED_CONSTS),
         "ctrl_consts": list(CTRL_CONSTS),
         "launch": launch,
+        "cal": cal_entries(d, b.consts.items, launch, inputs[0], fs, ft),
         "ranges": [row.as_dict() for row in b.ranges.rows],
         "design": {
             "lam": ob.lam, "k1": ob.k1, "k2": ob.k2, "a": ob.a, "b": ob.b,

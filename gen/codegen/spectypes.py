@@ -137,14 +137,36 @@ class Range(TypedDict):
 
 
 class LaunchTables(TypedDict):
-    """The open-loop launch tables: Q15 pedal breakpoints, torques in the internal torque format and
-    their per-segment slopes (N m per pedal unit, scaled by LAUNCH_SLOPE_SHIFT)."""
+    """The open-loop launch tables: Q15 pedal breakpoints and torques in the internal torque format."""
 
     pedal: list[int]
     engine: list[int]
     clutch: list[int]
-    engine_slope: list[int]
-    clutch_slope: list[int]
+
+
+class CalEntry(TypedDict):
+    """A member of ``clutch_cal_t``: ``values`` (one for a scalar, ``length`` for a curve) of ``ctype``,
+    physical = raw * ``factor`` [unit]; calibration limits ``raw_min`` .. ``raw_max`` (``min`` .. ``max``
+    physical). ``axis`` names the member a curve is tabulated over ('' for none), ``const`` the spec
+    constant or launch table the value comes from.
+    """
+
+    name: str
+    ctype: str
+    length: int
+    length_macro: str
+    quantity: str
+    unit: str
+    factor: float
+    format: str
+    values: list[int]
+    raw_min: int
+    raw_max: int
+    min: float
+    max: float
+    doc: str
+    axis: str
+    const: str
 
 
 class Design(TypedDict):
@@ -209,5 +231,6 @@ class Spec(TypedDict):
     shared_consts: list[str]
     ctrl_consts: list[str]
     launch: LaunchTables
+    cal: list[CalEntry]
     ranges: list[Range]
     design: Design

@@ -138,6 +138,10 @@ class Twin:
     def __init__(self, spec: Spec) -> None:
         self.spec = spec
         self.c = {name: item["value"] for name, item in spec["consts"].items()}
+        # What the C reads from clutch_cal: the calibration's scalars under their constants' names,
+        # its launch tables by member name.
+        self.cal = {e["name"]: e["values"] for e in spec["cal"]}
+        self.c.update({e["const"]: e["values"][0] for e in spec["cal"] if not e["length"]})
         self.tables = spec["tables"]
         self.layout = spec["layout"]
         self.ne = spec["axes"]["gamma_e0"]["samples"]
@@ -145,7 +149,6 @@ class Twin:
         self.nt = spec["axes"]["t"]["samples"]
         self.delay_steps = spec["design"]["delay_steps"]
         self.sig = {s["name"]: s for s in spec["inputs"] + spec["outputs"]}
-        self.launch = spec["launch"]
 
     # ------------------------------------------------------------------ interp
     @staticmethod
@@ -274,16 +277,15 @@ class Twin:
                     phase=Phase.IDLE)
 
     def launch_lookup(self, pedal: int, key: str) -> int:
-        """Twin of launch_lookup over the 'engine' or 'clutch' table."""
-        la = self.launch
-        p = la["pedal"]
-        y, slope = (la["engine"], la["engine_slope"]) if key == "engine" else (la["clutch"], la["clutch_slope"])
+        """Twin of launch_lookup over the 'engine' or 'clutch' table of the calibration."""
+        p, y = self.cal["launch_pedal"], self.cal[f"launch_{key}"]
         n = len(p)
-        v = y[0]
-        for i in range(n):
-            if pedal >= p[i]:
-                v = y[i] + cf_gain(pedal - p[i], slope[i], self.c["LAUNCH_SLOPE_SHIFT"]) if i + 1 < n else y[i]
-        return v
+        i = max([j for j in range(1, n) if pedal >= p[j]], default=0)
+        j = min(i + 1, n - 1)
+        w = 0
+        if j > i and pedal >= p[i]:
+            w = ((pedal - p[i]) << 15) // (p[j] - p[i])  # the C's 15-step long division: the floor
+        return sat(cf_lerp(y[i], y[j], w), 0, self.c["ENGINE_CMD_MAX"])
 
     @staticmethod
     def toward(x: int, target: int, step: int) -> int:
@@ -319,7 +321,7 @@ class Twin:
         if omega_pred < c["STALL_GUARD"]:
             target = cf_gain(gamma_e, c["FALLBACK_RATIO"], c["FALLBACK_RATIO_SHIFT"])
             s.clutch_cmd = self.toward(s.clutch_cmd, target, c["CLUTCH_STEP"])
-        elif omega_pred > c["STALL_RESUME"]:
+        elif omega_pred > c["STALL_GUARD"] + c["STALL_MARGIN"]:
             s.clutch_cmd = self.toward(s.clutch_cmd, c["CLAMP_TORQUE"], c["FALLBACK_STEP"])
         if y1 <= c["LOCK_SLIP"]:
             self._locked(s, pedal)
