@@ -275,6 +275,7 @@ PROBED_STRUCTS: dict[str, tuple[str, ...]] = {
     layout.CTRL.name: (),
     layout.IN_STRUCT: tuple(s.name for s in layout.INPUTS),
     layout.OUT_STRUCT: tuple(s.name for s in layout.OUTPUTS),
+    layout.CAL.name: tuple(m.name for m in layout.CAL_MEMBERS),
 }
 
 

@@ -19,6 +19,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from gen.codegen.layout import CAL_GLOBAL, CAL_STRUCT
 from gen.codegen.render import context, environment
 from gen.codegen.spectypes import Design, Spec, Table
 from gen.codegen.toolchain import CPPCHECK_PLATFORM, STRICT_FLAGS, STRICT_WARNINGS, TARGETS, struct_layout
@@ -61,6 +62,9 @@ FILE_DOCS = {
     "clutch_ctrl.c": "the supervisor: the phases of a launch",
     "clutch_fixed.h": "fixed-point primitives (`static inline`): rounding shift, saturation, gain, interpolation",
     "clutch_consts.h": "the constants more than one block uses (gains, bounds, horizon), each defined once",
+    "clutch_cal.h": "the calibration: `clutch_cal_t` (every member with its format and limits), the global "
+                    "`clutch_cal` and the section macro `CLUTCH_CAL_SECTION`",
+    "clutch_cal.c": "the calibration's values, derived from the vehicle file (`const`, placed by `CLUTCH_CAL_SECTION`)",
     "clutch_tables.h": "declarations and formats of the calibration tables",
     "clutch_tables.c": "the calibration tables (`const`, solved offline)",
     "clutch_interp.h": "look-up of the tables: grid cell and trajectory",
@@ -163,9 +167,15 @@ def handoff_context(spec: Spec, file_names: list[str]) -> dict[str, Any]:
                         "t": float(axes["t"]["dt"])}
     ctx["datatype"] = A2L_DATATYPE
     ctx["phase_docs"] = phase_docs(spec["design"])
-    ctx["memory"] = struct_layout(int(spec["design"]["delay_steps"]))
+    ctx["memory"] = struct_layout(int(spec["design"]["delay_steps"]), len(spec["launch"]["pedal"]))
     # The launch tables of clutch_ctrl.c: pedal, engine, engine slope, clutch, clutch slope, int32_t each.
     ctx["launch_bytes"] = 5 * 4 * len(spec["launch"]["pedal"])
+    cal_offsets = ctx["memory"][CAL_STRUCT]["offsets"]
+    axes_of = {e["axis"] for e in spec["cal"]}
+    ctx["cal_view"] = [{**e, "offset": cal_offsets[e["name"]], "datatype": A2L_DATATYPE[e["ctype"]],
+                        "is_axis": e["name"] in axes_of} for e in spec["cal"]]
+    ctx["cal_by_name"] = {e["name"]: e for e in ctx["cal_view"]}
+    ctx["cal_global"] = CAL_GLOBAL
     ctx["signal_struct"] = {**{s["name"]: "clutch_ctrl_in" for s in spec["inputs"]},
                             **{s["name"]: "clutch_ctrl_out" for s in spec["outputs"]}}
     return ctx

@@ -122,33 +122,37 @@ def compile_firmware(fw_dir: Path, obj_dir: Path, extra: Sequence[str] = (), cc:
 # --------------------------------------------------------------------------- the cffi declarations
 
 
-def cdef(delay_steps: int | None = None) -> str:
+def cdef(delay_steps: int | None = None, launch_n: int | None = None) -> str:
     """The cffi declarations of the generated API, from :mod:`gen.codegen.layout`.
 
-    The delay line's length is delay_steps (ABI mode needs the number), or '...'
-    for an API-mode build, where the C compiler completes it from the header.
+    The arrays' lengths are delay_steps (the delay line) and launch_n (the launch tables of
+    the calibration): ABI mode needs the numbers; without them '...', for an API-mode
+    build, where the C compiler completes them from the headers.
     """
-    length = "..." if delay_steps is None else str(max(delay_steps, 1))
-    return render_harness("cffi.cdef.j2", structs=layout.STRUCTS, inputs=layout.INPUTS, outputs=layout.OUTPUTS,
-                          in_struct=layout.IN_STRUCT, out_struct=layout.OUT_STRUCT, length=length)
+    lengths = {layout.DELAY_LENGTH: "..." if delay_steps is None else str(max(delay_steps, 1)),
+               layout.LAUNCH_LENGTH: "..." if launch_n is None else str(launch_n)}
+    return render_harness("cffi.cdef.j2", structs=(*layout.STRUCTS, layout.CAL), inputs=layout.INPUTS,
+                          outputs=layout.OUTPUTS, in_struct=layout.IN_STRUCT, out_struct=layout.OUT_STRUCT,
+                          lengths=lengths, cal_global=layout.CAL_GLOBAL)
 
 
 #: The structs whose size, alignment and offsets :func:`struct_layout` reports.
-LAYOUT_STRUCTS = (layout.CTRL.name, layout.IN_STRUCT, layout.OUT_STRUCT)
+LAYOUT_STRUCTS = (layout.CTRL.name, layout.IN_STRUCT, layout.OUT_STRUCT, layout.CAL.name)
 
 
-def struct_layout(delay_steps: int) -> dict[str, Any]:
+def struct_layout(delay_steps: int, launch_n: int) -> dict[str, Any]:
     """Sizes and field offsets of the API structs, from the cffi declarations of :func:`cdef`.
 
     cffi lays the declared structs out by the C rules of the host ABI, which
-    for these members (int16/int32/uint8/uint16 only) are those of AAPCS too;
+    for these members (int16/int32/uint8/uint16 only) are those of AAPCS too; launch_n is the
+    length of the calibration's launch tables;
     the tests compare the result with the cross-compiled objects, and the cffi
     API-mode build checks the declarations against the generated headers.
     """
     import cffi
 
     ffi = cffi.FFI()
-    ffi.cdef(cdef(delay_steps))
+    ffi.cdef(cdef(delay_steps, launch_n))
     out: dict[str, Any] = {}
     for ctype in LAYOUT_STRUCTS:
         fields = ffi.typeof(ctype).fields

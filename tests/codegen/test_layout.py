@@ -99,7 +99,7 @@ def test_flatten_is_the_memory_order_of_the_compiled_struct(fw_default: Built) -
 
 def test_cdef_sizes_agree_with_the_compiled_structs(fw_default: Built) -> None:
     """The ABI-mode layout (the delay length given) and the API-mode build (left to the compiler) agree."""
-    mem = struct_layout(fw_default.spec["design"]["delay_steps"])
+    mem = struct_layout(fw_default.spec["design"]["delay_steps"], len(fw_default.spec["launch"]["pedal"]))
     for name, v in mem.items():
         assert v["sizeof"] == fw_default.ffi.sizeof(name)
     assert "[...]" in cdef() and f"[{max(fw_default.spec['design']['delay_steps'], 1)}]" in cdef(
