@@ -206,8 +206,10 @@ def test_a2l_characteristics_agree_with_interface_json(a2l: dict[str, Any], vari
     b, session = variants[variant], a2l[variant]
     doc = _interface(b)
     assert inspect.get_asap2_version(session) >= (1, 60), "CUBOID needs ASAP2 1.6 or later"
+    # the optimal tables; the calibration's members (clutch_cal.*) are tests/codegen/test_calibration.py's
     chars = {c.displayIdentifier: c for c in (inspect.Characteristic(session, row.name)
-                                              for row in session.query(inspect.model.Characteristic).all())}
+                                              for row in session.query(inspect.model.Characteristic).all()
+                                              if not row.name.startswith("clutch_cal."))}
     assert sorted(chars) == sorted(doc["tables"])
     tables_c = b.fw.files["clutch_tables.c"].decode()
     for name, t in doc["tables"].items():
