@@ -71,44 +71,56 @@ void clutch_ctrl_init(clutch_ctrl_t *c)
     c->phase = CLUTCH_PHASE_IDLE;
 }
 
-/* Piecewise-linear table y over the pedal axis of the calibration, constant beyond its end
- * breakpoints, saturated to 0 .. ENGINE_CMD_MAX (the calibration limits of both tables). The
- * segment is the last breakpoint i at or below the pedal, so 0 <= num < den below: the weight
- * num / den of breakpoint i + 1 comes, Q15, from a bounded long division of 15 steps (no
- * division instruction, Cortex-M0). The breakpoints are int16_t and the pedal 0 .. 32767, so
- * num, den and the remainder doubled stay below 2^17 whatever the calibration holds. */
-static int32_t launch_lookup(int32_t pedal, const int32_t y[])
-{
-    uint32_t i = 0U;
+/* Where a pedal lies on the launch tables' axis: breakpoints i and j = i + 1 (j = i past the last)
+ * and the weight of j, Q15, 0 .. 32767 (0 below the first breakpoint and from the last on). */
+typedef struct {
+    uint32_t i;
     uint32_t j;
-    uint32_t bit;
+    int32_t w;
+} launch_pos_t;
+
+/* The segment is the last breakpoint i at or below the pedal, so 0 <= num < den below: the weight
+ * num / den comes, Q15, from a bounded long division of 15 steps (no division instruction,
+ * Cortex-M0). The breakpoints are int16_t and the pedal 0 .. 32767, so num, den and the remainder
+ * doubled stay below 2^17 whatever the calibration holds. */
+static launch_pos_t launch_pos(int32_t pedal)
+{
+    launch_pos_t p;
+    uint32_t k;
     int32_t num;
     int32_t den;
     int32_t rem;
-    int32_t w = 0;
-    for (j = 1U; j < CLUTCH_LAUNCH_N; j++) {
-        if (pedal >= (int32_t)clutch_cal.launch_pedal[j]) {
-            i = j;
+    p.i = 0U;
+    p.w = 0;
+    for (k = 1U; k < CLUTCH_LAUNCH_N; k++) {
+        if (pedal >= (int32_t)clutch_cal.launch_pedal[k]) {
+            p.i = k;
         }
     }
-    j = ((i + 1U) < CLUTCH_LAUNCH_N) ? (i + 1U) : i;
-    if ((j > i) && (pedal >= (int32_t)clutch_cal.launch_pedal[i])) {
-        num = pedal - (int32_t)clutch_cal.launch_pedal[i];
-        den = (int32_t)clutch_cal.launch_pedal[j] - (int32_t)clutch_cal.launch_pedal[i];
+    p.j = ((p.i + 1U) < CLUTCH_LAUNCH_N) ? (p.i + 1U) : p.i;
+    if ((p.j > p.i) && (pedal >= (int32_t)clutch_cal.launch_pedal[p.i])) {
+        num = pedal - (int32_t)clutch_cal.launch_pedal[p.i];
+        den = (int32_t)clutch_cal.launch_pedal[p.j] - (int32_t)clutch_cal.launch_pedal[p.i];
         rem = num;
-        for (bit = 0U; bit < 15U; bit++) {
+        for (k = 0U; k < 15U; k++) {
             /* One quotient bit: double the remainder (and the quotient), subtract den if it fits.
              */
             rem = rem * 2;
-            w = w * 2;
+            p.w = p.w * 2;
             if (rem >= den) {
                 rem = rem - den;
-                w = w + 1;
+                p.w = p.w + 1;
             }
         }
     }
-    /* Weight w of y[j], Q15, 0 .. 32767; the value in the tables' format Q21. */
-    return cf_sat32((int64_t)cf_lerp(y[i], y[j], w), 0, ENGINE_CMD_MAX);
+    return p;
+}
+
+/* Piecewise-linear table y (Q21) over the pedal axis, constant beyond its end breakpoints,
+ * saturated to 0 .. ENGINE_CMD_MAX (the calibration limits of both tables). */
+static int32_t launch_at(const launch_pos_t *p, const int32_t y[])
+{
+    return cf_sat32((int64_t)cf_lerp(y[p->i], y[p->j], p->w), 0, ENGINE_CMD_MAX);
 }
 
 /* x moved towards target by at most step (a rate limit). */
@@ -148,11 +160,11 @@ static int32_t k_corr_of(int32_t cmd, int32_t est)
 
 static void step_optimal(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t omega_pred);
 
-static void step_locked(clutch_ctrl_t *c, int32_t pedal)
+static void step_locked(clutch_ctrl_t *c, int32_t pedal, const launch_pos_t *lp)
 {
     int32_t request = 0; /* pedal released: no engine torque */
     if (pedal >= clutch_cal.pedal_on) {
-        request = launch_lookup(pedal, clutch_cal.launch_engine);
+        request = launch_at(lp, clutch_cal.launch_engine);
     }
     c->phase = CLUTCH_PHASE_LOCKED;
     c->clutch_cmd = toward(c->clutch_cmd, clutch_cal.clamp_torque, clutch_cal.close_step);
@@ -168,9 +180,10 @@ static void step_locked(clutch_ctrl_t *c, int32_t pedal)
  *   fallback rate, so even a clutch far weaker than calibrated ends up holding;
  * - in between: the command is held.
  * The slip closing (y1 <= lock_slip) ends it in phase 3. */
-static void step_fallback(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t omega_pred)
+static void step_fallback(clutch_ctrl_t *c, int32_t pedal, const launch_pos_t *lp, int32_t y1,
+                          int32_t omega_pred)
 {
-    int32_t gamma_e = launch_lookup(pedal, clutch_cal.launch_engine);
+    int32_t gamma_e = launch_at(lp, clutch_cal.launch_engine);
     c->phase = CLUTCH_PHASE_FALLBACK;
     c->engine_cmd = gamma_e;
     if (omega_pred < clutch_cal.stall_guard) {
@@ -184,7 +197,7 @@ static void step_fallback(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t o
         /* Inside the hysteresis band: hold. */
     }
     if (y1 <= clutch_cal.lock_slip) {
-        step_locked(c, pedal);
+        step_locked(c, pedal, lp);
     }
 }
 
@@ -200,8 +213,9 @@ static void activate(clutch_ctrl_t *c, int32_t gamma_e0, const clutch_cell_t *ce
 
 static void step_open_loop(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t omega_pred)
 {
-    int32_t gamma_e = launch_lookup(pedal, clutch_cal.launch_engine);
-    int32_t target = launch_lookup(pedal, clutch_cal.launch_clutch);
+    launch_pos_t lp = launch_pos(pedal); /* one look-up of the axis for both tables */
+    int32_t gamma_e = launch_at(&lp, clutch_cal.launch_engine);
+    int32_t target = launch_at(&lp, clutch_cal.launch_clutch);
     int32_t gamma_c_hat = cf_sat32((int64_t)c->obs.gamma_c_hat, TORQUE_STATE_MIN, TORQUE_STATE_MAX);
     /* dGamma_c = Gamma_c_hat - Gamma_cf(Gamma_e), Gamma_cf a gain of Gamma_e. */
     int32_t dg = gamma_c_hat - (int32_t)cf_gain(gamma_e, CF_RATIO, CF_RATIO_SHIFT);
@@ -213,9 +227,9 @@ static void step_open_loop(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t 
     c->k = (c->k < (uint16_t)UINT16_MAX) ? (uint16_t)(c->k + 1U) : (uint16_t)UINT16_MAX;
     if (y1 <= clutch_cal.lock_slip) {
         /* Engaged before the optimal phase could start: nothing left to plan. */
-        step_locked(c, pedal);
+        step_locked(c, pedal, &lp);
     } else if ((omega_pred < clutch_cal.stall_guard) || (c->k > clutch_cal.open_loop_timeout)) {
-        step_fallback(c, pedal, y1, omega_pred);
+        step_fallback(c, pedal, &lp, y1, omega_pred);
     } else if (dg >= ACT_DG_MIN) {
         /* Inside the tables' domain: the one-way switch of section 3.4. */
         clutch_interp_cell(gamma_e, dg, &cell);
@@ -236,10 +250,13 @@ static void step_optimal(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t om
     int32_t y1_ref;
     int32_t k_corr;
     int64_t cmd;
+    launch_pos_t lp;
     if (c->k >= HORIZON_STEPS) {
-        step_locked(c, pedal);
+        lp = launch_pos(pedal);
+        step_locked(c, pedal, &lp);
     } else if (omega_pred < clutch_cal.stall_guard) {
-        step_fallback(c, pedal, y1, omega_pred);
+        lp = launch_pos(pedal);
+        step_fallback(c, pedal, &lp, y1, omega_pred);
     } else {
         clutch_interp_traj(&c->cell, c->k, &gamma_c_ref, &y1_ref);
         k_corr = cf_sat32((int64_t)c->k_corr, clutch_cal.kcorr_min, clutch_cal.kcorr_max);
@@ -290,6 +307,7 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
     int32_t gamma_e_bar = (int32_t)clutch_delay_push(&c->delay, gamma_e_raw) * IN_TORQUE_SCALE;
     int32_t omega_pred;
     int32_t y1;
+    launch_pos_t lp;
     if ((c->phase == CLUTCH_PHASE_IDLE) && (c->clutch_cmd == 0)) {
         /* Clutch open: the clutch torque is known to be zero and the delayed
          * engine speed is the measurement, so the observer starts every launch
@@ -316,13 +334,15 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
         step_optimal(c, pedal, y1, omega_pred);
         break;
     case CLUTCH_PHASE_LOCKED:
-        step_locked(c, pedal);
+        lp = launch_pos(pedal);
+        step_locked(c, pedal, &lp);
         break;
     case CLUTCH_PHASE_FALLBACK:
         if (pedal < clutch_cal.pedal_on) {
             step_idle(c, pedal, y1, omega_pred);
         } else {
-            step_fallback(c, pedal, y1, omega_pred);
+            lp = launch_pos(pedal);
+            step_fallback(c, pedal, &lp, y1, omega_pred);
         }
         break;
     default:

@@ -3,7 +3,8 @@
 The archive holds one top folder, ``clutch-firmware-<vehicle>-<version>/``
 (read from the folder's manifest.json), with every file of the firmware
 folder and ``SHA256SUMS`` (``sha256sum`` format, so ``sha256sum -c SHA256SUMS``
-checks an unpacked copy). It depends only on the files' names and contents:
+checks an unpacked copy); beside the tarball, ``<tarball>.sha256`` holds its own digest in the
+same format (``sha256sum -c <tarball>.sha256`` in its folder checks the download). It depends only on the files' names and contents:
 entries sorted by name, ustar format, mtime 0, uid and gid 0, no user or group
 names, mode 0644 (0755 for the folder), gzip with mtime 0 and no file name.
 Two runs on two copies of the same folder give the same bytes.
@@ -82,11 +83,19 @@ def tarball(files: dict[str, bytes], top: str) -> bytes:
 
 
 def make_dist(fw_dir: Path, out_dir: Path) -> Path:
-    """Write <out_dir>/<package>.tar.gz of fw_dir atomically; returns its path."""
+    """Write <out_dir>/<package>.tar.gz of fw_dir and, beside it, <package>.tar.gz.sha256 (one
+    ``sha256sum`` line naming the tarball by its file name, so ``sha256sum -c`` run in out_dir
+    checks it), each atomically; returns the tarball's path."""
     top = package_name(fw_dir)
     data = tarball(firmware_files(fw_dir), top)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"{top}.tar.gz"
     write_file_atomic(path, data)
+    write_file_atomic(checksum_path(path), sha256sums({path.name: data}))
     return path
+
+
+def checksum_path(tarball_path: Path) -> Path:
+    """Where make_dist writes the tarball's checksum: the tarball's name plus '.sha256'."""
+    return tarball_path.with_name(tarball_path.name + ".sha256")

@@ -98,13 +98,13 @@ def cmd_prove(args: argparse.Namespace) -> int:
 
 
 def cmd_dist(args: argparse.Namespace) -> int:
-    """The firmware folder as a reproducible tarball with SHA256SUMS."""
+    """The firmware folder as a reproducible tarball with SHA256SUMS, and its .sha256 beside it."""
     import hashlib
 
-    from gen.checks.dist import make_dist
+    from gen.checks.dist import checksum_path, make_dist
 
     path = make_dist(_firmware_dir(args.dir), Path(args.out))
-    _say(f"{path}  sha256 {hashlib.sha256(path.read_bytes()).hexdigest()}")
+    _say(f"{path}  sha256 {hashlib.sha256(path.read_bytes()).hexdigest()} (in {checksum_path(path).name})")
     return 0
 
 

@@ -65,8 +65,8 @@ FILE_DOCS = {
     "clutch_cal.h": "the calibration: `clutch_cal_t` (every member with its format and limits), the global "
                     "`clutch_cal` and the section macro `CLUTCH_CAL_SECTION`",
     "clutch_cal.c": "the calibration's values, derived from the vehicle file (`const`, placed by `CLUTCH_CAL_SECTION`)",
-    "clutch_tables.h": "declarations and formats of the calibration tables",
-    "clutch_tables.c": "the calibration tables (`const`, solved offline)",
+    "clutch_tables.h": "declarations and formats of the optimal tables",
+    "clutch_tables.c": "the optimal tables (`const`, solved offline; generated, not calibration data)",
     "clutch_interp.h": "look-up of the tables: grid cell and trajectory",
     "clutch_interp.c": "trilinear / bilinear interpolation over uniform axes (no division)",
     "clutch_observer.h": "the unknown-input observer of the clutch torque: state and API",
@@ -77,7 +77,8 @@ FILE_DOCS = {
     "clutch_stab.c": "the stabiliser: proportional slip feedback, limited",
     "interface.json": "the interface in machine-readable form (signals, scaling, ranges, phases, tables, axes)",
     "clutch_ranges.md": "the value range of every fixed-point intermediate, as proved by the generator",
-    "clutch.a2l": "ASAM MCD-2 MC description of the tables (CHARACTERISTICs) and signals (MEASUREMENTs)",
+    "clutch.a2l": "ASAM MCD-2 MC description of the calibration and the tables (CHARACTERISTICs) and signals "
+                  "(MEASUREMENTs)",
     "DEVIATIONS.md": "the MISRA C 2012 deviations, each with its reason",
     "README.md": "this file",
     "manifest.json": "SHA-256 of every other file, of the vehicle file, and the generator version",
@@ -168,8 +169,6 @@ def handoff_context(spec: Spec, file_names: list[str]) -> dict[str, Any]:
     ctx["datatype"] = A2L_DATATYPE
     ctx["phase_docs"] = phase_docs(spec["design"])
     ctx["memory"] = struct_layout(int(spec["design"]["delay_steps"]), len(spec["launch"]["pedal"]))
-    # The launch tables of clutch_ctrl.c: pedal, engine, engine slope, clutch, clutch slope, int32_t each.
-    ctx["launch_bytes"] = 5 * 4 * len(spec["launch"]["pedal"])
     cal_offsets = ctx["memory"][CAL_STRUCT]["offsets"]
     axes_of = {e["axis"] for e in spec["cal"]}
     ctx["cal_view"] = [{**e, "offset": cal_offsets[e["name"]], "datatype": A2L_DATATYPE[e["ctype"]],

@@ -36,6 +36,7 @@ def _pack(fw_dir: Path, out_dir: Path, cwd: Path) -> bytes:
     assert res.returncode == 0, res.stderr
     (path,) = out_dir.glob("*.tar.gz")
     assert res.stdout.split()[0] == str(path)
+    assert sorted(p.name for p in out_dir.iterdir()) == [path.name, path.name + ".sha256"]
     return path.read_bytes()
 
 
@@ -86,3 +87,20 @@ def test_make_dist_packs_the_regenerated_firmware() -> None:
     regen = next(i for i, line in enumerate(lines) if "clutchgen firmware --out firmware" in line)
     pack = next(i for i, line in enumerate(lines) if "clutchgen dist firmware --out dist" in line)
     assert regen < pack
+
+
+def test_sha256_file_beside_the_tarball_verifies_with_sha256sum(tmp_path: Path, fw_default: Built) -> None:
+    """`sha256sum -c` (coreutils, not the generator) accepts the .sha256 in the tarball's folder, and
+    rejects it once the tarball is altered."""
+    from helpers.ecu_tools import need
+
+    need("sha256sum")
+    data = _pack(fw_default.path, tmp_path / "dist", tmp_path)
+    (path,) = (tmp_path / "dist").glob("*.tar.gz")
+    sums = path.with_name(path.name + ".sha256")
+    assert sums.read_text() == f"{hashlib.sha256(data).hexdigest()}  {path.name}\n"
+    ok = subprocess.run(["sha256sum", "-c", sums.name], cwd=path.parent, capture_output=True, text=True, check=False)
+    assert ok.returncode == 0 and f"{path.name}: OK" in ok.stdout, ok.stdout + ok.stderr
+    path.write_bytes(data[:-1] + bytes([data[-1] ^ 1]))
+    bad = subprocess.run(["sha256sum", "-c", sums.name], cwd=path.parent, capture_output=True, text=True, check=False)
+    assert bad.returncode != 0

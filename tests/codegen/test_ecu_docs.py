@@ -65,7 +65,7 @@ def test_readme_signals_agree_with_interface_json(variants: dict[str, Built], va
 def test_readme_tables_axes_and_phases_agree_with_interface_json(variants: dict[str, Built], variant: str) -> None:
     b = variants[variant]
     doc, readme = _interface(b), _readme(b)
-    tables = {r["table"]: r for r in markdown_table(readme, "## Calibration tables")}
+    tables = {r["table"]: r for r in markdown_table(readme, "### Optimal tables")}
     assert sorted(tables) == sorted(doc["tables"])
     for name, t in doc["tables"].items():
         r = tables[name]
@@ -91,7 +91,8 @@ def test_readme_tables_axes_and_phases_agree_with_interface_json(variants: dict[
     assert period_us is not None and f"`CLUTCH_CTRL_PERIOD_US` = {period_us.group(1)} us" in readme
     assert math.isclose(int(period_us.group(1)) * 1e-6, doc["period_s"])
     memory = {r["what"]: r["bytes"] for r in markdown_table(readme, "## Memory")}
-    assert int(memory["calibration tables"]) == sum(t["bytes"] for t in doc["tables"].values())
+    assert int(memory["optimal tables"]) == sum(t["bytes"] for t in doc["tables"].values())
+    assert int(memory["calibration `clutch_cal`"]) == b.ffi.sizeof("clutch_cal_t")
 
 
 def test_readme_lists_every_file_and_the_host_sizeof(fw_default: Built) -> None:
