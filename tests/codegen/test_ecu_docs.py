@@ -92,7 +92,7 @@ def test_readme_tables_axes_and_phases_agree_with_interface_json(variants: dict[
     assert math.isclose(int(period_us.group(1)) * 1e-6, doc["period_s"])
     memory = {r["what"]: r["bytes"] for r in markdown_table(readme, "## Memory")}
     assert int(memory["optimal tables"]) == sum(t["bytes"] for t in doc["tables"].values())
-    assert int(memory["calibration `clutch_cal`"]) == b.ffi.sizeof("clutch_cal_t")
+    assert int(memory["calibration clutch_cal"]) == b.ffi.sizeof("clutch_cal_t")
 
 
 def test_readme_lists_every_file_and_the_host_sizeof(fw_default: Built) -> None:
