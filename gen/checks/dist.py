@@ -4,8 +4,8 @@ The archive holds one top folder, ``clutch-firmware-<vehicle>-<version>/``
 (read from the folder's manifest.json), with every file of the firmware
 folder and ``SHA256SUMS`` (``sha256sum`` format, so ``sha256sum -c SHA256SUMS``
 checks an unpacked copy); beside the tarball, ``<tarball>.sha256`` holds its own digest in the
-same format (``sha256sum -c <tarball>.sha256`` in its folder checks the download). It depends only on the files' names and contents:
-entries sorted by name, ustar format, mtime 0, uid and gid 0, no user or group
+same format (``sha256sum -c <tarball>.sha256`` in its folder checks the download). It depends
+only on the files' names and contents: entries sorted by name, ustar format, mtime 0, uid and gid 0, no user or group
 names, mode 0644 (0755 for the folder), gzip with mtime 0 and no file name.
 Two runs on two copies of the same folder give the same bytes.
 """

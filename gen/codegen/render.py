@@ -29,7 +29,8 @@ from gen.codegen.spectypes import Const, Range, Spec
 TEMPLATE_DIR = Path(str(resources.files("gen.templates")))
 #: C sources and headers, in build order.
 C_TEMPLATES = (
-    "clutch_fixed.h", "clutch_consts.h", "clutch_cal.h", "clutch_cal.c", "clutch_tables.h", "clutch_tables.c", "clutch_interp.h", "clutch_interp.c",
+    "clutch_fixed.h", "clutch_consts.h", "clutch_cal.h", "clutch_cal.c",
+    "clutch_tables.h", "clutch_tables.c", "clutch_interp.h", "clutch_interp.c",
     "clutch_observer.h", "clutch_observer.c", "clutch_predictor.h", "clutch_predictor.c",
     "clutch_stab.h", "clutch_stab.c", "clutch_ctrl.h", "clutch_ctrl.c",
 )

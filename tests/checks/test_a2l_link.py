@@ -136,6 +136,7 @@ def test_linked_calibration_bytes_are_the_compiled_values(linked: Path, fw_defau
     cal = fw_default.lib.clutch_cal
     for m in layout.CAL_MEMBERS:
         symbol, offset, nbytes, dtype = a2l_links[f"{layout.CAL_GLOBAL}.{m.name}"]
+        assert symbol == layout.CAL_GLOBAL
         raw = elf_bytes(linked, base + offset, nbytes)
         n = nbytes // ASAM_BYTES[dtype]
         got = list(struct.unpack(f"<{n}{ASAM_STRUCT[dtype]}", raw))
