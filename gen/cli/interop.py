@@ -1,4 +1,5 @@
-"""The interop subcommands: fmu (an FMI 2.0 co-simulation FMU) and replay (a recorded MDF4 log through the C)."""
+"""The interop subcommands: fmu (an FMI 2.0 co-simulation FMU), replay (a recorded MDF4 log through the C) and
+a2l-addresses (clutch.a2l with the addresses of the ECU's linked ELF)."""
 
 from __future__ import annotations
 
@@ -42,6 +43,26 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_a2l_addresses(args: argparse.Namespace) -> int:
+    """Write the A2L with every address taken from the ELF's symbols and the A2L's SYMBOL_LINKs."""
+    from pathlib import Path
+
+    from gen.errors import UserError
+    from gen.interop.a2l import elf_symbols, fill_addresses
+
+    targets = output_targets(args, ("out", "--out", False))
+    data = {}
+    for option, name in (("A2L", args.a2l), ("ELF", args.elf)):
+        try:
+            data[option] = Path(name).read_bytes()
+        except OSError as exc:
+            raise UserError(name, option, f"expected a readable file ({exc.strerror or exc})") from exc
+    text, n = fill_addresses(data["A2L"].decode("latin-1"), elf_symbols(data["ELF"], args.elf), args.elf)
+    commit_outputs(args, [(targets[0], text.encode("latin-1"))])
+    say(args, f"wrote {args.out}: {n} addresses from the symbols of {args.elf}")
+    return 0
+
+
 def register(sub: Any) -> None:
     """Add the interop subcommands to the subparsers sub."""
     p = sub.add_parser("fmu", help="pack the generated C as an FMI 2.0 co-simulation FMU",
@@ -64,3 +85,14 @@ def register(sub: Any) -> None:
                    help="[channels] signal = \"log channel name\" for the channels named otherwise")
     p.add_argument("--out", metavar="DIR", required=True, help="output folder (replaced as a whole)")
     p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("a2l-addresses", help="fill clutch.a2l's addresses from the ECU's linked ELF",
+                       description="Read the symbol table of ELF (the ECU's linked executable) and write A2L to "
+                       "--out with the address of every CHARACTERISTIC, AXIS_PTS and MEASUREMENT (ECU_ADDRESS) "
+                       "set to its SYMBOL_LINK's symbol plus offset; nothing else of the A2L changes.")
+    p.add_argument("a2l", metavar="A2L", help="clutch.a2l of the generated firmware")
+    p.add_argument("elf", metavar="ELF", help="the linked executable holding the firmware and its globals")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.add_argument("--force", action="store_true", help="replace --out even when clutchgen did not write it")
+    p.add_argument("--out", metavar="FILE", required=True, help="the A2L to write (e.g. clutch_ecu.a2l)")
+    p.set_defaults(func=cmd_a2l_addresses)
