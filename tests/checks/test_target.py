@@ -96,8 +96,11 @@ def test_sizes_and_no_static_ram(builds: dict[str, TargetBuild], fw_default: Bui
     assert all(o.ram == 0 for o in b.objects.values()), {n: o.ram for n, o in b.objects.items()}
     assert b.objects["clutch_tables.c"].rodata == sum(t["bytes"] for t in doc["tables"].values())
     assert b.objects["clutch_tables.c"].text == 0
+    # the calibration: data only, the one const global, as large as the target's clutch_cal_t
+    assert b.objects["clutch_cal.c"].text == 0
+    assert b.objects["clutch_cal.c"].rodata == b.sizeof["clutch_cal_t"]
     for name, o in b.objects.items():
-        if name != "clutch_tables.c":
+        if name not in ("clutch_tables.c", "clutch_cal.c"):
             assert o.text > 0, name
     assert b.flash == sum(o.text + o.rodata for o in b.objects.values())
 
@@ -118,9 +121,10 @@ def test_struct_sizes_and_offsets_match_the_readme(builds: dict[str, TargetBuild
         rows = markdown_table(readme.replace("`", ""), heading)
         for r in rows:
             assert int(r["offset in struct"]) == b.probed[f"offsetof({struct}, {r['signal']})"], r["signal"]
-    # and so do the SYMBOL_LINK offsets of clutch.a2l's MEASUREMENTs
+    # and so do the SYMBOL_LINK offsets of clutch.a2l's MEASUREMENTs and of the calibration's objects
     a2l = fw_default.fw.files["clutch.a2l"].decode()
-    links = re.findall(r"/begin MEASUREMENT (\w+)\.(\w+) .*?SYMBOL_LINK \"(\w+)\" (\d+)", a2l, re.S)
+    links = re.findall(r"/begin (?:MEASUREMENT|CHARACTERISTIC|AXIS_PTS) (\w+)\.(\w+) .*?SYMBOL_LINK \"(\w+)\" (\d+)",
+                       a2l, re.S)
     assert len(links) == len(b.probed) - len(PROBED_STRUCTS)
     for instance, member, symbol, offset in links:
         assert instance == symbol
