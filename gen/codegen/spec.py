@@ -261,8 +261,6 @@ def _ctrl_consts(b: Builder, veh: Vehicle, d: ControllerDesign, inputs: list[Sig
     c.add("KCORR_ONE", q(1.0, KCORR_FRAC), "int32_t", "k_corr = 1, Q14")
     c.add("STALL_GUARD", q(d.stall_guard, fs), "int32_t", f"stall guard {d.stall_guard:g} rad/s, Q{fs}")
     c.add("STALL_MARGIN", q(d.stall_margin, fs), "int32_t", f"stall guard's margin {d.stall_margin:g} rad/s, Q{fs}")
-    c.add("STALL_RESUME", c.items["STALL_GUARD"]["value"] + c.items["STALL_MARGIN"]["value"], "int32_t",
-          f"stall guard plus its margin (the C adds the two), {d.stall_guard + d.stall_margin:g} rad/s, Q{fs}")
     c.add("FALLBACK_STEP", max(1, q(d.fallback_rate * d.period, ft)), "int32_t",
           f"fallback clutch torque change per period ({d.fallback_rate:g} N m/s), Q{ft}")
     timeout = round(d.open_loop_timeout / d.period)

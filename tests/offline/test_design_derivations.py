@@ -157,24 +157,28 @@ def test_table_time_step_and_horizon_in_periods(car: tuple[Vehicle, ControllerDe
     assert d.horizon_steps == H / T
 
 
-def test_launch_table_slopes_in_the_spec(car: tuple[Vehicle, ControllerDesign]) -> None:
-    """The stored segment slopes reproduce the configured breakpoints: value(p_i) + slope_i (p_{i+1} - p_i)
-    lands on value(p_{i+1}) to within the formats' resolution (derived from LAUNCH_SLOPE_SHIFT)."""
+def test_launch_tables_interpolate_the_configured_breakpoints(car: tuple[Vehicle, ControllerDesign]) -> None:
+    """Inside every segment, the twin's launch look-up (bit-exact with the C) is the straight line between the
+    configured breakpoints to within the formats' resolution: the Q15 pedal axis (half an lsb per breakpoint,
+    one for the floor of the weight) times the segment's slope, plus the torque samples' rounding."""
     from gen.codegen.firmware import generate
+    from gen.twins.twin import Twin
 
     veh, _ = car
     spec = generate(veh).spec
-    tables = spec["launch"]["tables"] if "tables" in spec["launch"] else spec["launch"]
-    shift = spec["consts"]["LAUNCH_SLOPE_SHIFT"]["value"]
+    twin = Twin(spec)
     ft = spec["fmt"]["torque"]["frac"]
+    ps = [Fraction(p) for p in veh.launch.pedal]
     for key, ys in (("engine", veh.launch.engine_torque), ("clutch", veh.launch.clutch_torque)):
-        slopes = tables[f"{key}_slope"]
-        ps = veh.launch.pedal
         for i in range(len(ps) - 1):
-            # the slope is stored in torque lsb per Q15 pedal lsb, times 2^shift
-            slope = Fraction(slopes[i], 2 ** (ft - 15 + shift))  # N m per unit pedal
-            want = Fraction(ys[i + 1] - ys[i]) / (Fraction(ps[i + 1]) - Fraction(ps[i]))
-            assert abs(slope - want) <= Fraction(1, 2 ** (ft - 15 + shift)), (key, i)
+            slope = (Fraction(ys[i + 1]) - Fraction(ys[i])) / (ps[i + 1] - ps[i])
+            for frac in (Fraction(1, 4), Fraction(1, 2), Fraction(7, 8)):
+                p = ps[i] + frac * (ps[i + 1] - ps[i])
+                raw = round(p * 2**15)
+                want = Fraction(ys[i]) + slope * (Fraction(raw, 2**15) - ps[i])
+                got = Fraction(twin.launch_lookup(raw, key), 2**ft)
+                tol = abs(slope) * Fraction(3, 2**16) + Fraction(2, 2**ft)
+                assert abs(got - want) <= tol, (key, i, frac, float(got), float(want))
 
 
 def test_the_pole_is_limited_by_lambda_max() -> None:
