@@ -35,4 +35,6 @@ CLUTCH_CAL_SECTION const clutch_cal_t clutch_cal = {
     .stab_kp = 82831512,
     .stab_limit = 41943040,
     .open_loop_timeout = 600U,
+    .can_timeout = 20U,
+    .abort_step = 2621440,
 };

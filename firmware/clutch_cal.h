@@ -99,6 +99,13 @@ typedef struct {
     /** time in phase 1 after which the fallback takes over: uint16_t controller periods, physical =
      * raw x 0.005 [s]; limits 0.005 .. 327.67 [s] (raw 1 .. 65534) */
     uint16_t open_loop_timeout;
+    /** time without a fresh engine frame (alive counter unmoved) that is a CAN timeout: uint16_t
+     * controller periods, physical = raw x 0.005 [s]; limits 0.02 .. 0.15 [s] (raw 4 .. 30) */
+    uint16_t can_timeout;
+    /** clutch torque rate of an aborted launch (phase 5), opening the clutch: int32_t Q21 per
+     * controller period, physical = raw x 9.53674316e-05 [N m/s]; limits 9.53674316e-05 .. 50000 [N
+     * m/s] (raw 1 .. 524288000) */
+    int32_t abort_step;
 } clutch_cal_t;
 
 /** The calibration the controller reads (clutch_cal.c). */

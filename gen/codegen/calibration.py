@@ -55,9 +55,13 @@ def _formats(consts: dict[str, Const], fs: int, ft: int) -> dict[str, str]:
     }
 
 
-def _limits(d: ControllerDesign, pedal: Signal) -> dict[str, Callable[[float], float]]:
-    """Each limit's physical value [the member's unit], given the member's factor (one raw count)."""
+def _limits(d: ControllerDesign, pedal: Signal, can_period: float) -> dict[str, Callable[[float], float]]:
+    """Each limit's physical value [the member's unit], given the member's factor (one raw count).
+
+    The CAN timeout spans 2 to 15 CAN periods: one lost frame rides through, and the 4-bit alive
+    counter cannot tell 16 lost frames from none (as the vehicle file's check)."""
     return {
+        "can_timeout_min": lambda f: 2.0 * can_period, "can_timeout_max": lambda f: 15.0 * can_period,
         "0": lambda f: 0.0, "1": lambda f: 1.0, "pedal_max": lambda f: pedal["max"],
         "torque_max": lambda f: d.torque_max, "clamp_torque": lambda f: d.clamp_torque,
         "speed_max": lambda f: d.speed_max, "step_weight": lambda f: f, "step_min": lambda f: f,
@@ -67,10 +71,11 @@ def _limits(d: ControllerDesign, pedal: Signal) -> dict[str, Callable[[float], f
 
 
 def cal_entries(d: ControllerDesign, consts: dict[str, Const], launch: LaunchTables, pedal: Signal,
-                fs: int, ft: int) -> list[CalEntry]:
-    """The members of clutch_cal_t in declaration order; OverflowError naming the constant when a
-    derived value lies outside its limits."""
-    factors, formats, limits = _factors(d, consts, fs, ft), _formats(consts, fs, ft), _limits(d, pedal)
+                can_period: float, fs: int, ft: int) -> list[CalEntry]:
+    """The members of clutch_cal_t in declaration order (can_period: the engine frames' period [s]);
+    OverflowError naming the constant when a derived value lies outside its limits."""
+    factors, formats = _factors(d, consts, fs, ft), _formats(consts, fs, ft)
+    limits = _limits(d, pedal, can_period)
     tables = {"pedal": launch["pedal"], "engine": launch["engine"], "clutch": launch["clutch"]}
     out: list[CalEntry] = []
     for m in layout.CAL_MEMBERS:

@@ -203,6 +203,10 @@ class Design(TypedDict):
     fallback_ratio: float
     stall_margin: float
     fallback_rate: float
+    abort_rate: float
+    can_timeout: float
+    can_period: float
+    can_timeout_steps: int
 
 
 class Spec(TypedDict):

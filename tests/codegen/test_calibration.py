@@ -33,6 +33,7 @@ def _vehicle_values(b: Built) -> dict[str, float | list[float]]:
         "lock_slip": c.lock_slip, "stall_guard": c.stall_guard, "stall_margin": c.stall_margin,
         "fallback_ratio": c.fallback_ratio, "kcorr_min": st.k_corr_min, "kcorr_max": st.k_corr_max,
         "stab_kp": j_s / st.time_constant, "stab_limit": st.limit, "open_loop_timeout": c.open_loop_timeout,
+        "can_timeout": v.can.timeout, "abort_step": c.abort_rate,
     }
 
 
