@@ -47,7 +47,7 @@ typedef struct {
     /** open-loop engine torque request over the pedal: int32_t Q21, physical = raw x 4.76837158e-07
      * [N m], over launch_pedal; limits 0 .. 250 [N m] (raw 0 .. 524288000) */
     int32_t launch_engine[CLUTCH_LAUNCH_N];
-    /** open-loop clutch torque target over the pedal (the command saturates at clamp_torque):
+    /** open-loop clutch torque target over the pedal; the command saturates at clamp_torque:
      * int32_t Q21, physical = raw x 4.76837158e-07 [N m], over launch_pedal; limits 0 .. 250 [N m]
      * (raw 0 .. 524288000) */
     int32_t launch_clutch[CLUTCH_LAUNCH_N];
@@ -93,8 +93,8 @@ typedef struct {
      * STAB_KP_SHIFT = 24, physical = raw x 1.49011612e-08 [N m s/rad]; limits 0 .. 24.6857143 [N m
      * s/rad] (raw 0 .. 1656630242) */
     int32_t stab_kp;
-    /** bound of the stabiliser's correction |Gamma_stab|: int32_t Q21, physical = raw
-     * x 4.76837158e-07 [N m]; limits 0 .. 250 [N m] (raw 0 .. 524288000) */
+    /** bound of the magnitude of the stabiliser's correction Gamma_stab: int32_t Q21, physical =
+     * raw x 4.76837158e-07 [N m]; limits 0 .. 250 [N m] (raw 0 .. 524288000) */
     int32_t stab_limit;
     /** time in phase 1 after which the fallback takes over: uint16_t controller periods, physical =
      * raw x 0.005 [s]; limits 0.005 .. 327.67 [s] (raw 1 .. 65534) */

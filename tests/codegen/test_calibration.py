@@ -151,3 +151,20 @@ def test_twin_follows_a_recalibration(fw_default: Built) -> None:
     p0, p1 = entries["launch_pedal"]["values"][:2]
     for p in (p0, p0 + 1, (p0 + p1) // 2, p1 - 1):
         assert twin.launch_lookup(p, "engine") == ((p - p0) << 15) // (p1 - p0)
+
+
+def test_readme_calibration_table_is_the_compiled_global(fw_default: Built, a2l_objects: dict[str, Any]) -> None:
+    """firmware/README.md's Calibration table: one row per member, its values the compiled global's through the
+    A2L's conversion (6 significant digits), its limits the A2L's."""
+    from helpers.ecu_tools import markdown_table, numbers
+
+    rows = {r["member"]: r for r in markdown_table(fw_default.fw.files["README.md"].decode(), "## Calibration")}
+    assert sorted(rows) == sorted(m.name for m in layout.CAL_MEMBERS)
+    cal = fw_default.lib.clutch_cal
+    for m in layout.CAL_MEMBERS:
+        obj = a2l_objects[f"clutch_cal.{m.name}"]
+        raw = getattr(cal, m.name)
+        raws = list(raw) if m.length is not None else [raw]
+        want = [float(obj.compuMethod.int_to_physical(r)) for r in raws]
+        assert numbers(rows[m.name]["value"]) == pytest.approx(want, rel=1e-5, abs=1e-9), m.name
+        assert numbers(rows[m.name]["limits"]) == pytest.approx([obj.lowerLimit, obj.upperLimit], rel=1e-5), m.name

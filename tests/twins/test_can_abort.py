@@ -53,7 +53,8 @@ def test_timeout_after_can_timeout_without_a_fresh_frame_goes_to_the_fallback_at
                             for x in launch[k2:]]
     outs, _ = run_both(b, frozen)
     # The last fresh frame is at or before k2 - 1; the phase stays 2 for fewer than timeout periods after it.
-    last = max(i for i in range(k2) if i == 0 or launch[i]["engine_frame_counter"] != launch[i - 1]["engine_frame_counter"])
+    last = max(i for i in range(k2)
+               if i == 0 or launch[i]["engine_frame_counter"] != launch[i - 1]["engine_frame_counter"])
     assert all(o["phase"] == Phase.OPTIMAL for o in outs[k2:last + n_to])
     assert all(o["phase"] == Phase.FALLBACK for o in outs[last + n_to:])
     lsb = _lsb(b, "clutch_torque_cmd")
