@@ -12,6 +12,11 @@ folder) and swaps them all in with SIGINT blocked (:func:`gen.interrupt.committi
 renameat2(RENAME_EXCHANGE) each where Linux has it; if one swap fails, those already made are
 swapped back. A folder that holds the current directory (``--out .``) or is a mount point cannot
 be renamed: it is updated file by file in place, each file atomically.
+
+:func:`work_folder` is the same for a tool that fills its output while it runs (``clutchgen fuzz``
+and ``prove``: builds, corpus, reports): it is claimed like any folder output before the work, the
+work happens in a staging folder beside it, and the whole folder, with its manifest, is swapped in
+when the work ends.
 """
 
 from __future__ import annotations
@@ -21,8 +26,11 @@ import hashlib
 import json
 import os
 import shutil
+import tarfile
 import tempfile
 import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -128,7 +136,7 @@ def foreign_file(path: Path) -> bool:
 
     clutchgen's files: an empty file, an .npz with clutchgen's metadata, an FMU whose
     modelDescription.xml names clutchgen as its generation tool, an MDF4 log whose header
-    comment names it.
+    comment names it, a firmware tarball of ``clutchgen dist``.
     """
     if not path.exists() or (path.is_file() and path.stat().st_size == 0):
         return False
@@ -148,7 +156,21 @@ def foreign_file(path: Path) -> bool:
             head = f.read(MDF_HEAD)
     except OSError:
         return True
+    if head.startswith(b"\x1f\x8b"):
+        return not _dist_tarball(path)
     return not (head.startswith(b"MDF     ") and b"<tool_id>clutchgen</tool_id>" in head)
+
+
+def _dist_tarball(path: Path) -> bool:
+    """Whether ``path`` is a tarball of ``clutchgen dist``: one top folder clutch-firmware-*, with SHA256SUMS."""
+    try:
+        with tarfile.open(path, "r:gz") as tar:
+            names = tar.getnames()
+    except (OSError, tarfile.TarError, EOFError):
+        return False
+    top = names[0] if names else ""
+    return (top.startswith("clutch-firmware-") and "/" not in top and f"{top}/SHA256SUMS" in names
+            and all(n == top or n.startswith(f"{top}/") for n in names))
 
 
 # --------------------------------------------------------------------------- targets
@@ -334,6 +356,20 @@ def _commit_in_place(folder: Path, files: dict[str, bytes]) -> None:
                 shutil.rmtree(d, ignore_errors=True)
 
 
+def _tree_content(t: Target, content: bytes | dict[str, bytes]) -> dict[str, bytes]:
+    """A folder output's {relative path: bytes}; TypeError (a caller's bug, not a user's) otherwise."""
+    if not isinstance(content, dict):
+        raise TypeError(f"the folder output {t.path} needs {{relative path: bytes}}, got {type(content).__name__}")
+    return content
+
+
+def _file_content(t: Target, content: bytes | dict[str, bytes]) -> bytes:
+    """A file output's bytes; TypeError (a caller's bug, not a user's) otherwise."""
+    if not isinstance(content, bytes):
+        raise TypeError(f"the file output {t.path} needs bytes, got {type(content).__name__}")
+    return content
+
+
 def commit(outputs: list[tuple[Target, bytes | dict[str, bytes]]], force: bool = False) -> None:
     """Write every output (file bytes, or {relative path: bytes} for a folder), all or nothing.
 
@@ -348,11 +384,9 @@ def commit(outputs: list[tuple[Target, bytes | dict[str, bytes]]], force: bool =
             if t.folder and _in_place(t.path):
                 continue
             if t.folder:
-                assert isinstance(content, dict)
-                swaps.append(_Swap(t.path, _stage_tree(t.path, content)))
+                swaps.append(_Swap(t.path, _stage_tree(t.path, _tree_content(t, content))))
             else:
-                assert isinstance(content, bytes)
-                swaps.append(_Swap(t.path, _stage_file(t.path, content)))
+                swaps.append(_Swap(t.path, _stage_file(t.path, _file_content(t, content))))
         if not in_place:
             with committing():
                 try:
@@ -367,8 +401,7 @@ def commit(outputs: list[tuple[Target, bytes | dict[str, bytes]]], force: bool =
                 raise UserError(str(in_place[0][0].path), in_place[0][0].option,
                                 "expected a folder that can be renamed when a command writes several outputs")
             t, content = in_place[0]
-            assert isinstance(content, dict)
-            _commit_in_place(t.path, content)
+            _commit_in_place(t.path, _tree_content(t, content))
     finally:
         for s in swaps:
             s.finish()
@@ -398,3 +431,67 @@ def write_tree_atomic(out_dir: Path, files: dict[str, bytes], force: bool = Fals
         raise UserError(str(out_dir), "", f"the folder {_parent(out_dir)} does not exist")
     commit([(Target(out_dir, "", folder=True), with_manifest(files, vehicle))], force)
 
+
+
+# --------------------------------------------------------------------------- a work folder
+
+
+def _prune_empty(folder: Path) -> None:
+    """Remove the empty folders below ``folder`` (a manifest lists files: an empty folder would be foreign)."""
+    for d in sorted((p for p in folder.rglob("*") if p.is_dir() and not p.is_symlink()),
+                    key=lambda p: len(p.parts), reverse=True):
+        if not any(True for _ in d.iterdir()):
+            d.rmdir()
+
+
+def _tree_files(folder: Path) -> dict[str, bytes]:
+    """{relative path: bytes} of every regular file below ``folder`` but its manifest."""
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and not p.is_symlink() and p.relative_to(folder).as_posix() != MANIFEST}
+
+
+@contextmanager
+def work_folder(target: Target, force: bool = False, keep: bool = False) -> Iterator[Path]:
+    """A folder output filled by a tool while it runs: yields the folder to work in, puts it in place at the end.
+
+    ``target`` is claimed first (:func:`check_targets`: absent, empty or a previous clutchgen
+    output, unless ``force``); the work happens in a staging folder beside it, which replaces
+    ``target`` with a manifest of every file when the block ends without an exception (and
+    nothing is written when it raises). ``keep`` starts the staging folder as a copy of a
+    previous clutchgen output (a fuzzing corpus that grows run after run); never of a folder
+    replaced by ``force``.
+    """
+    check_targets([target], force)
+    place = target.path
+    in_place = _in_place(place)
+    # Beside the place, so that one rename swaps it in; a folder that cannot be renamed is updated from
+    # a staging folder in the temporary directory.
+    stage = Path(tempfile.mkdtemp(prefix=f".{place.resolve().name}.", suffix=".tmp",
+                                  dir=None if in_place else _parent(place)))
+    try:
+        os.chmod(stage, 0o777 & ~_umask())  # mkdtemp makes it private; give it the usual mode
+        if keep and place.is_dir() and foreign_entry(place) is None:
+            for p in sorted(place.iterdir()):
+                if p.name == MANIFEST:
+                    continue
+                if p.is_dir() and not p.is_symlink():
+                    shutil.copytree(p, stage / p.name, symlinks=True)
+                else:
+                    shutil.copy2(p, stage / p.name, follow_symlinks=False)
+        yield stage
+        _prune_empty(stage)
+        files = _tree_files(stage)
+        if in_place:  # the current folder or a mount point: updated file by file
+            commit([(target, with_manifest(files))], force)
+            return
+        (stage / MANIFEST).write_bytes(tree_manifest(files))
+        check_targets([target], force)  # the user may have put files there while the work ran
+        swap = _Swap(place, stage)
+        try:
+            with committing():
+                swap.apply()
+        finally:
+            swap.finish()
+    finally:
+        if stage.exists():
+            shutil.rmtree(stage, ignore_errors=True)

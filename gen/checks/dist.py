@@ -20,7 +20,7 @@ import tarfile
 from pathlib import Path
 
 from gen.errors import UserError
-from gen.output import write_file_atomic
+from gen.output import Target, check_targets, commit
 
 #: Name of the checksum file added to the archive.
 SUMS = "SHA256SUMS"
@@ -82,18 +82,24 @@ def tarball(files: dict[str, bytes], top: str) -> bytes:
     return out.getvalue()
 
 
-def make_dist(fw_dir: Path, out_dir: Path) -> Path:
+def make_dist(fw_dir: Path, out_dir: Path, force: bool = False) -> Path:
     """Write <out_dir>/<package>.tar.gz of fw_dir and, beside it, <package>.tar.gz.sha256 (one
     ``sha256sum`` line naming the tarball by its file name, so ``sha256sum -c`` run in out_dir
-    checks it), each atomically; returns the tarball's path."""
+    checks it), both at once; returns the tarball's path.
+
+    A file of either name that is not a previous output of clutchgen dist is the user's: UserError,
+    nothing written, unless ``force``.
+    """
     top = package_name(fw_dir)
-    data = tarball(firmware_files(fw_dir), top)
     out_dir = Path(out_dir)
+    target = Target(out_dir / f"{top}.tar.gz", "--out", folder=False)
+    sums = Target(checksum_path(target.path), "--out", folder=False)
+    if out_dir.is_dir():
+        check_targets([target, sums], force)  # before the work
+    data = tarball(firmware_files(fw_dir), top)
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"{top}.tar.gz"
-    write_file_atomic(path, data)
-    write_file_atomic(checksum_path(path), sha256sums({path.name: data}))
-    return path
+    commit([(target, data), (sums, sha256sums({target.path.name: data}))], force)
+    return target.path
 
 
 def checksum_path(tarball_path: Path) -> Path:

@@ -86,6 +86,8 @@ class Builder:
         represents coef_max and the ranges hold for every c in 0 .. round(coef_max 2^s):
         any calibration inside the limits keeps them.
         """
+        if not math.isfinite(coef):
+            raise OverflowError(f"constant {name} = {coef:g}: {doc} is not a finite number")
         top = coef if coef_max is None else coef_max
         s_best, c_best = 1, 0
         for s in range(62, 0, -1):
@@ -94,7 +96,7 @@ class Builder:
                 s_best, c_best = s, c
                 break
         else:
-            raise OverflowError(f"{block}.{name}: no shift represents gain {top}")
+            raise OverflowError(f"constant {name} = {top:.9g}: no shift represents the gain in {block}")
         c_lo, c_hi = (c_best, c_best) if coef_max is None else (0, c_best)
         c_best = q(coef, f_out - f_in + s_best)
         per = "" if unit == "1" else f" {unit}"  # a ratio has no unit to print
@@ -359,7 +361,7 @@ def build_spec(veh: Vehicle, d: ControllerDesign, qt: QuantisedTables, version: 
         return _build_spec(veh, d, qt, version, tables_meta)
     except (OverflowError, ValueError) as exc:
         text = str(exc)
-        name = text.split()[1] if text.startswith("constant ") else text.split(":")[0]
+        name = text.split()[1] if text.startswith(("constant ", "shift ")) else text.split(":")[0]
         key = next((k for prefix, k in KEY_OF if name.upper().startswith(prefix.upper())), "")
         raise UserError(veh.source, key, f"expected values that fit the fixed-point formats ({text})") from exc
 
