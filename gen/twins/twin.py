@@ -328,11 +328,12 @@ class Twin:
         c = self.c
         if est <= 0:
             return c["KCORR_MAX"]
-        k = 0
+        k, rem = 0, cmd * 16384
         for bit in range(16):
-            cand = k | (0x8000 >> bit)
-            if cand * est <= cmd * 16384:
-                k = cand
+            part = est << (15 - bit)
+            if part <= rem:
+                rem -= part
+                k |= 0x8000 >> bit
         return sat(k, c["KCORR_MIN"], c["KCORR_MAX"])
 
     def _locked(self, s: Ctrl, pedal: int) -> None:
