@@ -42,6 +42,7 @@
  * on with its speed-based branches (fallback is one-way).
  */
 #include "clutch_ctrl.h"
+#include "clutch_cal.h"
 #include "clutch_consts.h"
 #include "clutch_fixed.h"
 #include "clutch_interp.h"
@@ -57,62 +58,18 @@
 #define OUT_TORQUE_SHIFT (14U)
 /** internal speed to the raw interface format */
 #define OUT_SPEED_SHIFT (14U)
-/** pedal 0.05 that starts a launch, Q15 */
-#define PEDAL_ON ((int32_t)1638)
-/** phase-1 clutch torque change per period (400 N m/s), Q21 */
-#define CLUTCH_STEP ((int32_t)4194304)
-/** phase-3 clutch torque change per period (150 N m/s), Q21 */
-#define CLOSE_STEP ((int32_t)1572864)
-/** clutch torque once locked 250 N m, Q21 */
-#define CLAMP_TORQUE ((int32_t)524288000)
 /** largest engine torque request, Q21 */
 #define ENGINE_CMD_MAX ((int32_t)524288000)
-/** engaged slip in phase 1, Q19 */
-#define LOCK_SLIP ((int32_t)1048576)
 /** smallest dGamma_c of the tables, Q21 */
 #define ACT_DG_MIN ((int32_t)10485760)
-/** lower bound of k_corr, Q14 */
-#define KCORR_MIN ((int32_t)8192)
-/** upper bound of k_corr, Q14 */
-#define KCORR_MAX ((int32_t)32768)
 /** k_corr = 1, Q14 */
 #define KCORR_ONE ((int32_t)16384)
-/** breakpoints of the launch tables */
-#define LAUNCH_N (5U)
-/** binary point of the launch table slopes */
-#define LAUNCH_SLOPE_SHIFT (18U)
-/** stall guard 58 rad/s, Q19 */
-#define STALL_GUARD ((int32_t)30408704)
-/** open-loop periods before the fallback (3 s) */
-#define OPEN_LOOP_TIMEOUT (600U)
-/** fallback clutch over engine torque = 0.9 as c / 2^s */
-#define FALLBACK_RATIO ((int32_t)1932735283)
 /** binary point of FALLBACK_RATIO */
-#define FALLBACK_RATIO_SHIFT (31U)
-/** stall guard plus its margin, 78 rad/s, Q19 */
-#define STALL_RESUME ((int32_t)40894464)
-/** fallback clutch torque change per period (40 N m/s), Q21 */
-#define FALLBACK_STEP ((int32_t)419430)
+#define FALLBACK_RATIO_SHIFT (30U)
 /** the 4 bits of the engine frames' alive counter */
 #define CAN_COUNTER_MASK (15U)
 /** can_counter before the first frame since clutch_ctrl_init (no counter value) */
 #define CAN_COUNTER_NONE (16U)
-/** periods without a fresh engine frame that are a CAN timeout (0.1 s) */
-#define CAN_TIMEOUT_STEPS (20U)
-/** aborted clutch torque change per period (250 N m/s), Q21 */
-#define ABORT_STEP ((int32_t)2621440)
-
-/* Open-loop launch tables over the pedal [Q15]: breakpoints, values and the
- * slope of each segment (a gain from pedal Q15 to torque Q21). */
-static const int32_t LAUNCH_PEDAL[LAUNCH_N] = { 3277, 9830, 16384, 22938, 32768 };
-static const int32_t LAUNCH_ENGINE[LAUNCH_N] = { 73400320, 104857600, 146800640, 188743680,
-                                                 241172480 };
-static const int32_t LAUNCH_ENGINE_SLOPE[LAUNCH_N] = { 1258291200, 1677721600, 1677721600,
-                                                       1398101333, 0 };
-static const int32_t LAUNCH_CLUTCH[LAUNCH_N] = { 132120576, 157286400, 188743680, 220200960,
-                                                 262144000 };
-static const int32_t LAUNCH_CLUTCH_SLOPE[LAUNCH_N] = { 1006632960, 1258291200, 1258291200,
-                                                       1118481067, 0 };
 
 void clutch_ctrl_init(clutch_ctrl_t *c)
 {
@@ -143,10 +100,10 @@ void clutch_ctrl_abort(clutch_ctrl_t *c)
     c->phase = CLUTCH_PHASE_ABORTED;
 }
 
-/* A CAN timeout: no fresh engine frame for CAN_TIMEOUT_STEPS periods. */
+/* A CAN timeout: no fresh engine frame for the calibration's can_timeout periods. */
 static int32_t can_timed_out(const clutch_ctrl_t *c)
 {
-    return ((uint32_t)c->can_age >= CAN_TIMEOUT_STEPS) ? 1 : 0;
+    return ((uint32_t)c->can_age >= (uint32_t)clutch_cal.can_timeout) ? 1 : 0;
 }
 
 /* The engine frame of this period: a new one when the alive counter moved (or
@@ -173,25 +130,56 @@ static void can_receive(clutch_ctrl_t *c, const clutch_ctrl_in_t *in)
     }
 }
 
-/* Piecewise-linear table over the pedal, constant beyond its end breakpoints. */
-static int32_t launch_lookup(int32_t pedal, const int32_t y[], const int32_t slope[])
+/* Where a pedal lies on the launch tables' axis: breakpoints i and j = i + 1 (j = i past the last)
+ * and the weight of j, Q15, 0 .. 32767 (0 below the first breakpoint and from the last on). */
+typedef struct {
+    uint32_t i;
+    uint32_t j;
+    int32_t w;
+} launch_pos_t;
+
+/* The segment is the last breakpoint i at or below the pedal, so 0 <= num < den below: the weight
+ * num / den comes, Q15, from a bounded long division of 15 steps (no division instruction,
+ * Cortex-M0). The breakpoints are int16_t and the pedal 0 .. 32767, so num, den and the remainder
+ * doubled stay below 2^17 whatever the calibration holds. */
+static launch_pos_t launch_pos(int32_t pedal)
 {
-    int32_t v = y[0];
-    uint32_t i = LAUNCH_N;
-    /* The last breakpoint at or below the pedal, searched from the top: one product per call
-     * (a 64-bit product is a library call on the Cortex-M0). */
-    while ((i > 0U) && (pedal < LAUNCH_PEDAL[i - 1U])) {
-        i--;
+    launch_pos_t p;
+    uint32_t k;
+    int32_t num;
+    int32_t den;
+    int32_t rem;
+    p.i = 0U;
+    p.w = 0;
+    for (k = 1U; k < CLUTCH_LAUNCH_N; k++) {
+        if (pedal >= (int32_t)clutch_cal.launch_pedal[k]) {
+            p.i = k;
+        }
     }
-    if (i == LAUNCH_N) {
-        v = y[LAUNCH_N - 1U]; /* at or beyond the last breakpoint: constant */
-    } else if (i > 0U) {
-        v = y[i - 1U] +
-            (int32_t)cf_gain(pedal - LAUNCH_PEDAL[i - 1U], slope[i - 1U], LAUNCH_SLOPE_SHIFT);
-    } else {
-        /* below the first breakpoint: y[0] */
+    p.j = ((p.i + 1U) < CLUTCH_LAUNCH_N) ? (p.i + 1U) : p.i;
+    if ((p.j > p.i) && (pedal >= (int32_t)clutch_cal.launch_pedal[p.i])) {
+        num = pedal - (int32_t)clutch_cal.launch_pedal[p.i];
+        den = (int32_t)clutch_cal.launch_pedal[p.j] - (int32_t)clutch_cal.launch_pedal[p.i];
+        rem = num;
+        for (k = 0U; k < 15U; k++) {
+            /* One quotient bit: double the remainder (and the quotient), subtract den if it fits.
+             */
+            rem = rem * 2;
+            p.w = p.w * 2;
+            if (rem >= den) {
+                rem = rem - den;
+                p.w = p.w + 1;
+            }
+        }
     }
-    return v;
+    return p;
+}
+
+/* Piecewise-linear table y (Q21) over the pedal axis, constant beyond its end breakpoints,
+ * saturated to 0 .. ENGINE_CMD_MAX (the calibration limits of both tables). */
+static int32_t launch_at(const launch_pos_t *p, const int32_t y[])
+{
+    return cf_sat32((int64_t)cf_lerp(y[p->i], y[p->j], p->w), 0, ENGINE_CMD_MAX);
 }
 
 /* x moved towards target by at most step (a rate limit). */
@@ -210,13 +198,13 @@ static int32_t toward(int32_t x, int32_t target, int32_t step)
     return r;
 }
 
-/* k_corr = cmd / est in Q14, limited to [KCORR_MIN, KCORR_MAX], by a bounded
+/* k_corr = cmd / est in Q14, limited to the calibration's [kcorr_min, kcorr_max], by a bounded
  * bit-by-bit search on k est <= cmd 2^14: no division instruction (Cortex-M0). */
 static int32_t k_corr_of(int32_t cmd, int32_t est)
 {
     uint32_t k = 0U;
     uint32_t bit;
-    int32_t r = KCORR_MAX;
+    int32_t r = clutch_cal.kcorr_max;
     if (est > 0) {
         /* The remainder cmd 2^14 - k est (torque format + 14 fraction bits): the search's test
          * (k + 2^b) est <= cmd 2^14 is 2^b est <= remainder, a shift and a compare instead of a
@@ -234,23 +222,23 @@ static int32_t k_corr_of(int32_t cmd, int32_t est)
             }
             part >>= 1U;
         }
-        r = cf_sat32((int64_t)k, KCORR_MIN, KCORR_MAX);
+        r = cf_sat32((int64_t)k, clutch_cal.kcorr_min, clutch_cal.kcorr_max);
     }
     return r;
 }
 
 static void step_optimal(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t omega_pred);
 
-static void step_locked(clutch_ctrl_t *c, int32_t pedal)
+static void step_locked(clutch_ctrl_t *c, int32_t pedal, const launch_pos_t *lp)
 {
     int32_t request = 0; /* pedal released: no engine torque */
-    if (pedal >= PEDAL_ON) {
-        request = launch_lookup(pedal, LAUNCH_ENGINE, LAUNCH_ENGINE_SLOPE);
+    if (pedal >= clutch_cal.pedal_on) {
+        request = launch_at(lp, clutch_cal.launch_engine);
     }
     c->phase = CLUTCH_PHASE_LOCKED;
-    c->clutch_cmd = toward(c->clutch_cmd, CLAMP_TORQUE, CLOSE_STEP);
+    c->clutch_cmd = toward(c->clutch_cmd, clutch_cal.clamp_torque, clutch_cal.close_step);
     /* The driver gets the engine back at the launch rate. */
-    c->engine_cmd = toward(c->engine_cmd, request, CLUTCH_STEP);
+    c->engine_cmd = toward(c->engine_cmd, request, clutch_cal.clutch_step);
 }
 
 /* Fallback (phase 4), reached when the engine speed estimate falls under the
@@ -263,24 +251,26 @@ static void step_locked(clutch_ctrl_t *c, int32_t pedal)
  * - after a CAN timeout: as under the guard, the speed being unknown.
  * The slip closing (y1 <= lock_slip) ends it in phase 3, but not on the slip of a
  * timed-out engine speed. */
-static void step_fallback(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t omega_pred)
+static void step_fallback(clutch_ctrl_t *c, int32_t pedal, const launch_pos_t *lp, int32_t y1,
+                          int32_t omega_pred)
 {
-    int32_t gamma_e = launch_lookup(pedal, LAUNCH_ENGINE, LAUNCH_ENGINE_SLOPE);
+    int32_t gamma_e = launch_at(lp, clutch_cal.launch_engine);
     int32_t timed_out = can_timed_out(c);
     c->phase = CLUTCH_PHASE_FALLBACK;
     c->engine_cmd = gamma_e;
-    if ((y1 <= LOCK_SLIP) && (timed_out == 0)) {
+    if ((y1 <= clutch_cal.lock_slip) && (timed_out == 0)) {
         /* The slip closed: phase 3 moves the clutch from this period on, so that
          * the switch period carries one rate limit, not two. */
-        step_locked(c, pedal);
-    } else if ((timed_out != 0) || (omega_pred < STALL_GUARD)) {
+        step_locked(c, pedal, lp);
+    } else if ((timed_out != 0) || (omega_pred < clutch_cal.stall_guard)) {
         /* After a CAN timeout the engine speed is unknown: only the branch that holds the
          * clutch below the engine torque keeps the engine from stalling at any speed. */
         c->clutch_cmd =
-            toward(c->clutch_cmd, (int32_t)cf_gain(gamma_e, FALLBACK_RATIO, FALLBACK_RATIO_SHIFT),
-                   CLUTCH_STEP);
-    } else if (omega_pred > STALL_RESUME) {
-        c->clutch_cmd = toward(c->clutch_cmd, CLAMP_TORQUE, FALLBACK_STEP);
+            toward(c->clutch_cmd,
+                   (int32_t)cf_gain(gamma_e, clutch_cal.fallback_ratio, FALLBACK_RATIO_SHIFT),
+                   clutch_cal.clutch_step);
+    } else if (omega_pred > (clutch_cal.stall_guard + clutch_cal.stall_margin)) {
+        c->clutch_cmd = toward(c->clutch_cmd, clutch_cal.clamp_torque, clutch_cal.fallback_step);
     } else {
         /* Inside the hysteresis band: hold. */
     }
@@ -298,22 +288,23 @@ static void activate(clutch_ctrl_t *c, int32_t gamma_e0, const clutch_cell_t *ce
 
 static void step_open_loop(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t omega_pred)
 {
-    int32_t gamma_e = launch_lookup(pedal, LAUNCH_ENGINE, LAUNCH_ENGINE_SLOPE);
-    int32_t target = launch_lookup(pedal, LAUNCH_CLUTCH, LAUNCH_CLUTCH_SLOPE);
+    launch_pos_t lp = launch_pos(pedal); /* one look-up of the axis for both tables */
+    int32_t gamma_e = launch_at(&lp, clutch_cal.launch_engine);
+    int32_t target = launch_at(&lp, clutch_cal.launch_clutch);
     int32_t gamma_c_hat = cf_sat32((int64_t)c->obs.gamma_c_hat, TORQUE_STATE_MIN, TORQUE_STATE_MAX);
     /* dGamma_c = Gamma_c_hat - Gamma_cf(Gamma_e), Gamma_cf a gain of Gamma_e. */
     int32_t dg = gamma_c_hat - (int32_t)cf_gain(gamma_e, CF_RATIO, CF_RATIO_SHIFT);
     clutch_cell_t cell;
     c->phase = CLUTCH_PHASE_OPEN_LOOP;
     c->engine_cmd = gamma_e;
-    c->clutch_cmd = toward(c->clutch_cmd, target, CLUTCH_STEP);
+    c->clutch_cmd = toward(c->clutch_cmd, target, clutch_cal.clutch_step);
     /* k counts the periods spent in the open loop, saturating. */
     c->k = (c->k < (uint16_t)UINT16_MAX) ? (uint16_t)(c->k + 1U) : (uint16_t)UINT16_MAX;
-    if (y1 <= LOCK_SLIP) {
+    if (y1 <= clutch_cal.lock_slip) {
         /* Engaged before the optimal phase could start: nothing left to plan. */
-        step_locked(c, pedal);
-    } else if ((omega_pred < STALL_GUARD) || ((uint32_t)c->k > OPEN_LOOP_TIMEOUT)) {
-        step_fallback(c, pedal, y1, omega_pred);
+        step_locked(c, pedal, &lp);
+    } else if ((omega_pred < clutch_cal.stall_guard) || (c->k > clutch_cal.open_loop_timeout)) {
+        step_fallback(c, pedal, &lp, y1, omega_pred);
     } else if (dg >= ACT_DG_MIN) {
         /* Inside the tables' domain: the one-way switch of section 3.4. */
         clutch_interp_cell(gamma_e, dg, &cell);
@@ -334,16 +325,19 @@ static void step_optimal(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t om
     int32_t y1_ref;
     int32_t k_corr;
     int64_t cmd;
+    launch_pos_t lp;
     if (c->k >= HORIZON_STEPS) {
-        step_locked(c, pedal);
-    } else if (omega_pred < STALL_GUARD) {
-        step_fallback(c, pedal, y1, omega_pred);
+        lp = launch_pos(pedal);
+        step_locked(c, pedal, &lp);
+    } else if (omega_pred < clutch_cal.stall_guard) {
+        lp = launch_pos(pedal);
+        step_fallback(c, pedal, &lp, y1, omega_pred);
     } else {
         clutch_interp_traj(&c->cell, c->k, &gamma_c_ref, &y1_ref);
-        k_corr = cf_sat32((int64_t)c->k_corr, KCORR_MIN, KCORR_MAX);
+        k_corr = cf_sat32((int64_t)c->k_corr, clutch_cal.kcorr_min, clutch_cal.kcorr_max);
         /* k_corr Q14 times Gamma_c* Q21, back to Q21, plus the stabiliser. */
         cmd = cf_shr_rnd(cf_mul(k_corr, gamma_c_ref), 14U) + (int64_t)clutch_stab(y1, y1_ref);
-        c->clutch_cmd = cf_sat32(cmd, 0, CLAMP_TORQUE);
+        c->clutch_cmd = cf_sat32(cmd, 0, clutch_cal.clamp_torque);
         c->engine_cmd = cf_sat32((int64_t)c->gamma_e0, 0, ENGINE_CMD_MAX);
         c->slip_ref = y1_ref;
         c->k = (uint16_t)(c->k + 1U);
@@ -352,17 +346,19 @@ static void step_optimal(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t om
 
 static void step_idle(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t omega_pred)
 {
-    if (pedal >= PEDAL_ON) {
+    launch_pos_t lp;
+    if (pedal >= clutch_cal.pedal_on) {
         c->k = 0U;
         if (can_timed_out(c) != 0) {
-            step_fallback(c, pedal, y1, omega_pred); /* no engine speed: the no-stall branch */
+            lp = launch_pos(pedal);
+            step_fallback(c, pedal, &lp, y1, omega_pred); /* no engine speed: the no-stall branch */
         } else {
             step_open_loop(c, pedal, y1, omega_pred);
         }
     } else {
         c->phase = CLUTCH_PHASE_IDLE;
         c->engine_cmd = 0;
-        c->clutch_cmd = toward(c->clutch_cmd, 0, CLUTCH_STEP);
+        c->clutch_cmd = toward(c->clutch_cmd, 0, clutch_cal.clutch_step);
     }
 }
 
@@ -371,7 +367,7 @@ static void step_aborted(clutch_ctrl_t *c)
 {
     c->phase = CLUTCH_PHASE_ABORTED;
     c->engine_cmd = 0;
-    c->clutch_cmd = toward(c->clutch_cmd, 0, ABORT_STEP);
+    c->clutch_cmd = toward(c->clutch_cmd, 0, clutch_cal.abort_step);
 }
 
 /* 1 when engine_torque_cmd is a request: not in idle, nor aborted, nor locked with
@@ -381,7 +377,7 @@ static uint8_t request_active(uint8_t phase, int32_t pedal)
     uint8_t r = 1U;
     if ((phase == CLUTCH_PHASE_IDLE) || (phase == CLUTCH_PHASE_ABORTED)) {
         r = 0U;
-    } else if ((phase == CLUTCH_PHASE_LOCKED) && (pedal < PEDAL_ON)) {
+    } else if ((phase == CLUTCH_PHASE_LOCKED) && (pedal < clutch_cal.pedal_on)) {
         r = 0U;
     } else {
         /* Phases 1, 2, 4, and 3 with the pedal pressed: a request. */
@@ -411,6 +407,7 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
     int32_t gamma_e_bar;
     int32_t omega_pred;
     int32_t y1;
+    launch_pos_t lp;
     /* The engine's values are those of the last fresh frame (the alive counter moved). */
     can_receive(c, in);
     omega_bar = input(c->can_speed, CLUTCH_ENGINE_SPEED_CAN_RAW_MIN,
@@ -430,34 +427,38 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
     omega_pred = clutch_predict(&c->obs, gamma_e_bar);
     /* Slip from the delay-free engine speed and the measured gearbox speed. */
     y1 = omega_pred - omega_g;
-    c->clutch_cmd = cf_sat32((int64_t)c->clutch_cmd, 0, CLAMP_TORQUE);
+    c->clutch_cmd = cf_sat32((int64_t)c->clutch_cmd, 0, clutch_cal.clamp_torque);
     c->engine_cmd = cf_sat32((int64_t)c->engine_cmd, 0, ENGINE_CMD_MAX);
     c->slip_ref = 0; /* y1*(t), written only by the optimal phase */
     switch (c->phase) {
     case CLUTCH_PHASE_OPEN_LOOP:
-        if (pedal < PEDAL_ON) {
+        if (pedal < clutch_cal.pedal_on) {
             step_idle(c, pedal, y1, omega_pred); /* pedal released: reopen */
         } else if (can_timed_out(c) != 0) {
-            step_fallback(c, pedal, y1, omega_pred); /* no engine speed: the no-stall branch */
+            lp = launch_pos(pedal);
+            step_fallback(c, pedal, &lp, y1, omega_pred); /* no engine speed: the no-stall branch */
         } else {
             step_open_loop(c, pedal, y1, omega_pred);
         }
         break;
     case CLUTCH_PHASE_OPTIMAL:
         if (can_timed_out(c) != 0) {
-            step_fallback(c, pedal, y1, omega_pred); /* the trajectory needs the slip */
+            lp = launch_pos(pedal);
+            step_fallback(c, pedal, &lp, y1, omega_pred); /* the trajectory needs the slip */
         } else {
             step_optimal(c, pedal, y1, omega_pred);
         }
         break;
     case CLUTCH_PHASE_LOCKED:
-        step_locked(c, pedal);
+        lp = launch_pos(pedal);
+        step_locked(c, pedal, &lp);
         break;
     case CLUTCH_PHASE_FALLBACK:
-        if (pedal < PEDAL_ON) {
+        if (pedal < clutch_cal.pedal_on) {
             step_idle(c, pedal, y1, omega_pred);
         } else {
-            step_fallback(c, pedal, y1, omega_pred);
+            lp = launch_pos(pedal);
+            step_fallback(c, pedal, &lp, y1, omega_pred);
         }
         break;
     case CLUTCH_PHASE_ABORTED:
