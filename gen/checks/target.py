@@ -1,7 +1,7 @@
 """Cross builds of the generated C: sections, symbols, stack frames, call graphs and struct sizes per target.
 
 Targets. Cortex-M4 and Cortex-M0 (ARMv6-M: no hardware divide, no 32 x 32 ->
-64 multiply), Thumb, soft-float ABI, ``-Os -ffunction-sections``, with the
+64 multiply), Thumb, soft-float ABI, ``-O2 -ffunction-sections`` (:data:`gen.codegen.toolchain.ARM_COMMON`), with the
 strict warning set (:func:`gen.codegen.toolchain.strict_target_flags`).
 ``-fstack-usage`` gives every function's frame, and ``-fcallgraph-info=su``
 the call graph of each translation unit (static functions are titled

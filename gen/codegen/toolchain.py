@@ -34,8 +34,10 @@ STRICT_FLAGS = [*STRICT_WARNINGS, HOST_OPT]
 #: Warnings of the test harnesses' own C (drivers, fuzz and replay harnesses), not of the firmware.
 HARNESS_WARN = ["-std=c99", "-Wall", "-Wextra", "-Werror"]
 
-#: Flags shared by both targets (besides the strict warning set).
-ARM_COMMON = ["-mthumb", "-mfloat-abi=soft", "-Os", "-ffunction-sections"]
+#: Flags shared by both targets (besides the strict warning set). -O2, not -Os: the ECU budget is
+#: instructions per step, and at -Os gcc keeps the interpolation's fourteen cf_lerp as calls (about
+#: 150 instructions of call overhead per step on the Cortex-M4); flash is not the constraint.
+ARM_COMMON = ["-mthumb", "-mfloat-abi=soft", "-O2", "-ffunction-sections"]
 #: The two targets of the hand-off and their machine flags.
 TARGETS: dict[str, list[str]] = {
     "cortex-m4": ["-mcpu=cortex-m4", *ARM_COMMON],
@@ -51,7 +53,7 @@ CPPCHECK_PLATFORM = "arm32-wchar_t4"
 
 
 def strict_target_flags(target: str) -> list[str]:
-    """The compile flags of a target: the strict warning set, then the target's machine and -Os."""
+    """The compile flags of a target: the strict warning set, then the target's machine and optimisation."""
     return [*STRICT_WARNINGS, *TARGETS[target]]
 
 

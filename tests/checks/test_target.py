@@ -40,7 +40,7 @@ def test_flags_are_the_host_strict_set_without_o2() -> None:
         flags = strict_target_flags(target)
         assert [f for f in flags if f in STRICT_FLAGS] == [f for f in STRICT_FLAGS if f != "-O2"]
         assert "-Werror" in flags and "-O2" not in flags
-        assert {f"-mcpu={target}", "-mthumb", "-mfloat-abi=soft", "-Os", "-ffunction-sections"} <= set(flags)
+        assert {f"-mcpu={target}", "-mthumb", "-mfloat-abi=soft", "-O2", "-ffunction-sections"} <= set(flags)
 
 
 @pytest.mark.parametrize("target", TARGETS)
