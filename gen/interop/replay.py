@@ -39,8 +39,9 @@ from gen.errors import UserError
 from gen.interop.mdf import a2l_measurements, controller_channel, header_comment, to_bytes
 
 #: Broadcast periods without a sample after which a recorded input counts as lost (the gearbox unit's
-#: CAN timeout): 10 periods, 100 ms for the reference's 10 ms frames, the loss the frames_lost_100ms
-#: scenario shows the controller riding through; a longer gap would be replayed on invented values.
+#: CAN timeout): 10 periods, 100 ms for the reference's 10 ms frames (the frames_lost_100ms scenario
+#: loses 9 frames, the longest gap the controller rides through); a longer gap would be replayed on
+#: invented values.
 CAN_TIMEOUT_FRAMES = 10
 #: Relative tolerance of the zero-order hold's time comparison [1].
 HOLD_TOL = 1e-6
