@@ -142,18 +142,16 @@ typedef struct {
 } launch_pos_t;
 
 /* The segment is the last breakpoint i at or below the pedal, so 0 <= num < den below: the weight
- * floor(num 2^15 / den), Q15, comes from a bounded long division of 15 steps (no division
- * instruction, Cortex-M0). The breakpoints are int16_t and the pedal 0 .. 32767, so num < den <=
- * 32767 < 2^15 whatever the calibration holds. One register x carries the remainder in bits 16 and
- * up and the quotient's bits in bits 0 .. 14: each step doubles both with one shift and subtracts
- * den 2^16 (setting the new quotient bit) when it fits. The remainder stays below den < 2^15, so x
- * stays below 2^32 and the quotient bits never reach bit 16. */
+ * num / den comes, Q15, from a bounded long division of 15 steps (no division instruction,
+ * Cortex-M0). The breakpoints are int16_t and the pedal 0 .. 32767, so num, den and the remainder
+ * doubled stay below 2^17 whatever the calibration holds. */
 static launch_pos_t launch_pos(int32_t pedal)
 {
     launch_pos_t p;
     uint32_t k;
-    uint32_t x;
-    uint32_t den;
+    int32_t num;
+    int32_t den;
+    int32_t rem;
     p.i = 0U;
     p.w = 0;
     for (k = 1U; k < CLUTCH_LAUNCH_N; k++) {
@@ -163,17 +161,19 @@ static launch_pos_t launch_pos(int32_t pedal)
     }
     p.j = ((p.i + 1U) < CLUTCH_LAUNCH_N) ? (p.i + 1U) : p.i;
     if ((p.j > p.i) && (pedal >= (int32_t)clutch_cal.launch_pedal[p.i])) {
-        x = (uint32_t)(pedal - (int32_t)clutch_cal.launch_pedal[p.i]) << 16U; /* num 2^16 */
-        den = (uint32_t)((int32_t)clutch_cal.launch_pedal[p.j] -
-                         (int32_t)clutch_cal.launch_pedal[p.i])
-              << 16U;
+        num = pedal - (int32_t)clutch_cal.launch_pedal[p.i];
+        den = (int32_t)clutch_cal.launch_pedal[p.j] - (int32_t)clutch_cal.launch_pedal[p.i];
+        rem = num;
         for (k = 0U; k < 15U; k++) {
-            x = x << 1U; /* remainder and quotient doubled */
-            if (x >= den) {
-                x = (x - den) + 1U; /* subtract den from the remainder, quotient bit 1 */
+            /* One quotient bit: double the remainder (and the quotient), subtract den if it fits.
+             */
+            rem = rem * 2;
+            p.w = p.w * 2;
+            if (rem >= den) {
+                rem = rem - den;
+                p.w = p.w + 1;
             }
         }
-        p.w = (int32_t)(x & 0x7FFFU); /* the 15 quotient bits, Q15 */
     }
     return p;
 }

@@ -129,18 +129,16 @@ static inline int64_t cf_gain(int32_t x, int32_t c, uint32_t s)
  */
 static inline int32_t cf_lerp(int32_t a, int32_t b, int32_t w)
 {
-    uint32_t up = (b >= a) ? 1U : 0U; /* the sign of b - a */
-    /* |b - a| < 2^32 is exact in unsigned arithmetic modulo 2^32: no 64-bit difference. */
-    uint32_t u = (up != 0U) ? ((uint32_t)b - (uint32_t)a) : ((uint32_t)a - (uint32_t)b);
+    int64_t d = (int64_t)b - (int64_t)a;          /* Q f, |d| < 2^32 */
+    uint32_t u = (uint32_t)((d >= 0) ? d : -d);   /* |d|, exact in 32 bits */
     uint32_t uw = (uint32_t)w;                    /* Q15, <= 2^15 */
     uint32_t hi = (u >> 16U) * uw;                /* (u div 2^16) w, Q(f - 16 + 15), < 2^31 */
     uint32_t lo = ((u & 0xFFFFU) * uw) + 0x4000U; /* (u mod 2^16) w + half lsb, Q(f + 15), < 2^31 */
     /* u w = hi 2^16 + (lo - 2^14): divided by 2^15 (back to Q f) and rounded half up, hi 2^16 is
      * exact (hi << 1) and the rest rounds alone; the sum is round(u w / 2^15) <= u < 2^32. */
     uint32_t r = (hi << 1U) + (lo >> 15U);
-    /* a moved by r towards b (rounded half away from zero); the result lies between a and b. */
-    int64_t v = (up != 0U) ? ((int64_t)a + (int64_t)r) : ((int64_t)a - (int64_t)r);
-    return cf_sat32(v, INT32_MIN, INT32_MAX);
+    int64_t step = (d >= 0) ? (int64_t)r : -(int64_t)r; /* Q f, rounded half away from zero */
+    return cf_sat32((int64_t)a + step, INT32_MIN, INT32_MAX);
 }
 
 #endif /* CLUTCH_FIXED_H */

@@ -33,22 +33,20 @@ DEVIATIONS_FILE = Path(__file__).resolve().parent / "misra_deviations.toml"
 #: arm-none-eabi-gcc 12.2 build), "permitted" (allowed, not referenced today), "-" (not allowed).
 ALLOWED_SYMBOLS: tuple[dict[str, Any], ...] = (
     {"symbols": ("memset",), "library": "libc",
-     "targets": {"cortex-m4": "yes", "cortex-m0": "yes"},
-     "why": "gcc turns the zeroing loop of `clutch_delay_init` into a call (loop distribution, on at "
-            "-Os and -O2; `-fno-tree-loop-distribute-patterns` keeps the loop). Called from "
-            "`clutch_ctrl_init` only, never from the step."},
+     "targets": {"cortex-m4": "permitted", "cortex-m0": "yes"},
+     "why": "gcc turns the zeroing loop of `clutch_delay_init` into a call (loop distribution; "
+            "`-fno-tree-loop-distribute-patterns` keeps the loop); at -O2 the Cortex-M4 build stores the "
+            "words inline instead. Called from `clutch_ctrl_init` only, never from the step."},
     {"symbols": ("__aeabi_lmul",), "library": "libgcc",
      "targets": {"cortex-m4": "-", "cortex-m0": "yes"},
      "why": "the 64-bit product of `cf_mul` / `cf_gain` / `cf_lerp`: ARMv6-M has no 32 x 32 -> 64 "
             "multiply (the Cortex-M4 uses SMULL inline). A leaf of 28 bytes of stack, no division."},
-    {"symbols": ("__gnu_thumb1_case_uqi",), "library": "libgcc",
-     "targets": {"cortex-m4": "-", "cortex-m0": "yes"},
-     "why": "the jump table of the `switch` on the phase in `clutch_ctrl_step`: Thumb-1 has no table "
-            "branch (the Cortex-M4 uses TBB inline). A leaf of 4 bytes of stack."},
-    {"symbols": ("__gnu_thumb1_case_sqi", "__gnu_thumb1_case_uhi", "__gnu_thumb1_case_shi",
-                 "__gnu_thumb1_case_si"), "library": "libgcc",
+    {"symbols": ("__gnu_thumb1_case_uqi", "__gnu_thumb1_case_sqi", "__gnu_thumb1_case_uhi",
+                 "__gnu_thumb1_case_shi", "__gnu_thumb1_case_si"), "library": "libgcc",
      "targets": {"cortex-m4": "-", "cortex-m0": "permitted"},
-     "why": "the same jump-table helper for wider or signed tables, should a `switch` grow."},
+     "why": "the jump table of the `switch` on the phase in `clutch_ctrl_step`: Thumb-1 has no table "
+            "branch, so at -Os gcc calls one of these leaves (4 bytes of stack); at -O2 it loads the "
+            "address from a table in `.rodata` instead (the Cortex-M4 uses TBB inline)."},
     {"symbols": ("__aeabi_llsl", "__aeabi_llsr", "__aeabi_lasr"), "library": "libgcc",
      "targets": {"cortex-m4": "permitted", "cortex-m0": "permitted"},
      "why": "64-bit shifts of `cf_shr_rnd`; gcc 12 inlines them, another compiler or version may call "

@@ -33,13 +33,13 @@ def builds(fw_default: Built, tmp_path_factory: pytest.TempPathFactory) -> dict[
     return {t: cross_compile(fw_default.path, root / t, t) for t in TARGETS}
 
 
-def test_flags_are_the_host_strict_set_without_o2() -> None:
-    from gen.codegen.toolchain import STRICT_FLAGS
+def test_flags_are_the_strict_warning_set_and_one_optimisation_level() -> None:
+    from gen.codegen.toolchain import STRICT_WARNINGS
 
     for target in TARGETS:
         flags = strict_target_flags(target)
-        assert [f for f in flags if f in STRICT_FLAGS] == [f for f in STRICT_FLAGS if f != "-O2"]
-        assert "-Werror" in flags and "-O2" not in flags
+        assert flags[:len(STRICT_WARNINGS)] == STRICT_WARNINGS and "-Werror" in flags
+        assert len([f for f in flags if f.startswith("-O")]) == 1, flags  # the host's -O2 is not added twice
         assert {f"-mcpu={target}", "-mthumb", "-mfloat-abi=soft", "-O2", "-ffunction-sections"} <= set(flags)
 
 
