@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -43,7 +45,19 @@ def test_wheel_installed_outside_the_repository_renders_the_committed_firmware(t
     made = {p.relative_to(work / "fw").as_posix(): p.read_bytes() for p in (work / "fw").rglob("*") if p.is_file()}
     committed = {p.relative_to(REPO / "firmware").as_posix(): p.read_bytes()
                  for p in (REPO / "firmware").rglob("*") if p.is_file()}
-    assert made == committed
+    # The package README's measured block is filled by `clutchgen check --readme` (which keeps the
+    # manifest true), not by `clutchgen firmware`: compare the README without its contents, the
+    # manifest without the README's hash, every other file byte for byte.
+    def unmeasured(files: dict[str, bytes]) -> dict[str, object]:
+        out: dict[str, object] = dict(files)
+        out["README.md"] = re.sub(r"(<!-- ecu-measured:begin[^>]*-->).*?(<!-- ecu-measured:end -->)", r"\1\2",
+                                  files["README.md"].decode(), flags=re.S)
+        manifest = json.loads(files["manifest.json"])
+        manifest["files"].pop("README.md")
+        out["manifest.json"] = manifest
+        return out
+
+    assert unmeasured(made) == unmeasured(committed)
 
 
 def test_skipped_checks_are_counted_last(tmp_path: Path) -> None:
