@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import json
 import os
-import re
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from helpers.measured import as_generated
 
 REPO = Path(__file__).resolve().parents[2]
 #: What a clone holds but a source copy for building need not.
@@ -45,19 +44,8 @@ def test_wheel_installed_outside_the_repository_renders_the_committed_firmware(t
     made = {p.relative_to(work / "fw").as_posix(): p.read_bytes() for p in (work / "fw").rglob("*") if p.is_file()}
     committed = {p.relative_to(REPO / "firmware").as_posix(): p.read_bytes()
                  for p in (REPO / "firmware").rglob("*") if p.is_file()}
-    # The package README's measured block is filled by `clutchgen check --readme` (which keeps the
-    # manifest true), not by `clutchgen firmware`: compare the README without its contents, the
-    # manifest without the README's hash, every other file byte for byte.
-    def unmeasured(files: dict[str, bytes]) -> dict[str, object]:
-        out: dict[str, object] = dict(files)
-        out["README.md"] = re.sub(r"(<!-- ecu-measured:begin[^>]*-->).*?(<!-- ecu-measured:end -->)", r"\1\2",
-                                  files["README.md"].decode(), flags=re.S)
-        manifest = json.loads(files["manifest.json"])
-        manifest["files"].pop("README.md")
-        out["manifest.json"] = manifest
-        return out
-
-    assert unmeasured(made) == unmeasured(committed)
+    # The README's measured block is clutchgen check's: compared with the block as generated.
+    assert as_generated(committed, made) == made
 
 
 def test_skipped_checks_are_counted_last(tmp_path: Path) -> None:

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from helpers.ecu_tools import need
 from helpers.fwfixtures import Built, build_firmware
+from helpers.measured import as_generated
 
 from gen.codegen.firmware import generate
 from gen.codegen.toolchain import compile_firmware
@@ -35,29 +36,11 @@ def test_committed_firmware_is_up_to_date(fw_default: Built) -> None:
     """firmware/ must be exactly what the generator makes for the default vehicle: run `make firmware`."""
     committed = {p.name: p.read_bytes() for p in (REPO / "firmware").iterdir() if p.is_file()}
     assert sorted(committed) == sorted(fw_default.fw.files), "firmware/ has missing or extra files"
-    # README.md's measured block is clutchgen check's (tests/codegen/test_ecu_docs.py checks its figures),
-    # and the manifest's SHA-256 of README.md follows it: both compared with the block as generated.
+    # README.md's measured block is clutchgen check's: compared with the block as generated.
     generated = dict(fw_default.fw.files)
-    committed["README.md"] = _generated_block(committed["README.md"], generated["README.md"])
-    manifest = json.loads(committed["manifest.json"])
-    assert manifest["files"]["README.md"] == hashlib.sha256((REPO / "firmware" / "README.md").read_bytes()).hexdigest()
-    manifest["files"]["README.md"] = hashlib.sha256(committed["README.md"]).hexdigest()
-    committed["manifest.json"] = (json.dumps(manifest, indent=2) + "\n").encode()
+    committed = as_generated(committed, generated)
     stale = [name for name, data in generated.items() if committed[name] != data]
     assert not stale, f"firmware/ is stale ({', '.join(stale)}): run `make firmware` and commit"
-
-
-def _generated_block(committed: bytes, generated: bytes) -> bytes:
-    """The committed README with its measured block replaced by the generated one."""
-    from gen.codegen.handoff import TARGET_FIGURES_BEGIN, TARGET_FIGURES_END
-
-    def parts(text: bytes) -> tuple[str, str, str]:
-        head, rest = text.decode().split(TARGET_FIGURES_BEGIN, 1)
-        block, tail = rest.split(TARGET_FIGURES_END, 1)
-        return head, block, tail
-
-    head, _, tail = parts(committed)
-    return (head + TARGET_FIGURES_BEGIN + parts(generated)[1] + TARGET_FIGURES_END + tail).encode()
 
 
 def test_generation_is_byte_identical_and_records_hashes(fw_default: Built) -> None:
@@ -65,7 +48,6 @@ def test_generation_is_byte_identical_and_records_hashes(fw_default: Built) -> N
     assert again.files == fw_default.fw.files
     manifest = json.loads(fw_default.fw.files["manifest.json"])
     vehicle_file = REPO / "gen" / "config" / "reference.toml"
-    import hashlib
 
     assert manifest["vehicle"]["sha256"] == hashlib.sha256(vehicle_file.read_bytes()).hexdigest()
     for name, digest in manifest["files"].items():
