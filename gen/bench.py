@@ -24,7 +24,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from gen.config import Vehicle
@@ -141,48 +141,50 @@ def _firmware() -> list[str]:
     return [verdict("wall time, console script start to exit", wall, TARGET_FIRMWARE_S)]
 
 
-@section("clutch_ctrl_step instructions per phase on the Cortex-M4 and M0 code (unicorn, issue 11)")
-def _target_instructions() -> list[str]:
-    from gen.checks import cost
-    from gen.checks.emulate import emulate
+def _on_reference_firmware(tools: tuple[str, ...], measure: Callable[[Path, Path, Any, Any], list[str]]) -> list[str]:
+    """measure(firmware folder, work folder, spec, vehicle) on the reference vehicle's firmware, written to a
+    temporary folder; a skip line when one of the tools is not installed."""
     from gen.codegen.firmware import generate
     from gen.config import load_vehicle
     from gen.output import write_tree_atomic
 
-    missing = [t for t in ("gcc", "arm-none-eabi-gcc") if shutil.which(t) is None]
+    missing = [t for t in tools if shutil.which(t) is None]
     if missing:
         return [f"  skipped: {', '.join(missing)} not installed"]
     veh = load_vehicle(None)
     fw = generate(veh)
     with tempfile.TemporaryDirectory(prefix="clutchgen-bench-") as tmp:
         write_tree_atomic(Path(tmp) / "firmware", fw.files)
-        ems = emulate(Path(tmp) / "firmware", Path(tmp) / "work", fw.spec, veh)
-    lines = [f"  scripted standing starts at {cost.launches_text(cost.EMU_LAUNCHES)}, replayed on the targets' objects"]
-    for em in ems.values():
-        lines += em.lines()
-    return lines
+        return measure(Path(tmp) / "firmware", Path(tmp) / "work", fw.spec, veh)
+
+
+@section("clutch_ctrl_step instructions per phase on the Cortex-M4 and M0 code (unicorn, issue 11)")
+def _target_instructions() -> list[str]:
+    from gen.checks import cost
+    from gen.checks.emulate import emulate
+
+    def measure(fw_dir: Path, work: Path, spec: Any, veh: Any) -> list[str]:
+        lines = [f"  scripted standing starts at {cost.launches_text(cost.EMU_LAUNCHES)}, "
+                 "replayed on the targets' objects"]
+        for em in emulate(fw_dir, work, spec, veh).values():
+            lines += em.lines()
+        return lines
+
+    return _on_reference_firmware(("gcc", "arm-none-eabi-gcc"), measure)
 
 
 @section("clutch_ctrl_step instructions per phase (valgrind callgrind, x86 host build: a second opinion)")
 def _step_instructions() -> list[str]:
     from gen.checks import cost
-    from gen.codegen.firmware import generate
     from gen.codegen.toolchain import STRICT_FLAGS
-    from gen.config import load_vehicle
-    from gen.output import write_tree_atomic
 
-    missing = [t for t in ("gcc", "valgrind") if shutil.which(t) is None]
-    if missing:
-        return [f"  skipped: {', '.join(missing)} not installed"]
-    veh = load_vehicle(None)
-    fw = generate(veh)
-    with tempfile.TemporaryDirectory(prefix="clutchgen-bench-") as tmp:
-        write_tree_atomic(Path(tmp) / "firmware", fw.files)
-        steps = cost.callgrind_steps(Path(tmp) / "firmware", Path(tmp) / "work", fw.spec, veh)
-    pedals = cost.launches_text()
-    head = [f"  gcc {' '.join(STRICT_FLAGS)}, x86-64 instructions counted inside clutch_ctrl_step",
-            f"  scripted standing starts at {pedals} ({len(steps)} steps, one callgrind dump per call)"]
-    return head + cost.cost_lines(steps)
+    def measure(fw_dir: Path, work: Path, spec: Any, veh: Any) -> list[str]:
+        steps = cost.callgrind_steps(fw_dir, work, spec, veh)
+        return [f"  gcc {' '.join(STRICT_FLAGS)}, x86-64 instructions counted inside clutch_ctrl_step",
+                f"  scripted standing starts at {cost.launches_text()} ({len(steps)} steps, one callgrind dump "
+                "per call)", *cost.cost_lines(steps)]
+
+    return _on_reference_firmware(("gcc", "valgrind"), measure)
 
 
 #: Simulator targets [s] (issue 4): the whole report matrix, and 1000 Monte Carlo cars.
