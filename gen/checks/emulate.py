@@ -29,6 +29,7 @@ on wait states too; instructions are what the cores' documents make exact.
 
 from __future__ import annotations
 
+import io
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,7 +42,7 @@ from gen.codegen import layout
 from gen.codegen.layout import Phase
 from gen.codegen.render import render_harness
 from gen.codegen.spectypes import Spec
-from gen.codegen.toolchain import EMU_LINK, HARNESS_WARN, TARGETS, c_sources, checked
+from gen.codegen.toolchain import EMU_LINK, HARNESS_WARN, TARGETS, c_sources, checked, elf_symbols
 from gen.errors import ToolError
 
 #: The issue's budgets for one clutch_ctrl_step, every phase and phase change [instructions].
@@ -171,7 +172,6 @@ class Image:
         import importlib
 
         from elftools.elf.elffile import ELFFile
-        from elftools.elf.sections import SymbolTableSection
 
         # unicorn ships partial annotations that mypy --strict rejects: its API is used as Any here.
         unicorn: Any = importlib.import_module("unicorn")
@@ -181,18 +181,14 @@ class Image:
         self.uc.ctl_set_cpu_model(getattr(arm_const, self.cpu))
         self.uc.mem_map(FLASH_BASE, FLASH_BYTES, unicorn.UC_PROT_READ | unicorn.UC_PROT_EXEC)
         self.uc.mem_map(RAM_BASE, RAM_BYTES, unicorn.UC_PROT_READ | unicorn.UC_PROT_WRITE)
-        self.sym: dict[str, tuple[int, int]] = {}
-        with open(elf, "rb") as f:
-            e = ELFFile(f)
-            for seg in e.iter_segments():
-                if seg["p_type"] == "PT_LOAD" and seg["p_filesz"] > 0:
-                    self.uc.mem_write(seg["p_vaddr"], seg.data())
-            tab = e.get_section_by_name(".symtab")
-            if not isinstance(tab, SymbolTableSection):
-                raise ToolError(f"{elf}: no symbol table")
-            for s in tab.iter_symbols():
-                if s.name and s["st_shndx"] != "SHN_UNDEF":
-                    self.sym[s.name] = (int(s["st_value"]), int(s["st_size"]))
+        data = elf.read_bytes()
+        for seg in ELFFile(io.BytesIO(data)).iter_segments():
+            if seg["p_type"] == "PT_LOAD" and seg["p_filesz"] > 0:
+                self.uc.mem_write(seg["p_vaddr"], seg.data())
+        try:
+            self.sym = elf_symbols(data)
+        except ValueError as exc:
+            raise ToolError(f"{elf}: {exc}") from exc
         self.regs = {r: getattr(arm_const, f"UC_ARM_REG_{r}") for r in ("R0", "R1", "R2", "SP", "LR", "PC")}
         n_in = len(layout.INPUTS)
         raw = bytes(self.uc.mem_read(self.addr("emu_layout"), 2 * (n_in + len(layout.OUTPUTS))))

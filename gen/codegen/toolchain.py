@@ -167,3 +167,28 @@ def struct_layout(delay_steps: int, launch_n: int) -> dict[str, Any]:
             "offsets": {name: ffi.offsetof(ctype, name) for name, _ in fields},
         }
     return out
+
+
+# --------------------------------------------------------------------------- linked images
+
+
+def elf_symbols(data: bytes) -> dict[str, tuple[int, int]]:
+    """{name: (address, size [bytes])} of every defined, named symbol of an ELF's ``.symtab`` (pyelftools).
+
+    Raises ValueError when ``data`` is not a well-formed ELF with a symbol table; the callers name the file
+    (a user's ELF: :mod:`gen.interop.a2l`; the emulator's own image: :mod:`gen.checks.emulate`).
+    """
+    import io
+
+    from elftools.common.exceptions import ELFError
+    from elftools.elf.elffile import ELFFile
+    from elftools.elf.sections import SymbolTableSection
+
+    try:
+        tab = ELFFile(io.BytesIO(data)).get_section_by_name(".symtab")
+        if not isinstance(tab, SymbolTableSection):
+            raise ValueError("no symbol table (.symtab)")
+        return {s.name: (int(s["st_value"]), int(s["st_size"])) for s in tab.iter_symbols()
+                if s.name and s["st_shndx"] != "SHN_UNDEF"}
+    except ELFError as exc:
+        raise ValueError(str(exc)) from exc

@@ -2,8 +2,7 @@
 
 clutch.a2l leaves every address 0x0 (only the ECU's link knows them) and gives each
 object a ``SYMBOL_LINK "symbol" offset``. This module reads the symbol table of an ELF
-(32- or 64-bit, either byte order: the section headers, ``.symtab`` and its string
-table, as the ELF specification lays them out) and writes, for every CHARACTERISTIC,
+(:func:`gen.codegen.toolchain.elf_symbols`, pyelftools) and writes, for every CHARACTERISTIC,
 AXIS_PTS and MEASUREMENT, the address symbol + offset into the object's address field
 (the ``ECU_ADDRESS`` of a MEASUREMENT). It edits only those fields: every other byte of
 the A2L is kept. A SYMBOL_LINK whose symbol the ELF does not define, or whose offset
@@ -13,9 +12,9 @@ lies beyond the symbol's size, is a UserError naming the ELF and the symbol.
 from __future__ import annotations
 
 import re
-import struct
 from dataclasses import dataclass
 
+from gen.codegen import toolchain
 from gen.errors import UserError
 
 #: The objects of an A2L whose address the SYMBOL_LINK gives.
@@ -39,43 +38,13 @@ class Symbol:
 
 def elf_symbols(data: bytes, where: str) -> dict[str, Symbol]:
     """{name: Symbol} of every defined, named symbol of the ELF's .symtab; UserError if data is no ELF."""
-    if data[:4] != b"\x7fELF" or data[4] not in (1, 2) or data[5] not in (1, 2):
+    if data[:4] != b"\x7fELF":
         raise UserError(where, "", "expected an ELF file (the ECU's linked executable)")
-    wide, end = data[4] == 2, "<" if data[5] == 1 else ">"
     try:
-        if wide:
-            shoff, = struct.unpack_from(end + "Q", data, 0x28)
-            shentsize, shnum = struct.unpack_from(end + "HH", data, 0x3A)
-        else:
-            shoff, = struct.unpack_from(end + "I", data, 0x20)
-            shentsize, shnum = struct.unpack_from(end + "HH", data, 0x2E)
-        sections = []
-        for i in range(shnum):
-            base = shoff + i * shentsize
-            if wide:
-                _, kind, _, _, off, size, link, _, _, entsize = struct.unpack_from(end + "IIQQQQIIQQ", data, base)
-            else:
-                _, kind, _, _, off, size, link, _, _, entsize = struct.unpack_from(end + "IIIIIIIIII", data, base)
-            sections.append((kind, off, size, link, entsize))
-        out: dict[str, Symbol] = {}
-        for kind, off, size, link, entsize in sections:
-            if kind != 2 or entsize == 0:  # SHT_SYMTAB
-                continue
-            _, str_off, str_size, _, _ = sections[link]
-            strtab = data[str_off:str_off + str_size]
-            for k in range(size // entsize):
-                at = off + k * entsize
-                if wide:
-                    name, _, _, shndx, value, sym_size = struct.unpack_from(end + "IBBHQQ", data, at)
-                else:
-                    name, value, sym_size, _, _, shndx = struct.unpack_from(end + "IIIBBH", data, at)
-                if name == 0 or shndx == 0:  # unnamed, or undefined (SHN_UNDEF)
-                    continue
-                text = strtab[name:strtab.index(b"\0", name)].decode("ascii", "replace")
-                out[text] = Symbol(value, sym_size)
-    except (struct.error, IndexError, ValueError) as exc:
-        raise UserError(where, "", f"expected a well-formed ELF file ({exc})") from exc
-    return out
+        table = toolchain.elf_symbols(data)
+    except ValueError as exc:
+        raise UserError(where, "", f"expected a well-formed ELF file with a symbol table ({exc})") from exc
+    return {name: Symbol(address, size) for name, (address, size) in table.items()}
 
 
 def fill_addresses(a2l: str, symbols: dict[str, Symbol], where: str) -> tuple[str, int]:

@@ -72,3 +72,9 @@ def test_missing_symbol_is_one_line_and_writes_nothing(fw_default: Built, tmp_pa
     not_elf = _cli("a2l-addresses", str(fw_default.path / "clutch.a2l"), str(fw_default.path / "README.md"),
                    "--out", str(out))
     assert not_elf.returncode == 2 and "expected an ELF file" in not_elf.stderr and not out.exists()
+    # a stripped ELF has no symbol table to fill the addresses from
+    stripped = tmp_path / "stripped.elf"
+    subprocess.run(["arm-none-eabi-strip", "-o", str(stripped), str(elf)], check=True)
+    no_tab = _cli("a2l-addresses", str(fw_default.path / "clutch.a2l"), str(stripped), "--out", str(out))
+    assert no_tab.returncode == 2 and not out.exists()
+    assert len(no_tab.stderr.strip().splitlines()) == 1 and "no symbol table" in no_tab.stderr, no_tab.stderr
