@@ -20,6 +20,7 @@ bench._default_rebuilt  # registered by @section
 bench._default_1ms  # registered by @section
 bench._firmware  # registered by @section
 bench._step_instructions  # registered by @section
+bench._target_instructions  # registered by @section
 bench._simulator  # registered by @section
 bench._fmu  # registered by @section
 bench._campaign  # registered by @section
@@ -71,6 +72,7 @@ mdf.MDF.file_history  # set for asammdf, written into the MDF4 file
 spectypes.Signal.lsb_text  # a spec key (TypedDict): templates/c/*.j2, interface.json
 spectypes.Signal.raw_min  # idem: templates/harness/fuzz_limits.h.j2, interface.json
 spectypes.Signal.raw_max  # idem
+spectypes.CalEntry.length_macro  # idem: templates/c/clutch_cal.h.j2 (the array length's macro)
 spectypes.Table.c_name  # idem: templates/c/clutch_tables.{c,h}.j2, templates/docs/clutch.a2l.j2
 spectypes.Table.internal  # idem: templates/c/clutch_interp.c.j2
 spectypes.Formats.torque  # idem: the format keys, read as spec["fmt"][...] and in the templates
@@ -80,6 +82,7 @@ spectypes.Range.min_raw  # idem: clutch_ranges.md (gen/codegen/render.py), gen/c
 spectypes.Range.max_raw  # idem
 spectypes.LaunchTables.engine_slope  # idem: templates/c/clutch_ctrl.c.j2
 spectypes.LaunchTables.clutch_slope  # idem
+spectypes.Design.can_timeout_steps  # idem: templates/c/clutch_ctrl.c.j2, templates/docs/README.md.j2
 spectypes.Spec.generator  # idem: every banner (templates/_macros.j2)
 spectypes.Spec.period_s  # idem: templates/c/*.j2
 spectypes.Spec.period_us  # idem: templates/c/clutch_ctrl.h.j2

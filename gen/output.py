@@ -134,7 +134,7 @@ def foreign_file(path: Path) -> bool:
 
     clutchgen's files: an empty file, an .npz with clutchgen's metadata, an FMU whose
     modelDescription.xml names clutchgen as its generation tool, an MDF4 log whose header
-    comment names it, a firmware tarball of ``clutchgen dist``.
+    comment names it, a firmware tarball of ``clutchgen dist`` and the checksum file beside it.
     """
     if not path.exists() or (path.is_file() and path.stat().st_size == 0):
         return False
@@ -156,6 +156,8 @@ def foreign_file(path: Path) -> bool:
         return True
     if head.startswith(b"\x1f\x8b"):
         return not _dist_tarball(path)
+    if path.name.endswith(".sha256"):
+        return not _dist_checksum(path, head)
     return not (head.startswith(b"MDF     ") and b"<tool_id>clutchgen</tool_id>" in head)
 
 
@@ -169,6 +171,17 @@ def _dist_tarball(path: Path) -> bool:
     top = names[0] if names else ""
     return (top.startswith("clutch-firmware-") and "/" not in top and f"{top}/SHA256SUMS" in names
             and all(n == top or n.startswith(f"{top}/") for n in names))
+
+
+def _dist_checksum(path: Path, text: bytes) -> bool:
+    """Whether ``path`` is the ``<tarball>.sha256`` of ``clutchgen dist``: exactly one ``sha256sum`` line
+    naming its sibling tarball, which is a clutchgen dist tarball of that digest."""
+    tar = path.with_name(path.name[: -len(".sha256")])
+    try:
+        digest = hashlib.sha256(tar.read_bytes()).hexdigest()
+    except OSError:
+        return False
+    return text == f"{digest}  {tar.name}\n".encode() and _dist_tarball(tar)
 
 
 # --------------------------------------------------------------------------- targets

@@ -207,7 +207,7 @@ class Image:
             raise ToolError(f"emulator image: no symbol {name}")
         return self.sym[name][0] & ~1
 
-    def _on_block(self, uc: Any, address: int, size: int, user: Any) -> None:
+    def _on_block(self, uc: Any, address: int, size: int, _user: Any) -> None:
         key = (address, size)
         n = self._blocks.get(key)
         if n is None:

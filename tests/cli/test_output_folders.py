@@ -113,8 +113,8 @@ def test_a_work_folder_is_claimed_staged_and_swapped_in_whole(tmp_path: Path) ->
 
 @pytest.mark.slow  # three tarballs of the firmware, about 5 s
 def test_dist_replaces_its_own_tarball_and_never_the_users_file(tmp_path: Path) -> None:
-    """`clutchgen dist` writes <package>.tar.gz: again over its own tarball, but a user's file of that name is
-    refused (one line, exit 2) and survives."""
+    """`clutchgen dist` writes <package>.tar.gz and its .sha256: again over its own pair, but a user's file of
+    either name is refused (one line, exit 2) and survives."""
     from gen.checks.dist import package_name
 
     out = tmp_path / "dist"
@@ -122,7 +122,16 @@ def test_dist_replaces_its_own_tarball_and_never_the_users_file(tmp_path: Path) 
         res = clutchgen("dist", "firmware", "--out", str(out))
         assert res.returncode == 0, res.stderr
     tarball = out / f"{package_name(REPO / 'firmware')}.tar.gz"
-    assert sorted(out.iterdir()) == [tarball]
+    sums = out / f"{tarball.name}.sha256"
+    assert sorted(out.iterdir()) == [tarball, sums]
+    theirs = b"0" * 64 + f"  {tarball.name}\n".encode()  # a checksum line, but not of this tarball
+    sums.write_bytes(theirs)
+    res = clutchgen("dist", "firmware", "--out", str(out))
+    assert res.returncode == 2, res.stderr
+    line, = res.stderr.strip().splitlines()
+    assert f"error: {sums}: --out:" in line and "not written by clutchgen" in line, line
+    assert sums.read_bytes() == theirs
+    sums.unlink()
     tarball.write_bytes(b"\x1f\x8b the user's own gzip, by chance of the same name")
     res = clutchgen("dist", "firmware", "--out", str(out))
     assert res.returncode == 2, res.stderr
