@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -15,6 +17,8 @@ REPO = Path(__file__).resolve().parents[2]
 #: What a clone holds but a source copy for building need not.
 NOT_SOURCES = shutil.ignore_patterns(".venv", ".git", "build", "dist", "*.egg-info", "__pycache__", ".*_cache",
                                      ".hypothesis", ".import_linter_cache")
+#: The core packages the mission names, which a wheel of clutchgen must require.
+CORE = {"numpy", "cvxpy", "clarabel", "jinja2", "cffi"}
 
 
 def _run(cmd: list[str], cwd: Path, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
@@ -23,22 +27,41 @@ def _run(cmd: list[str], cwd: Path, env: dict[str, str] | None = None) -> subpro
     return res
 
 
+def _site_packages(python: Path | str) -> Path:
+    res = _run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], REPO)
+    return Path(res.stdout.strip())
+
+
 @pytest.mark.slow
 def test_wheel_installed_outside_the_repository_renders_the_committed_firmware(tmp_path: Path) -> None:
-    """pip wheel, a fresh venv elsewhere, `clutchgen firmware`: the same bytes as the repository's firmware/."""
+    """pip wheel, a fresh venv elsewhere, `clutchgen firmware`: the same bytes as the repository's firmware/.
+
+    The wheel goes in alone (--no-deps); its dependencies are read from this test run's environment
+    through a .pth line, which adds that folder to sys.path without running its .pth files, so the
+    editable clutchgen of the repository is not importable there and only the wheel's code and
+    templates can render. That `pip install` resolves the dependencies on a fresh machine is what
+    the CI's own installation of the package shows; the wheel must declare the core packages.
+    """
     src = tmp_path / "src"
     shutil.copytree(REPO, src, ignore=NOT_SOURCES)
     _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w",
           str(tmp_path / "wheels"), str(src)], tmp_path)
     wheels = list((tmp_path / "wheels").glob("clutchgen-*.whl"))
     assert len(wheels) == 1, wheels
+    with zipfile.ZipFile(wheels[0]) as whl:
+        meta, = (n for n in whl.namelist() if n.endswith(".dist-info/METADATA"))
+        requires = set(re.findall(r"^Requires-Dist: ([A-Za-z0-9_.-]+)", whl.read(meta).decode(), re.M))
+    assert CORE <= {r.lower() for r in requires}, requires
     venv = tmp_path / "venv"
     _run([sys.executable, "-m", "venv", str(venv)], tmp_path)
-    _run([str(venv / "bin" / "python"), "-m", "pip", "install", "-q", str(wheels[0])], tmp_path)
+    _run([str(venv / "bin" / "python"), "-m", "pip", "install", "-q", "--no-deps", str(wheels[0])], tmp_path)
+    (_site_packages(venv / "bin" / "python") / "dependencies.pth").write_text(f"{_site_packages(sys.executable)}\n")
     shutil.rmtree(src)  # nothing of the sources is left to read
     work = tmp_path / "elsewhere"
     work.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    where = _run([str(venv / "bin" / "python"), "-c", "import gen; print(gen.__file__)"], work, env).stdout
+    assert Path(where.strip()).is_relative_to(venv), where  # the wheel's package, not the repository's
     res = _run([str(venv / "bin" / "clutchgen"), "firmware", "--out", "fw"], work, env)
     assert "wrote" in res.stdout
     made = {p.relative_to(work / "fw").as_posix(): p.read_bytes() for p in (work / "fw").rglob("*") if p.is_file()}
