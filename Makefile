@@ -26,8 +26,10 @@ tools:
 firmware: $(STAMP)
 	$(BIN)/clutchgen firmware --out firmware
 
+# pytest-xdist: one worker per CPU; --dist loadscope keeps each test module (and its module fixtures) on one worker.
+JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 test: lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(JOBS) --dist loadscope
 
 bench: $(STAMP)
 	$(BIN)/clutchgen bench

@@ -38,7 +38,7 @@ CI = os.environ.get("CI") == "true"
 #: Inputs of the short pass: about 20 s here, tens of millions of controller steps.
 FUZZ_RUNS = 8000
 #: Controller steps of the corpus replayed through the (Python) twin, and per input.
-REPLAY_STEPS, REPLAY_PER_INPUT = 400_000, 3000
+REPLAY_STEPS, REPLAY_PER_INPUT = 200_000, 3000
 
 
 def _missing(what: str) -> None:

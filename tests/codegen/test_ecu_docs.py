@@ -19,6 +19,9 @@ import pytest
 from helpers.ecu_tools import markdown_table, need_module, numbers
 from helpers.fwfixtures import Built, build_firmware
 
+from gen.checks.ecu_report import EcuCheck
+
+REPO = Path(__file__).resolve().parents[2]
 VARIANTS = {"full-16": {}, "separable-16": {"table_layout": "separable"}, "full-32": {"word_length": 32}}
 ASAM_TYPE = {"int16_t": "SWORD", "int32_t": "SLONG", "uint8_t": "UBYTE", "uint16_t": "UWORD"}
 
@@ -120,8 +123,22 @@ def test_firmware_doc_has_the_measured_figures() -> None:
         assert what in block
 
 
+@pytest.fixture(scope="module")
+def committed_check(fw_default: Built, tmp_path_factory: pytest.TempPathFactory) -> EcuCheck:
+    """`clutchgen check` of the committed firmware/ (cross builds, MISRA, clang, emulation), made once."""
+    from helpers.ecu_tools import need
+
+    from gen.checks.ecu_report import check
+
+    for tool in ("gcc", "arm-none-eabi-gcc", "cppcheck", "clang"):
+        need(tool)
+    need_module("unicorn", "unicorn")
+    return check(REPO / "firmware", tmp_path_factory.mktemp("check"), fw_default.spec, fw_default.fw.vehicle)
+
+
 @pytest.mark.slow
-def test_firmware_doc_figures_are_regenerated_numbers(fw_default: Built, tmp_path: Path) -> None:
+def test_firmware_doc_figures_are_regenerated_numbers(fw_default: Built, committed_check: EcuCheck,
+                                                      tmp_path: Path) -> None:
     """Every number of docs/firmware-and-formats.md's measured block (sizes, frames, stack paths, instruction
     counts, findings, tool versions) equals the one a fresh measurement of the committed firmware/ gives; the
     prose around them may change, the figures may not go stale."""
@@ -129,36 +146,28 @@ def test_firmware_doc_figures_are_regenerated_numbers(fw_default: Built, tmp_pat
 
     from gen.checks.ecu_report import MEASURED_DOC, README_BEGIN, README_END, readme_block
 
-    for tool in ("arm-none-eabi-gcc", "valgrind", "cppcheck", "clang"):
-        need(tool)
-    repo = Path(__file__).resolve().parents[2]
-    text = (repo / MEASURED_DOC).read_text()
+    need("valgrind")
+    text = (REPO / MEASURED_DOC).read_text()
     doc = text.split(README_BEGIN, 1)[1].split(README_END, 1)[0]
-    fresh = readme_block(repo / "firmware", tmp_path, fw_default.spec, fw_default.fw.vehicle)
+    fresh = readme_block(REPO / "firmware", tmp_path, fw_default.spec, fw_default.fw.vehicle, committed_check)
     fresh = fresh.split(README_BEGIN, 1)[1].split(README_END, 1)[0]
     pattern = r"-?\d+(?:\.\d+)*"
     assert re.findall(pattern, doc) == re.findall(pattern, fresh)
 
 
 @pytest.mark.slow
-def test_firmware_readme_figures_are_regenerated_numbers(fw_default: Built, tmp_path: Path) -> None:
+def test_firmware_readme_figures_are_regenerated_numbers(committed_check: EcuCheck) -> None:
     """Every number of firmware/README.md's measured block (flash, RAM, stack path and painted stack,
     instructions per phase and phase change on both targets) equals a fresh `clutchgen check` of the
     committed firmware/, and the block is there: the package states the figures, not a promise of them."""
-    from helpers.ecu_tools import need
-
-    from gen.checks.ecu_report import check, firmware_block
+    from gen.checks.ecu_report import firmware_block
     from gen.codegen.handoff import TARGET_FIGURES_BEGIN, TARGET_FIGURES_END
 
-    for tool in ("gcc", "arm-none-eabi-gcc", "cppcheck", "clang"):
-        need(tool)
-    need_module("unicorn", "unicorn")
-    repo = Path(__file__).resolve().parents[2]
-    text = (repo / "firmware" / "README.md").read_text()
+    text = (REPO / "firmware" / "README.md").read_text()
     doc = text.split(TARGET_FIGURES_BEGIN, 1)[1].split(TARGET_FIGURES_END, 1)[0]
     assert "| instructions of one step, worst (target) |" in doc, "run clutchgen check firmware --readme " \
         "firmware/README.md"
-    fresh = firmware_block(check(repo / "firmware", tmp_path, fw_default.spec, fw_default.fw.vehicle))
+    fresh = firmware_block(committed_check)
     fresh = fresh.split(TARGET_FIGURES_BEGIN, 1)[1].split(TARGET_FIGURES_END, 1)[0]
     pattern = r"-?\d+(?:\.\d+)*"
     assert re.findall(pattern, doc) == re.findall(pattern, fresh)

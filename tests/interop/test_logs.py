@@ -8,7 +8,6 @@ raw formats. The replay round trip must give the C's closed-loop outputs bit for
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import subprocess
@@ -270,15 +269,3 @@ def test_replay_cli_in_a_fresh_process(logged: Path, tmp_path: Path) -> None:
                           capture_output=True, text=True, check=False)
     assert done.returncode == 2 and done.stderr.count("\n") == 1 and "Traceback" not in done.stderr
     assert not (tmp_path / "o").exists()
-
-
-def test_report_writes_every_launch(tmp_path: Path) -> None:
-    out, logs = tmp_path / "report", tmp_path / "logs"
-    assert main(["report", "--out", str(out), "--mdf", str(logs), "--quiet"]) == 0
-    names = sorted(p.name for p in logs.iterdir() if p.name != "manifest.json")  # the folder's list, see gen.output
-    assert names == sorted(f"{sc}_{st}.mf4" for sc in SCENARIOS for st in ("optimal", "standard", "manual"))
-    with MDF(io.BytesIO((logs / "nominal_p40_standard.mf4").read_bytes())) as mdf:
-        g = groups(mdf)
-        assert "nominal_p40" in mdf.header.comment and "standard" in mdf.header.comment
-    assert set(g) == {"plant step", "controller period", "CAN frames"}
-    assert (out / "report.md").is_file()

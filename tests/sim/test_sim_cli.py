@@ -223,9 +223,12 @@ def test_montecarlo_progress_bar_on_a_terminal_only() -> None:
 @pytest.mark.slow
 def test_report_writes_the_matrix_table_and_every_figure(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """One Markdown table, a row per scenario and strategy (14 x 3), and the five figures of every scenario;
-    no progress bar without a terminal."""
-    out = tmp_path / "report"
-    status, text, err = run_cli(capsys, "report", "--out", str(out))
+    no progress bar without a terminal; with --mdf, an MDF4 log of every launch (one run of the matrix for
+    both: the logs' own contents are tests/interop/test_logs.py's)."""
+    from asammdf import MDF
+
+    out, logs = tmp_path / "report", tmp_path / "logs"
+    status, text, err = run_cli(capsys, "report", "--out", str(out), "--mdf", str(logs))
     assert status == 0 and err == ""
     assert "wrote" in text
     md = (out / "report.md").read_text()
@@ -241,3 +244,8 @@ def test_report_writes_the_matrix_table_and_every_figure(tmp_path: Path, capsys:
         cells = [c.strip() for c in row.strip("|").split("|")]
         if cells[1] == "optimal":
             assert cells[2] == "locked" and re.fullmatch(r"[+-]\d+", cells[-1]), row
+    names = sorted(p.name for p in logs.iterdir() if p.name != "manifest.json")  # the folder's list, see gen.output
+    assert names == sorted(f"{sc}_{st}.mf4" for sc in SCENARIOS for st in STRATEGIES)
+    with MDF(str(logs / "nominal_p40_standard.mf4")) as mdf:
+        assert "nominal_p40" in mdf.header.comment and "standard" in mdf.header.comment
+        assert {g.channel_group.acq_name for g in mdf.groups} == {"plant step", "controller period", "CAN frames"}
