@@ -5,6 +5,8 @@ from __future__ import annotations
 import fnmatch
 import os
 import re
+import shutil
+import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,28 +52,41 @@ def _identifier_at(lines: list[str], line: int, column: int) -> str:
     return m.group(0) if m else ""
 
 
-def cppcheck_misra(fw_dir: Path, cppcheck: str = "cppcheck",
-                   files: Sequence[Path] | None = None) -> tuple[str, list[Finding]]:
+def cppcheck_misra(fw_dir: Path, cppcheck: str = "cppcheck") -> tuple[str, list[Finding]]:
     """cppcheck with the MISRA C 2012 addon over the sources: (version, findings).
 
     Every finding counts: the addon's (misra-c2012-*) and cppcheck's own
     warning, portability and performance checks. Only the information message
     that the system headers are not analysed is suppressed (they are the
     toolchain's, not ours). No inline suppressions are honoured.
+
+    The addon writes its .dump and .ctu-info files beside each source: it runs on a
+    private copy of the folder's C files, so that the folder itself is only read.
     """
     if misra_addon() is None:
         raise ToolMissingError("cppcheck's MISRA addon misra.py not found in " + ", ".join(ADDON_DIRS))
     fw_dir = Path(fw_dir).resolve()
-    srcs = [str(p) for p in (files if files is not None else c_sources(fw_dir))]
-    cmd = [cppcheck, "--addon=misra", "--std=c99", f"--platform={CPPCHECK_PLATFORM}",
-           "--enable=warning,portability,performance", "--quiet", "--suppress=missingIncludeSystem",
-           "--template={file}\t{line}\t{column}\t{severity}\t{id}\t{message}", "-I", str(fw_dir), *srcs]
-    res = run(cmd, cwd=fw_dir)
-    if res.returncode != 0:
-        raise ToolError(f"cppcheck failed ({res.returncode}):\n{res.stderr}")
+    with tempfile.TemporaryDirectory(prefix="clutchgen-misra-") as tmp:
+        work = Path(tmp)
+        for src in sorted([*fw_dir.glob("*.c"), *fw_dir.glob("*.h")]):
+            shutil.copyfile(src, work / src.name)
+        srcs = [str(work / p.name) for p in c_sources(fw_dir)]
+        cmd = [cppcheck, "--addon=misra", "--std=c99", f"--platform={CPPCHECK_PLATFORM}",
+               "--enable=warning,portability,performance", "--quiet", "--suppress=missingIncludeSystem",
+               "--template={file}\t{line}\t{column}\t{severity}\t{id}\t{message}", "-I", str(work), *srcs]
+        res = run(cmd, cwd=work)
+        if res.returncode != 0:
+            raise ToolError(f"cppcheck failed ({res.returncode}):\n{res.stderr}")
+        findings = _findings(res.stderr)
+    version = checked([cppcheck, "--version"]).stdout.strip()
+    return version, findings
+
+
+def _findings(stderr: str) -> list[Finding]:
+    """cppcheck's tab-separated template lines as findings (a line of another form: an 'unparsed' error)."""
     cache: dict[str, list[str]] = {}
     findings = []
-    for line in res.stderr.splitlines():
+    for line in stderr.splitlines():
         parts = line.split("\t")
         if len(parts) != 6:
             if line.strip():
@@ -83,8 +98,7 @@ def cppcheck_misra(fw_dir: Path, cppcheck: str = "cppcheck",
         ln, col = int(parts[1] or 0), int(parts[2] or 0)
         findings.append(Finding(path.name, ln, col, parts[3], parts[4], parts[5],
                                 _identifier_at(cache[path.name], ln, col)))
-    version = checked([cppcheck, "--version"]).stdout.strip()
-    return version, findings
+    return findings
 
 
 @dataclass(frozen=True)

@@ -56,6 +56,14 @@ def test_misra_addon_reports_known_violations(tmp_path: Path) -> None:
     _, findings = cppcheck_misra(tmp_path, cppcheck)
     rules = {f.rule for f in findings}
     assert {"10.3", "15.5"} <= rules, findings  # narrowing assignment; two exits
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["canary.c"]  # the addon's .dump files went elsewhere
+    assert {f.file for f in findings} == {"canary.c"}  # and the findings name the folder's file
+
+
+def test_misra_only_reads_the_firmware_folder(misra: dict[str, list[Finding]], variants: dict[str, Built]) -> None:
+    """What `clutchgen check` analyses is the user's folder: it holds the generated files and nothing more after."""
+    for b in variants.values():
+        assert sorted(p.name for p in b.path.iterdir()) == sorted(b.fw.files)
 
 
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
