@@ -84,7 +84,7 @@ def test_a_misspelt_key_is_a_type_error(tmp_path: Path) -> None:
     good.write_text(body.format("period"))
     bad.write_text(body.format("perod"))
     cmd = [sys.executable, "-m", "mypy", "--strict", "--no-incremental", "--follow-imports=silent"]
-    ok = subprocess.run([*cmd, str(good)], cwd=REPO, capture_output=True, text=True, check=False)
-    assert ok.returncode == 0, ok.stdout + ok.stderr
-    res = subprocess.run([*cmd, str(bad)], cwd=REPO, capture_output=True, text=True, check=False)
-    assert res.returncode == 1 and '"Controller" has no attribute "perod"' in res.stdout, res.stdout
+    res = subprocess.run([*cmd, str(good), str(bad)], cwd=REPO, capture_output=True, text=True, check=False)
+    errors = [line for line in res.stdout.splitlines() if ": error:" in line]
+    assert res.returncode == 1 and len(errors) == 1, res.stdout  # one run, both files: only the misspelling
+    assert errors[0].startswith(str(bad)) and '"Controller" has no attribute "perod"' in errors[0], res.stdout

@@ -211,9 +211,10 @@ def test_montecarlo_refuses_a_non_positive_count_or_duration(capsys: pytest.Capt
 
 @pytest.mark.slow
 def test_montecarlo_progress_bar_on_a_terminal_only() -> None:
-    status, err = run_on_a_terminal(CLUTCHGEN, "montecarlo", "--n", "3", "--duration", "1.5")
+    # 0.5 s launches: the bar counts cars, whatever their launches give
+    status, err = run_on_a_terminal(CLUTCHGEN, "montecarlo", "--n", "3", "--duration", "0.5")
     assert status == 0 and "3 cars" in err and "/3" in err
-    status, err = run_on_a_terminal(CLUTCHGEN, "montecarlo", "--n", "3", "--duration", "1.5", "--quiet")
+    status, err = run_on_a_terminal(CLUTCHGEN, "montecarlo", "--n", "3", "--duration", "0.5", "--quiet")
     assert status == 0 and err == ""
 
 
