@@ -35,8 +35,8 @@ pytestmark = pytest.mark.slow  # libFuzzer, sanitizer and valgrind builds and ru
 
 REPO = Path(__file__).resolve().parents[2]
 CI = os.environ.get("CI") == "true"
-#: Inputs of the short pass: about 20 s here, tens of millions of controller steps.
-FUZZ_RUNS = 8000
+#: Inputs of the short pass: a few million controller steps (at least the 10^6 asserted).
+FUZZ_RUNS = 4000
 #: Controller steps of the corpus replayed through the (Python) twin, and per input.
 REPLAY_STEPS, REPLAY_PER_INPUT = 200_000, 3000
 

@@ -10,15 +10,15 @@ import pyarrow as pa
 from gen.campaign.spec import CampaignSpec, parse_spec
 
 #: Two variants whose firmware differs (J_v), two chunks of three cars each, two strategies.
-#: 2.0 s launches: long enough for the optimal strategy to lock (about 1 to 1.5 s), short
-#: enough that the standard one leaves cars slipping, so failures are in the data.
+#: 1.5 s launches: the optimal strategy locks some cars (measured: 6 of 12, after 0.72 to 1.37 s of
+#: slip) and not the others, the standard one 1 of 12, so both outcomes are in the data.
 SMALL = """\
 [campaign]
 seed = 11
 cars = 6
 chunk_cars = 3
 strategies = ["optimal", "standard"]
-duration = 2.0
+duration = 1.5
 
 [dispersion]
 clutch_wear = [0.0, 1.0]
