@@ -173,15 +173,20 @@ def _dist_tarball(path: Path) -> bool:
             and all(n == top or n.startswith(f"{top}/") for n in names))
 
 
+def sha256sums(files: dict[str, bytes]) -> bytes:
+    """``sha256sum`` output for files: '<hex>  <name>' per file, sorted by name (SHA256SUMS, <tarball>.sha256)."""
+    return "".join(f"{hashlib.sha256(data).hexdigest()}  {name}\n" for name, data in sorted(files.items())).encode()
+
+
 def _dist_checksum(path: Path, text: bytes) -> bool:
-    """Whether ``path`` is the ``<tarball>.sha256`` of ``clutchgen dist``: exactly one ``sha256sum`` line
-    naming its sibling tarball, which is a clutchgen dist tarball of that digest."""
+    """Whether ``path`` is the ``<tarball>.sha256`` of ``clutchgen dist``: exactly the :func:`sha256sums` line
+    of its sibling tarball, which is a clutchgen dist tarball."""
     tar = path.with_name(path.name[: -len(".sha256")])
     try:
-        digest = hashlib.sha256(tar.read_bytes()).hexdigest()
+        data = tar.read_bytes()
     except OSError:
         return False
-    return text == f"{digest}  {tar.name}\n".encode() and _dist_tarball(tar)
+    return text == sha256sums({tar.name: data}) and _dist_tarball(tar)
 
 
 # --------------------------------------------------------------------------- targets
@@ -460,7 +465,12 @@ def rewrite_listed_file(path: Path, data: bytes) -> None:
         return
     files = {name: (folder / name).read_bytes() for name in listed}
     files[path.name] = data
-    doc = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
-    doc["files"][path.name] = hashlib.sha256(data).hexdigest()
-    files[MANIFEST] = (json.dumps(doc, indent=2) + "\n").encode()
+    files[MANIFEST] = relisted(files[MANIFEST], path.name, data)
     commit([(Target(folder, "", folder=True), files)])
+
+
+def relisted(manifest: bytes, name: str, data: bytes) -> bytes:
+    """A folder's manifest.json with the SHA-256 of its file ``name`` changed to that of ``data``."""
+    doc = json.loads(manifest)
+    doc["files"][name] = hashlib.sha256(data).hexdigest()
+    return (json.dumps(doc, indent=2) + "\n").encode()

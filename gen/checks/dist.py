@@ -13,14 +13,13 @@ Two runs on two copies of the same folder give the same bytes.
 from __future__ import annotations
 
 import gzip
-import hashlib
 import io
 import json
 import tarfile
 from pathlib import Path
 
 from gen.errors import UserError
-from gen.output import Target, check_targets, commit
+from gen.output import Target, check_targets, commit, sha256sums
 
 #: Name of the checksum file added to the archive.
 SUMS = "SHA256SUMS"
@@ -50,11 +49,6 @@ def firmware_files(fw_dir: Path) -> dict[str, bytes]:
     if not out:
         raise UserError(str(fw_dir), "", "expected a non-empty firmware folder")
     return out
-
-
-def sha256sums(files: dict[str, bytes]) -> bytes:
-    """The SHA256SUMS text: '<hex>  <name>' per file, sorted by name."""
-    return "".join(f"{hashlib.sha256(data).hexdigest()}  {name}\n" for name, data in sorted(files.items())).encode()
 
 
 def _info(name: str, size: int, directory: bool = False) -> tarfile.TarInfo:

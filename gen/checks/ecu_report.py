@@ -132,7 +132,8 @@ README_END = "<!-- ecu-measured:end -->"
 def readme_block(fw_dir: Path, work_dir: Path, spec: Spec, veh: Any, ecu: EcuCheck | None = None) -> str:
     """The measured figures of a firmware folder as the markdown block of :data:`MEASURED_DOC` (``ecu``:
     the folder's :func:`check` when already made, else made here)."""
-    ecu = ecu or check(fw_dir, work_dir, spec, veh)
+    if ecu is None:
+        ecu = check(fw_dir, work_dir, spec, veh)
     builds, findings, devs, clang = ecu.builds, ecu.findings, ecu.deviations, ecu.clang
     cpp_version = ecu.cppcheck_version
     steps = callgrind_steps(fw_dir, work_dir / "callgrind", spec, veh)

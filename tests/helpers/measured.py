@@ -12,6 +12,7 @@ import hashlib
 import json
 
 from gen.codegen.handoff import TARGET_FIGURES_BEGIN, TARGET_FIGURES_END
+from gen.output import MANIFEST, relisted
 
 
 def _parts(text: bytes) -> tuple[str, str, str]:
@@ -29,9 +30,8 @@ def as_generated(committed: dict[str, bytes], generated: dict[str, bytes]) -> di
     head, _, tail = _parts(committed["README.md"])
     out["README.md"] = (head + TARGET_FIGURES_BEGIN + _parts(generated["README.md"])[1] + TARGET_FIGURES_END
                         + tail).encode()
-    manifest = json.loads(committed["manifest.json"])
+    manifest = json.loads(committed[MANIFEST])
     assert manifest["files"]["README.md"] == hashlib.sha256(committed["README.md"]).hexdigest(), \
         "the manifest does not list the committed README's SHA-256"
-    manifest["files"]["README.md"] = hashlib.sha256(out["README.md"]).hexdigest()
-    out["manifest.json"] = (json.dumps(manifest, indent=2) + "\n").encode()
+    out[MANIFEST] = relisted(committed[MANIFEST], "README.md", out["README.md"])
     return out
