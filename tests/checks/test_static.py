@@ -60,10 +60,15 @@ def test_misra_addon_reports_known_violations(tmp_path: Path) -> None:
     assert {f.file for f in findings} == {"canary.c"}  # and the findings name the folder's file
 
 
-def test_misra_only_reads_the_firmware_folder(misra: dict[str, list[Finding]], variants: dict[str, Built]) -> None:
-    """What `clutchgen check` analyses is the user's folder: it holds the generated files and nothing more after."""
-    for b in variants.values():
-        assert sorted(p.name for p in b.path.iterdir()) == sorted(b.fw.files)
+def test_misra_only_reads_the_firmware_folder(fw_default: Built) -> None:
+    """What `clutchgen check` analyses is the user's folder: nothing is created in it, even for a while (cppcheck
+    removes its .dump files when its addon is done, so the folder's modification time is what shows a write)."""
+    cppcheck = need("cppcheck")
+    folder = fw_default.path
+    before = folder.stat().st_mtime_ns, sorted(p.name for p in folder.iterdir())
+    cppcheck_misra(folder, cppcheck)
+    assert (folder.stat().st_mtime_ns, sorted(p.name for p in folder.iterdir())) == before
+    assert before[1] == sorted(fw_default.fw.files)
 
 
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
