@@ -10,12 +10,14 @@ firmware/DEVIATIONS.md, and every row must cover a finding.
 from __future__ import annotations
 
 import re
+import subprocess
 from pathlib import Path
 
 import pytest
 from helpers.ecu_tools import need
 from helpers.fwfixtures import Built, build_firmware
 
+from gen.checks import static
 from gen.checks.static import Finding, clang_analyze, cppcheck_misra, parse_deviations, unexplained
 from gen.checks.tools import misra_addon
 
@@ -60,15 +62,29 @@ def test_misra_addon_reports_known_violations(tmp_path: Path) -> None:
     assert {f.file for f in findings} == {"canary.c"}  # and the findings name the folder's file
 
 
-def test_misra_only_reads_the_firmware_folder(fw_default: Built) -> None:
-    """What `clutchgen check` analyses is the user's folder: nothing is created in it, even for a while (cppcheck
-    removes its .dump files when its addon is done, so the folder's modification time is what shows a write)."""
+def test_misra_only_reads_the_firmware_folder(fw_default: Built, monkeypatch: pytest.MonkeyPatch) -> None:
+    """What `clutchgen check` analyses is the user's folder, which it only reads: cppcheck (the real one) is
+    started outside it and given no path inside it, since its addon writes .dump and .ctu-info files beside
+    every source it is given (and removes some of them when done, so a listing afterwards cannot tell)."""
     cppcheck = need("cppcheck")
-    folder = fw_default.path
-    before = folder.stat().st_mtime_ns, sorted(p.name for p in folder.iterdir())
-    cppcheck_misra(folder, cppcheck)
-    assert (folder.stat().st_mtime_ns, sorted(p.name for p in folder.iterdir())) == before
-    assert before[1] == sorted(fw_default.fw.files)
+    folder = fw_default.path.resolve()
+    calls: list[tuple[list[str], Path]] = []
+    real_run = static.run
+
+    def spy(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+        calls.append(([str(c) for c in cmd], Path(cwd).resolve()))
+        return real_run(cmd, cwd=cwd)
+
+    monkeypatch.setattr(static, "run", spy)
+    before = sorted(p.name for p in folder.iterdir())
+    _, findings = cppcheck_misra(folder, cppcheck)
+    assert before == sorted(fw_default.fw.files) == sorted(p.name for p in folder.iterdir())
+    (cmd, cwd), = calls
+    assert not cwd.is_relative_to(folder), cwd
+    inside = [a for a in cmd[1:] if Path(a).is_absolute() and Path(a).resolve().is_relative_to(folder)]
+    assert inside == [], inside
+    assert sum(a.endswith(".c") for a in cmd) == len(list(folder.glob("*.c")))  # every source still analysed
+    assert {f.file for f in findings} <= set(fw_default.fw.files)  # findings name the folder's files
 
 
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
