@@ -20,6 +20,7 @@ from helpers.fwfixtures import Built, build_firmware
 from gen.checks import static
 from gen.checks.static import Finding, clang_analyze, cppcheck_misra, parse_deviations, unexplained
 from gen.checks.tools import misra_addon
+from gen.codegen.toolchain import run as real_run
 
 pytestmark = pytest.mark.slow  # cppcheck MISRA and clang --analyze over every variant
 
@@ -69,7 +70,6 @@ def test_misra_only_reads_the_firmware_folder(fw_default: Built, monkeypatch: py
     cppcheck = need("cppcheck")
     folder = fw_default.path.resolve()
     calls: list[tuple[list[str], Path]] = []
-    real_run = static.run
 
     def spy(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
         calls.append(([str(c) for c in cmd], Path(cwd).resolve()))
