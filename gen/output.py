@@ -465,7 +465,7 @@ def rewrite_listed_file(path: Path, data: bytes) -> None:
         return
     files = {name: (folder / name).read_bytes() for name in listed}
     files[path.name] = data
-    files[MANIFEST] = relisted(files[MANIFEST], path.name, data)
+    files[MANIFEST] = relisted((folder / MANIFEST).read_bytes(), path.name, data)
     commit([(Target(folder, "", folder=True), files)])
 
 
