@@ -4,12 +4,14 @@ It is at most 250 lines; every relative link in it and in ``docs/`` resolves
 to a file and, with a ``#fragment``, to a heading of that file (GitHub's
 anchor rule); and the folder tree of its "Pipeline" section names exactly the
 subpackages and modules of ``gen/``, the folders of ``templates/`` and the
-test folders that exist.
+test folders that exist; the quick loop's test count is the one pytest collects.
 """
 
 from __future__ import annotations
 
 import re
+import subprocess
+import sys
 import unicodedata
 from pathlib import Path
 
@@ -145,3 +147,22 @@ def test_each_stage_has_its_test_folder() -> None:
     """Tests mirror the packages: every subpackage of gen/ has tests/<name>/."""
     subpackages = {p.parent.name for p in (REPO / "gen").glob("*/__init__.py")}
     assert {s for s in subpackages if not (REPO / "tests" / s).is_dir()} == set()
+
+
+def _collected(marker: str) -> int:
+    """How many tests pytest collects under the marker expression (its per-file counts of ``-qq`` summed)."""
+    cmd = [sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:xdist", "-p", "no:cacheprovider",
+           "-m", marker, str(REPO / "tests")]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=False, cwd=REPO).stdout
+    counts = re.findall(r"^tests/\S+\.py: (\d+)$", out, re.M)
+    assert counts, out
+    return sum(int(n) for n in counts)
+
+
+@pytest.mark.slow  # two collections of the whole suite
+def test_readme_counts_the_quick_loop_as_pytest_collects_it() -> None:
+    """The quick loop's comment states how many of the suite's tests it runs: those are pytest's own counts."""
+    m = re.search(r'pytest -m "not slow" +# (\d+) of the (\d+) tests', README.read_text(encoding="utf-8"))
+    assert m, "README.md no longer states the quick loop's share of the tests"
+    quick, slow = _collected("not slow"), _collected("slow")
+    assert (int(m.group(1)), int(m.group(2))) == (quick, quick + slow)
