@@ -31,6 +31,10 @@ FAULTS = {
     "torque_estimate_plus20": replace(BASE, name="torque_estimate_plus20", torque_bias=0.20),
     "torque_estimate_minus20": replace(BASE, name="torque_estimate_minus20", torque_bias=-0.20),
     "friction_minus30": replace(BASE, name="friction_minus30", friction_factor=0.70),
+    # Far from the calibration: a clutch 0.4 x as strong never closes the slip in the open loop (see
+    # test_a_clutch_too_weak_for_the_open_loop_times_out_into_the_fallback); one 2 x as strong grabs.
+    "friction_x0.4": replace(BASE, name="friction_x0.4", friction_factor=0.40),
+    "friction_x2.0": replace(BASE, name="friction_x2.0", friction_factor=2.00),
     "ballast_400kg_slope_10pct": replace(BASE, name="ballast_400kg_slope_10pct", extra_mass=400.0, slope=0.10),
 }
 
@@ -42,6 +46,24 @@ def runs(fw_default: Built) -> tuple[Any, list[str]]:
     ctrl = CController(fw_default.path, fw_default.spec, build_dir=fw_default.path.parent / "build")
     res = simulate(ctrl, VEH, fleet_of(VEH, [FAULTS[n] for n in names]), duration=8.0, record=True)
     return res, names
+
+
+def test_a_clutch_too_weak_for_the_open_loop_times_out_into_the_fallback(runs: tuple[Any, list[str]]) -> None:
+    """At 40 % pedal the open loop asks the engine for Gamma_e and the clutch for Gamma_c,target (the launch
+    tables at that pedal). With friction 0.4 x the calibrated one the clutch then transmits 0.4 Gamma_c,target,
+    less than Gamma_e: the engine speeds up, the slip never falls to y10, and the open loop ends by its
+    timeout, open_loop_timeout after it began, in the fallback, which closes the clutch until it locks."""
+    m, tr = _car(runs, "friction_x0.4")
+    launch = VEH.launch
+    pedal = BASE.pedal[-1][1]
+    gamma_e = float(np.interp(pedal, launch.pedal, launch.engine_torque))
+    gamma_c = float(np.interp(pedal, launch.pedal, launch.clutch_torque))
+    assert 0.4 * gamma_c < gamma_e  # the premise, from the vehicle file
+    t, phase = tr["t"], tr["phase"].astype(int)
+    t1, t4 = float(t[np.argmax(phase == 1)]), float(t[np.argmax(phase == 4)])
+    assert not np.any(phase == 2)
+    assert abs((t4 - t1) - VEH.controller.open_loop_timeout) <= VEH.controller.period + 1e-9, (t1, t4)
+    assert m["locked"] and not m["stalled"] and m["t_lock"] > t4
 
 
 def _car(runs: tuple[Any, list[str]], name: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
