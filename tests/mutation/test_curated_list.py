@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 from mutation.run import load, stale
@@ -22,3 +23,12 @@ def test_every_edit_changes_its_anchor_and_names_existing_tests() -> None:
         assert all(e.old != e.new for e in m.edits), m.id
         for t in m.tests:
             assert (REPO / t.split("::")[0]).is_file(), f"{m.id}: {t}"
+
+
+def test_the_robustness_page_counts_the_list() -> None:
+    """docs/robustness.md states how many curated mutants there are: as many as the list holds, ids unique."""
+    mutants = load()
+    text = (REPO / "docs" / "robustness.md").read_text(encoding="utf-8")
+    m = re.search(r"`tests/mutation/run.py`\): (\d+) one-line bugs", text)
+    assert m, "docs/robustness.md no longer counts the curated mutants"
+    assert int(m.group(1)) == len(mutants) == len({x.id for x in mutants})
