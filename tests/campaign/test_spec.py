@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.campaigns import SMALL, partitions, small_spec, write_spec
+from helpers.campaigns import SMALL, manual_small, partitions, small_spec, write_spec
 from helpers.terminal import run_on_a_terminal
 
 from gen.campaign.chunks import chunk_draw
@@ -147,7 +147,7 @@ def test_bad_options_and_bad_folders_are_refused_before_any_work(tmp_path: Path,
 def test_an_existing_campaign_is_continued_only_with_resume_and_only_if_the_same(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """One chunk of one car with the manual strategy (no firmware) to make the folder, then the refusals."""
-    text = SMALL.replace('["optimal", "standard"]', '["manual"]').replace("duration = 2.0", "duration = 0.5")
+    text = manual_small(0.5)
     spec = write_spec(tmp_path, text)
     out = tmp_path / "out"
     status, _, err = run_cli(capsys, "campaign", str(spec), "--out", str(out), "--cars", "1", "--scheduler",
@@ -172,7 +172,7 @@ def test_an_existing_campaign_is_continued_only_with_resume_and_only_if_the_same
 
 
 def test_a_progress_bar_over_chunks_on_a_terminal_only(tmp_path: Path) -> None:
-    text = SMALL.replace('["optimal", "standard"]', '["manual"]').replace("duration = 2.0", "duration = 0.3")
+    text = manual_small(0.3)
     spec = write_spec(tmp_path, text)
     args = [str(spec), "--cars", "2", "--scheduler", "synchronous"]
     status, err = run_on_a_terminal(CLUTCHGEN, "campaign", *args, "--out", str(tmp_path / "a"))

@@ -36,6 +36,15 @@ J_v = 0.6063
 """
 
 
+def manual_small(duration: float) -> str:
+    """:data:`SMALL` with the manual strategy only (no firmware to build) and launches of ``duration`` [s]."""
+    out = SMALL
+    for old, new in (('["optimal", "standard"]', '["manual"]'), ("duration = 1.5", f"duration = {duration!r}")):
+        assert out.count(old) == 1, f"SMALL no longer holds {old!r}"
+        out = out.replace(old, new)
+    return out
+
+
 def write_spec(folder: Path, text: str = SMALL, name: str = "spec.toml") -> Path:
     """``text`` as a spec file in ``folder``."""
     path = folder / name
