@@ -12,6 +12,7 @@ estimate, limited to [k_corr_min, k_corr_max].
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 from fractions import Fraction
 from typing import Any
 
@@ -22,7 +23,7 @@ from helpers.lockstep import c_ctrl_state
 from gen.codegen import layout
 from gen.codegen.fixedpoint import q, sat
 from gen.codegen.layout import phases
-from gen.twins.twin import Ctrl, Twin, cf_gain
+from gen.twins.twin import Ctrl, Observer, Twin, cf_gain
 
 IN_KEYS = tuple(s.name for s in layout.INPUTS)
 
@@ -64,14 +65,21 @@ def _phase(b: Built, name: str) -> int:
     return phases()[name]  # gen/codegen/layout.py, the one definition
 
 
+def _stepped_observer(tw: Twin, s: Ctrl, inp: dict[str, int], d_omega: int = 0) -> tuple[Observer, int]:
+    """The observer after the step's delay line and observer update, on copies of s's (omega_hat moved by
+    d_omega raw), and the delayed engine torque the step uses."""
+    c = tw.c
+    obs = replace(s.obs, omega_hat=s.obs.omega_hat + d_omega)
+    delay = replace(s.delay, line=list(s.delay.line))
+    gamma_e_bar = tw.delay_push(delay, inp["engine_torque_can"]) * c["IN_TORQUE_SCALE"]
+    tw.observer_step(obs, inp["engine_speed_can"] * c["IN_SPEED_SCALE"], gamma_e_bar)
+    return obs, gamma_e_bar
+
+
 def _omega_pred(tw: Twin, s: Ctrl, inp: dict[str, int]) -> int:
     """The predicted engine speed the step will compute (delay line, observer, predictor on a copy)."""
-    t = copy.deepcopy(s)
-    c = tw.c
-    omega_bar = inp["engine_speed_can"] * c["IN_SPEED_SCALE"]
-    gamma_e_bar = tw.delay_push(t.delay, inp["engine_torque_can"]) * c["IN_TORQUE_SCALE"]
-    tw.observer_step(t.obs, omega_bar, gamma_e_bar)
-    return tw.predict(t.obs, gamma_e_bar)
+    obs, gamma_e_bar = _stepped_observer(tw, s, inp)
+    return tw.predict(obs, gamma_e_bar)
 
 
 def _launch_state(b: Built, pedal: int, clutch: float, gamma_c_hat: float, w: float) -> tuple[Ctrl, dict[str, int]]:
@@ -91,16 +99,13 @@ def _launch_state(b: Built, pedal: int, clutch: float, gamma_c_hat: float, w: fl
     return s, inp
 
 
-def _y10_of_step(b: Built, s: Ctrl, inp: dict[str, int]) -> int:
-    """y10 of the cell the open-loop step will pick (Gamma_e from the table, dGamma_c from the estimate)."""
+def _y10_after(b: Built, obs: Observer, inp: dict[str, int]) -> int:
+    """y10 of the cell the open-loop step picks once its observer is obs (Gamma_e from the table,
+    dGamma_c from the estimate)."""
     tw = b.twin
-    t = copy.deepcopy(s)
     c = tw.c
-    omega_bar = inp["engine_speed_can"] * c["IN_SPEED_SCALE"]
-    gamma_e_bar = tw.delay_push(t.delay, inp["engine_torque_can"]) * c["IN_TORQUE_SCALE"]
-    tw.observer_step(t.obs, omega_bar, gamma_e_bar)
     gamma_e = tw.launch_lookup(inp["pedal"], "engine")
-    g_hat = sat(t.obs.gamma_c_hat, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
+    g_hat = sat(obs.gamma_c_hat, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
     dg = g_hat - cf_gain(gamma_e, c["CF_RATIO"], c["CF_RATIO_SHIFT"])
     assert dg >= c["ACT_DG_MIN"]
     return tw.interp_y10(tw.interp_cell(gamma_e, dg))
@@ -109,12 +114,14 @@ def _y10_of_step(b: Built, s: Ctrl, inp: dict[str, int]) -> int:
 def _on_grid(b: Built, s: Ctrl, inp: dict[str, int]) -> tuple[Ctrl, int]:
     """s with omega_hat nudged so that the step's predicted speed minus its y10 is a whole gearbox-speed lsb
     (then a gearbox speed input puts the slip exactly on y10); returns the state and that y10."""
-    scale = b.twin.c["IN_SPEED_SCALE"]
+    tw = b.twin
+    scale = tw.c["IN_SPEED_SCALE"]
     for d in range(0, 64 * scale):
-        t = copy.deepcopy(s)
-        t.obs.omega_hat += d
-        y10 = _y10_of_step(b, t, inp)
-        if (_omega_pred(b.twin, t, inp) - y10) % scale == 0:
+        obs, gamma_e_bar = _stepped_observer(tw, s, inp, d)
+        y10 = _y10_after(b, obs, inp)
+        if (tw.predict(obs, gamma_e_bar) - y10) % scale == 0:
+            t = copy.deepcopy(s)
+            t.obs.omega_hat += d
             return t, y10
     raise AssertionError("no omega_hat offset puts the slip on the raw grid")
 
@@ -173,11 +180,7 @@ def test_k_corr_is_the_ratio_limited_to_its_bounds(fw_default: Built, ratio: flo
 
 
 def _obs_after(b: Built, s: Ctrl, inp: dict[str, int]) -> int:
-    t = copy.deepcopy(s)
-    c = b.twin.c
-    g = b.twin.delay_push(t.delay, inp["engine_torque_can"]) * c["IN_TORQUE_SCALE"]
-    b.twin.observer_step(t.obs, inp["engine_speed_can"] * c["IN_SPEED_SCALE"], g)
-    return t.obs.gamma_c_hat
+    return _stepped_observer(b.twin, s, inp)[0].gamma_c_hat
 
 
 @pytest.mark.parametrize("delta,fallback", [(0, False), (-1, True)])
