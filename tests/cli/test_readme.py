@@ -149,20 +149,21 @@ def test_each_stage_has_its_test_folder() -> None:
     assert {s for s in subpackages if not (REPO / "tests" / s).is_dir()} == set()
 
 
-def _collected(marker: str) -> int:
-    """How many tests pytest collects under the marker expression (its per-file counts of ``-qq`` summed)."""
-    cmd = [sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:xdist", "-p", "no:cacheprovider",
-           "-m", marker, str(REPO / "tests")]
+def _collected() -> tuple[int, int]:
+    """(tests of the quick loop, tests in all) as pytest counts them: one collection, the slow ones deselected."""
+    cmd = [sys.executable, "-m", "pytest", "--collect-only", "-q", "-o", "addopts=", "-p", "no:xdist",
+           "-p", "no:cacheprovider", "-m", "not slow", str(REPO / "tests")]
     out = subprocess.run(cmd, capture_output=True, text=True, check=False, cwd=REPO).stdout
-    counts = re.findall(r"^tests/\S+\.py: (\d+)$", out, re.M)
-    assert counts, out
-    return sum(int(n) for n in counts)
+    m = re.search(r"^(\d+)/(\d+) tests collected \((\d+) deselected\)", out, re.M)
+    assert m, out
+    quick, total, slow = (int(g) for g in m.groups())
+    assert quick + slow == total, out
+    return quick, total
 
 
-@pytest.mark.slow  # two collections of the whole suite
+@pytest.mark.slow  # a collection of the whole suite
 def test_readme_counts_the_quick_loop_as_pytest_collects_it() -> None:
     """The quick loop's comment states how many of the suite's tests it runs: those are pytest's own counts."""
     m = re.search(r'pytest -m "not slow" +# (\d+) of the (\d+) tests', README.read_text(encoding="utf-8"))
     assert m, "README.md no longer states the quick loop's share of the tests"
-    quick, slow = _collected("not slow"), _collected("slow")
-    assert (int(m.group(1)), int(m.group(2))) == (quick, quick + slow)
+    assert (int(m.group(1)), int(m.group(2))) == _collected()
