@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.campaigns import SMALL, manual_small, partitions, small_spec, write_spec
+from helpers.campaigns import manual_small, partitions, small_spec, write_spec
 from helpers.terminal import run_on_a_terminal
 
 from gen.campaign.chunks import chunk_draw
@@ -49,7 +49,7 @@ def test_example_is_printed_parses_and_has_two_variants(capsys: pytest.CaptureFi
 def test_a_chunk_is_drawn_from_seed_variant_and_index_only() -> None:
     """Chunk c of variant v: default_rng(SeedSequence(seed, spawn_key=(crc32(v), c))), quantities in order."""
     spec = small_spec()
-    heavy = jobs(small_spec(SMALL.replace('strategies = ["optimal", "standard"]', 'strategies = ["manual"]')))[1]
+    heavy = jobs(small_spec(manual_small()))[1]
     dr = chunk_draw(heavy, 1)
     rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(zlib.crc32(b"heavy"), 1)))
     for name in DRAWN:
@@ -122,7 +122,7 @@ def test_malformed_specs_are_one_line_errors_and_write_nothing(tmp_path: Path, c
 
 def test_bad_options_and_bad_folders_are_refused_before_any_work(tmp_path: Path,
                                                                 capsys: pytest.CaptureFixture[str]) -> None:
-    spec = write_spec(tmp_path, SMALL.replace('["optimal", "standard"]', '["manual"]'))
+    spec = write_spec(tmp_path, manual_small())
     cases = [
         (["--out", str(tmp_path / "o"), "--cars", "0"], "--cars: expected a number of cars in 1 .."),
         (["--out", str(tmp_path / "o"), "--workers", "0"], "--workers: expected a number of workers >= 1"),
@@ -185,7 +185,7 @@ def test_a_progress_bar_over_chunks_on_a_terminal_only(tmp_path: Path) -> None:
 def test_an_unreachable_scheduler_is_a_one_line_error_and_writes_nothing(tmp_path: Path,
                                                                         capsys: pytest.CaptureFixture[str]) -> None:
     """Port 1 of this host has no scheduler (connections are refused); the folder is made only once one answers."""
-    spec = write_spec(tmp_path, SMALL.replace('["optimal", "standard"]', '["manual"]'))
+    spec = write_spec(tmp_path, manual_small())
     status, _, err = run_cli(capsys, "campaign", str(spec), "--out", str(tmp_path / "o"), "--scheduler",
                              "tcp://127.0.0.1:1")
     assert status == 2 and "--scheduler: expected a reachable Dask scheduler at 'tcp://127.0.0.1:1'" in err

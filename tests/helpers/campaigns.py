@@ -36,10 +36,14 @@ J_v = 0.6063
 """
 
 
-def manual_small(duration: float) -> str:
-    """:data:`SMALL` with the manual strategy only (no firmware to build) and launches of ``duration`` [s]."""
+def manual_small(duration: float | None = None) -> str:
+    """:data:`SMALL` with the manual strategy only (no firmware to build) and, when given, launches of
+    ``duration`` [s]."""
+    edits = [('["optimal", "standard"]', '["manual"]')]
+    if duration is not None:
+        edits.append(("duration = 1.5", f"duration = {duration!r}"))
     out = SMALL
-    for old, new in (('["optimal", "standard"]', '["manual"]'), ("duration = 1.5", f"duration = {duration!r}")):
+    for old, new in edits:
         assert out.count(old) == 1, f"SMALL no longer holds {old!r}"
         out = out.replace(old, new)
     return out

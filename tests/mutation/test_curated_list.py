@@ -26,9 +26,10 @@ def test_every_edit_changes_its_anchor_and_names_existing_tests() -> None:
 
 
 def test_the_robustness_page_counts_the_list() -> None:
-    """docs/robustness.md states how many curated mutants there are: as many as the list holds, ids unique."""
+    """docs/robustness.md states how many curated mutants there are: as many as the list holds (load() refuses
+    a repeated id)."""
     mutants = load()
     text = (REPO / "docs" / "robustness.md").read_text(encoding="utf-8")
     m = re.search(r"`tests/mutation/run.py`\): (\d+) one-line bugs", text)
     assert m, "docs/robustness.md no longer counts the curated mutants"
-    assert int(m.group(1)) == len(mutants) == len({x.id for x in mutants})
+    assert int(m.group(1)) == len(mutants)
