@@ -74,6 +74,8 @@ PLAUSIBLE: dict[str, tuple[float, float]] = {
     "plant.idle_speed": (50.0, 150.0),
     "plant.idle_gain": (0.1, 100.0),
     "plant.stall_speed": (20.0, 120.0),
+    "plant.rev_limit": (200.0, 1000.0),
+    "plant.rev_limit_gain": (0.1, 100.0),
     "plant.engine_max_torque": (30.0, 1000.0),
     "plant.step": (1e-6, 0.0005),
 }

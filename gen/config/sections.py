@@ -183,7 +183,7 @@ class FixedPoint:
 class Plant:
     """[plant]: the simulated car. ``mass`` [kg], ``wheel_radius`` [m], ``wheel_inertia`` [kg m^2],
     ``ratio``, ``friction_scale``, ``static_ratio`` [1], lags and ``step`` [s], speeds [rad/s],
-    ``idle_gain`` [N m s/rad], ``engine_max_torque`` [N m]."""
+    ``idle_gain`` and ``rev_limit_gain`` [N m s/rad], ``engine_max_torque`` [N m]."""
 
     mass: float
     wheel_radius: float
@@ -196,6 +196,8 @@ class Plant:
     idle_speed: float
     idle_gain: float
     stall_speed: float
+    rev_limit: float
+    rev_limit_gain: float
     engine_max_torque: float
     step: float
 

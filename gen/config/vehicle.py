@@ -400,6 +400,12 @@ def _check_controller(v: Vehicle, where: str, plant: bool = True) -> None:
         raise UserError(where, "controller.stall_guard",
                         f"expected stall_guard + stall_margin < plant.idle_speed = {p.idle_speed:g} rad/s "
                         f"< controller.speed_max = {c.speed_max:g} rad/s")
+    top = p.rev_limit + p.engine_max_torque / p.rev_limit_gain  # an unloaded engine at full request settles here
+    if plant and (not p.idle_speed < p.rev_limit or top > c.speed_max):
+        raise UserError(where, "plant.rev_limit",
+                        f"expected plant.idle_speed = {p.idle_speed:g} rad/s < rev_limit and rev_limit + "
+                        f"engine_max_torque / rev_limit_gain = {top:g} rad/s within controller.speed_max = "
+                        f"{c.speed_max:g} rad/s")
     s = v.stabiliser
     if s.limit > c.torque_max:
         raise UserError(where, "stabiliser.limit", f"expected at most controller.torque_max = {c.torque_max:g} N m")

@@ -33,10 +33,13 @@ Dynamics, per car:
   brake) keeps ``omega_v >= 0``: it holds the car while the shaft pulls less
   than the load, and removes (into ``brake_loss``) what little backward speed
   a step would give;
-* engine torque follows ``clip(request + idle governor, 0, engine_max_torque)``
-  through the lag ``engine_lag``; the idle governor adds
-  ``idle_gain * max(idle_speed - omega_e, 0)``. The lower limit is 0 N m: the
-  model of (1) has no engine friction, so no drag torque either;
+* engine torque follows ``clip(request + governor, 0, engine_max_torque)``
+  through the lag ``engine_lag``; the engine unit's governor adds
+  ``idle_gain * max(idle_speed - omega_e, 0)`` under idle and takes away
+  ``rev_limit_gain * max(omega_e - rev_limit, 0)`` above the rev limit (so an
+  engine that nothing loads settles at ``rev_limit + request / rev_limit_gain``,
+  not at whatever speed its torque alone would reach). The lower limit is 0 N m:
+  the model of (1) has no engine friction, so no drag torque either;
 * a car whose engine speed falls below ``stall_speed`` has stalled: it is
   frozen from then on.
 
@@ -85,7 +88,7 @@ class PlantParams:
     """Per-car plant parameters, each an array (n_cars,) in SI units.
 
     Inertias [kg m^2], ``k`` [N m/rad], ``beta`` [N m s/rad], ``friction_scale`` and
-    ``static_ratio`` [1], lags [s], speeds [rad/s], ``idle_gain`` [N m s/rad],
+    ``static_ratio`` [1], lags [s], speeds [rad/s], ``idle_gain`` and ``rev_limit_gain`` [N m s/rad],
     torques [N m], ``wheel_radius`` [m], ``ratio`` [1], ``mass`` [kg].
     """
 
@@ -101,6 +104,8 @@ class PlantParams:
     idle_speed: np.ndarray
     idle_gain: np.ndarray
     stall_speed: np.ndarray
+    rev_limit: np.ndarray
+    rev_limit_gain: np.ndarray
     engine_max_torque: np.ndarray
     load_torque: np.ndarray
     wheel_radius: np.ndarray
@@ -172,6 +177,8 @@ def plant_params(
         "idle_speed": full(pl.idle_speed),
         "idle_gain": full(pl.idle_gain),
         "stall_speed": full(pl.stall_speed),
+        "rev_limit": full(pl.rev_limit),
+        "rev_limit_gain": full(pl.rev_limit_gain),
         "engine_max_torque": full(pl.engine_max_torque),
         "load_torque": full(grade_torque(mass, full(slope), pl.wheel_radius, pl.ratio)),
         "wheel_radius": full(pl.wheel_radius),
@@ -262,8 +269,9 @@ def static_capacity(x: np.ndarray, p: PlantParams) -> np.ndarray:
 
 
 def engine_target(x: np.ndarray, p: PlantParams, engine_cmd: np.ndarray) -> np.ndarray:
-    """Torque the engine tends to: request + idle governor, within [0, engine_max_torque] [N m]."""
-    governor = p.idle_gain * np.maximum(p.idle_speed - x[W_E], 0.0)
+    """Torque the engine tends to: request + governor (idle and rev limit), within [0, engine_max_torque] [N m]."""
+    w_e = x[W_E]
+    governor = p.idle_gain * np.maximum(p.idle_speed - w_e, 0.0) - p.rev_limit_gain * np.maximum(w_e - p.rev_limit, 0.0)
     return cast(np.ndarray, np.clip(engine_cmd + governor, ENGINE_MIN_TORQUE, p.engine_max_torque))
 
 

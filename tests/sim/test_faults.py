@@ -32,8 +32,11 @@ FAULTS = {
     "torque_estimate_minus20": replace(BASE, name="torque_estimate_minus20", torque_bias=-0.20),
     "friction_minus30": replace(BASE, name="friction_minus30", friction_factor=0.70),
     # Far from the calibration: a clutch 0.4 x as strong never closes the slip in the open loop (see
-    # test_a_clutch_too_weak_for_the_open_loop_times_out_into_the_fallback); one 2 x as strong grabs.
+    # test_a_clutch_too_weak_for_the_open_loop_times_out_into_the_fallback), at any pedal; one 2 x as
+    # strong grabs.
     "friction_x0.4": replace(BASE, name="friction_x0.4", friction_factor=0.40),
+    **{f"friction_x0.4_p{p}": replace(SCENARIOS[f"nominal_p{p}"], name=f"friction_x0.4_p{p}", friction_factor=0.40)
+       for p in (20, 60, 100)},
     "friction_x2.0": replace(BASE, name="friction_x2.0", friction_factor=2.00),
     "ballast_400kg_slope_10pct": replace(BASE, name="ballast_400kg_slope_10pct", extra_mass=400.0, slope=0.10),
 }
@@ -48,14 +51,20 @@ def runs(fw_default: Built) -> tuple[Any, list[str]]:
     return res, names
 
 
-def test_a_clutch_too_weak_for_the_open_loop_times_out_into_the_fallback(runs: tuple[Any, list[str]]) -> None:
-    """At 40 % pedal the open loop asks the engine for Gamma_e and the clutch for Gamma_c,target (the launch
-    tables at that pedal). With friction 0.4 x the calibrated one the clutch then transmits 0.4 Gamma_c,target,
-    less than Gamma_e: the engine speeds up, the slip never falls to y10, and the open loop ends by its
-    timeout, open_loop_timeout after it began, in the fallback, which closes the clutch until it locks."""
-    m, tr = _car(runs, "friction_x0.4")
+WEAK = [n for n in FAULTS if n.startswith("friction_x0.4")]
+
+
+@pytest.mark.parametrize("name", WEAK)
+def test_a_clutch_too_weak_for_the_open_loop_times_out_into_the_fallback(runs: tuple[Any, list[str]],
+                                                                         name: str) -> None:
+    """The open loop asks the engine for Gamma_e and the clutch for Gamma_c,target (the launch tables at the
+    pedal). With friction 0.4 x the calibrated one the clutch then transmits 0.4 Gamma_c,target, less than
+    Gamma_e: the engine speeds up (to its rev limiter, at most), the slip never falls to y10, and the open
+    loop ends by its timeout, open_loop_timeout after it began, in the fallback, which closes the clutch
+    until it locks."""
+    m, tr = _car(runs, name)
     launch = VEH.launch
-    pedal = BASE.pedal[-1][1]
+    pedal = FAULTS[name].pedal[-1][1]
     gamma_e = float(np.interp(pedal, launch.pedal, launch.engine_torque))
     gamma_c = float(np.interp(pedal, launch.pedal, launch.clutch_torque))
     assert 0.4 * gamma_c < gamma_e  # the premise, from the vehicle file
@@ -82,6 +91,9 @@ def test_fault_never_loses_the_launch(runs: tuple[Any, list[str]], name: str) ->
     seen = [int(p) for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
     assert seen in ([0, 1, 2, 3], [0, 1, 4, 3], [0, 1, 2, 4, 3], [0, 1, 3]), seen
     assert m["min_engine_speed"] > VEH.plant.stall_speed
+    # The controller sees the engine only up to the interface's largest speed; past it the slip it
+    # computes would be wrong (a saturated engine speed less the gearbox speed).
+    assert float(np.max(tr["omega_e"])) < VEH.controller.speed_max
 
 
 @pytest.mark.parametrize("name", list(FAULTS))

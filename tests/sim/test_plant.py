@@ -236,6 +236,29 @@ def test_a_gentle_clutch_at_idle_is_carried_by_the_governor():
     assert s.omega_e[0] == pytest.approx(expected, abs=0.5)
 
 
+def test_an_unloaded_engine_is_held_by_the_rev_limiter_within_what_the_interface_carries():
+    """Clutch open: J_e domega_e/dt = Gamma_e, and the governor's target request - rev_limit_gain (omega_e -
+    rev_limit) is no longer positive from omega_e = rev_limit + request / rev_limit_gain on. With no drag in
+    the model (Gamma_e >= 0) the engine comes to rest where its torque has lagged down to 0: at that speed or
+    a little above (the engine lag's overshoot), never beyond the largest speed the controller's interface
+    carries, controller.speed_max, which the vehicle file check guarantees above the settling speed."""
+    pl_v = VEH.plant
+    requests = np.array([20.0, 100.0, pl_v.engine_max_torque])
+    p = pl.plant_params(VEH, len(requests))
+    s = pl.initial_state(p)
+    s.x[pl.W_E] = pl_v.rev_limit - 10.0  # just under the limiter, the engine already pulling its request
+    s.x[pl.GE] = requests
+    peak = s.omega_e.copy()
+    for _ in range(round(1.5 / DT)):
+        s, _ = pl.step(s, p, np.zeros(3), requests, DT)
+        peak = np.maximum(peak, s.omega_e)
+    settle = pl_v.rev_limit + requests / pl_v.rev_limit_gain
+    assert np.all(s.x[pl.GE] <= 1e-3 * requests)  # the torque is gone
+    assert np.all(s.omega_e >= settle - 1e-3) and np.all(s.omega_e >= peak - 1e-3)  # at rest, not falling
+    assert np.all(peak < VEH.controller.speed_max)
+    assert not s.stalled.any()
+
+
 # --------------------------------------------------------------------------- vectorisation
 
 
