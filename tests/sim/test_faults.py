@@ -34,9 +34,8 @@ FAULTS = {
     # Far from the calibration: a clutch 0.4 x as strong never closes the slip in the open loop (see
     # test_a_clutch_too_weak_for_the_open_loop_times_out_into_the_fallback), at any pedal; one 2 x as
     # strong grabs.
-    "friction_x0.4": replace(BASE, name="friction_x0.4", friction_factor=0.40),
     **{f"friction_x0.4_p{p}": replace(SCENARIOS[f"nominal_p{p}"], name=f"friction_x0.4_p{p}", friction_factor=0.40)
-       for p in (20, 60, 100)},
+       for p in (20, 40, 60, 100)},
     "friction_x2.0": replace(BASE, name="friction_x2.0", friction_factor=2.00),
     "ballast_400kg_slope_10pct": replace(BASE, name="ballast_400kg_slope_10pct", extra_mass=400.0, slope=0.10),
 }
