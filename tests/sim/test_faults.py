@@ -9,13 +9,15 @@ then lock up; the clutch command must never run away or keep oscillating.
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from helpers.fwfixtures import Built
+from helpers.fwfixtures import Built, build_firmware
 
-from gen.config import load_vehicle
+from gen.codegen.fixedpoint import q
+from gen.config import Vehicle, load_vehicle, with_overrides
 from gen.sim.hil import CController
 from gen.sim.simulate import SCENARIOS, fleet_of, simulate
 
@@ -211,3 +213,62 @@ def test_frames_that_never_return_end_the_launch_safely(fw_default: Built) -> No
     tail = slice(-round(1.0 / VEH.controller.period), None)
     assert np.all(np.abs(cmd[tail] - VEH.controller.fallback_ratio * req[tail]) <= 2.0**-6)
     assert np.all(cmd[tail] < req[tail])
+
+
+# --------------------------------------------------------------------------- k_corr at its bounds
+
+#: Clutch friction over the controller's torque model (command to N m) that puts 1 / f outside
+#: [k_corr_min, k_corr_max] = [0.5, 2] of the reference vehicle: a clutch 0.4 x and one 2.5 x as strong.
+OFF_MODEL = (0.4, 2.5)
+PEDALS = (20, 40, 60, 80, 100)
+
+
+def _calibrated_on(f: float) -> Vehicle:
+    """The reference vehicle with its launch calibrated on a clutch f x as strong as the controller's torque
+    model: the launch tables' clutch torques and their rate are commands, so a calibrator who tunes the open
+    loop on that car for the reference's short slip writes 1 / f x the reference's values. For f < 1 the
+    clutch torque that holds the engine once locked (controller.clamp_torque, with the interface range that
+    carries it) is a command as well and grows the same way."""
+    s = 1.0 / f
+    veh = VEH
+    if s > 1.0:
+        veh = with_overrides(veh, "controller", torque_max=VEH.controller.torque_max * s)
+        veh = with_overrides(veh, "controller", clamp_torque=VEH.controller.clamp_torque * s)
+    return with_overrides(veh, "launch", clutch_torque=[c * s for c in VEH.launch.clutch_torque],
+                          clutch_rate=VEH.launch.clutch_rate * s)
+
+
+@pytest.fixture(scope="module", params=OFF_MODEL, ids=lambda f: f"friction_x{f}")
+def off_model(request: pytest.FixtureRequest, fw_root: Path) -> tuple[float, Vehicle, Any, CController]:
+    """One vectorised run per friction: a car per pedal, on the vehicle calibrated on that clutch."""
+    f = float(request.param)
+    veh = _calibrated_on(f)
+    b = build_firmware(fw_root, veh)
+    ctrl = CController(b.path, b.spec, build_dir=b.path.parent / "build")
+    fleet = fleet_of(veh, [replace(SCENARIOS[f"nominal_p{p}"], name=f"friction_x{f}_p{p}", friction_factor=f)
+                           for p in PEDALS])
+    return f, veh, simulate(ctrl, veh, fleet, duration=4.0, record=True), ctrl
+
+
+@pytest.mark.slow  # two firmware variants
+@pytest.mark.parametrize("i", range(len(PEDALS)), ids=[f"p{p}" for p in PEDALS])
+def test_a_clutch_far_from_the_torque_model_locks_with_k_corr_at_its_bound(
+        off_model: tuple[float, Vehicle, Any, CController], i: int) -> None:
+    """With the open loop calibrated on the car, phase 1 transmits what it does on the reference car, so the
+    slip falls to y10 as it does there; the observer has then followed the clutch torque, f times the command,
+    and k_corr = command / Gamma_c_hat is about 1 / f: 2.5 or 0.4, beyond k_corr_max = 2 or k_corr_min = 0.5.
+    The C holds k_corr at that bound (Q14), and the launch runs the optimal phase with the clutch 0.8 or
+    1.25 x the planned torque, then locks in phase 3: no fallback, no stall, the engine inside the speeds the
+    interface carries."""
+    f, veh, res, ctrl = off_model
+    st = veh.stabiliser
+    assert 1.0 / f > st.k_corr_max or 1.0 / f < st.k_corr_min  # the premise, from the vehicle file
+    m, tr = res.metrics.car(i), res.trace.car(i)
+    phases = tr["phase"].astype(int)
+    seen = [int(p) for j, p in enumerate(phases) if j == 0 or p != phases[j - 1]]
+    assert seen == [0, 1, 2, 3], seen
+    bound = st.k_corr_max if 1.0 / f > st.k_corr_max else st.k_corr_min
+    assert int(ctrl.c[i].k_corr) == q(bound, 14)
+    assert m["locked"] and not m["stalled"]
+    assert m["min_engine_speed"] > veh.plant.stall_speed
+    assert float(np.max(tr["omega_e"])) < veh.controller.speed_max
