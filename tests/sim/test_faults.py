@@ -76,6 +76,11 @@ def test_a_clutch_too_weak_for_the_open_loop_times_out_into_the_fallback(runs: t
     assert m["locked"] and not m["stalled"] and m["t_lock"] > t4
 
 
+def _phase_sequence(phases: np.ndarray) -> list[int]:
+    """The phases a launch went through, in order, each run of equal phases once."""
+    return [int(p) for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
+
+
 def _car(runs: tuple[Any, list[str]], name: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     res, names = runs
     i = names.index(name)
@@ -89,7 +94,7 @@ def test_fault_never_loses_the_launch(runs: tuple[Any, list[str]], name: str) ->
     phases = tr["phase"].astype(int)
     assert phases[-1] == 3, "the launch ends locked"
     # Phases only move forward (0, 1, then 2 or 4, then 3): no re-entry, no oscillation between phases.
-    seen = [int(p) for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
+    seen = _phase_sequence(phases)
     assert seen in ([0, 1, 2, 3], [0, 1, 4, 3], [0, 1, 2, 4, 3], [0, 1, 3]), seen
     assert m["min_engine_speed"] > VEH.plant.stall_speed
     # The controller sees the engine only up to the interface's largest speed; past it the slip it
@@ -232,8 +237,8 @@ def _calibrated_on(f: float) -> Vehicle:
     s = 1.0 / f
     veh = VEH
     if s > 1.0:
-        veh = with_overrides(veh, "controller", torque_max=VEH.controller.torque_max * s)
-        veh = with_overrides(veh, "controller", clamp_torque=VEH.controller.clamp_torque * s)
+        veh = with_overrides(veh, "controller", torque_max=VEH.controller.torque_max * s,
+                             clamp_torque=VEH.controller.clamp_torque * s)
     return with_overrides(veh, "launch", clutch_torque=[c * s for c in VEH.launch.clutch_torque],
                           clutch_rate=VEH.launch.clutch_rate * s)
 
@@ -264,8 +269,7 @@ def test_a_clutch_far_from_the_torque_model_locks_with_k_corr_at_its_bound(
     st = veh.stabiliser
     assert 1.0 / f > st.k_corr_max or 1.0 / f < st.k_corr_min  # the premise, from the vehicle file
     m, tr = res.metrics.car(i), res.trace.car(i)
-    phases = tr["phase"].astype(int)
-    seen = [int(p) for j, p in enumerate(phases) if j == 0 or p != phases[j - 1]]
+    seen = _phase_sequence(tr["phase"].astype(int))
     assert seen == [0, 1, 2, 3], seen
     bound = st.k_corr_max if 1.0 / f > st.k_corr_max else st.k_corr_min
     assert int(ctrl.c[i].k_corr) == q(bound, 14)
