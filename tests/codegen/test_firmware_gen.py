@@ -40,6 +40,13 @@ def test_committed_firmware_is_up_to_date(fw_default: Built) -> None:
     generated = dict(fw_default.fw.files)
     committed = as_generated(committed, generated)
     stale = [name for name, data in generated.items() if committed[name] != data]
+    # The manifest records the solver versions: a fresh install of others than pyproject.toml's pins
+    # shows here first, and regenerating would only hide it.
+    solvers = {k: (json.loads(committed["manifest.json"])["tables"].get(k), v)
+               for k, v in json.loads(generated["manifest.json"])["tables"].items()
+               if k in ("cvxpy", "clarabel")}
+    drift = {k: pair for k, pair in solvers.items() if pair[0] != pair[1]}
+    assert not drift, f"installed solver versions differ from the committed tables' (committed, installed): {drift}"
     assert not stale, f"firmware/ is stale ({', '.join(stale)}): run `make firmware` and commit"
 
 
