@@ -27,9 +27,10 @@ firmware: $(STAMP)
 	$(BIN)/clutchgen firmware --out firmware
 
 # pytest-xdist: one worker per CPU; --dist loadscope keeps each test module (and its module fixtures) on one worker.
+# --durations: the 40 slowest steps in the log, so that the CI run's 20-minute budget can be watched.
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 test: lint
-	$(BIN)/python -m pytest -n $(JOBS) --dist loadscope
+	$(BIN)/python -m pytest -n $(JOBS) --dist loadscope --durations=40
 
 bench: $(STAMP)
 	$(BIN)/clutchgen bench
