@@ -29,7 +29,9 @@ firmware: $(STAMP)
 # pytest-xdist: one worker per CPU; --dist loadscope keeps each test module (and its module fixtures) on one worker.
 # --durations: the 40 slowest steps in the log, so that the CI run's 20-minute budget can be watched.
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
-test: lint
+# No `lint` prerequisite: tests/cli/test_lint.py runs ruff, mypy --strict and import-linter inside the suite,
+# in parallel with the rest, instead of a serial minute before it.
+test: $(STAMP)
 	$(BIN)/python -m pytest -n $(JOBS) --dist loadscope --durations=40
 
 bench: $(STAMP)

@@ -115,7 +115,7 @@ def test_simulate_plot_writes_the_five_figures_deterministically(tmp_path: Path,
         "fig1_speeds_optimal_vs_standard.png", "fig2_engine_speed_estimate.png", "fig3_optimal_phase_detail.png",
         "fig4_slip_vs_optimal_trajectory.png", "fig5_torques.png"]
     run = run_matrix(VEH, [SCENARIOS["ballast_400kg"]])
-    assert figures_of(run, "ballast_400kg") == figures_of(run, "ballast_400kg") == got
+    assert figures_of(run, "ballast_400kg") == got  # a second simulation and rendering, in this process
     for data in got.values():
         kinds = png_chunks(data)
         assert kinds[0] == b"IHDR" and kinds[-1] == b"IEND" and b"tIME" not in kinds
