@@ -46,7 +46,8 @@ def test_committed_firmware_is_up_to_date(fw_default: Built) -> None:
                for k, v in json.loads(generated["manifest.json"])["tables"].items()
                if k in ("cvxpy", "clarabel")}
     drift = {k: pair for k, pair in solvers.items() if pair[0] != pair[1]}
-    assert not drift, f"installed solver versions differ from the committed tables' (committed, installed): {drift}"
+    assert not drift, (f"installed solver versions differ from the committed tables' (committed, installed): {drift}; "
+                       "install pyproject.toml's pins, or move the pins and regenerate firmware/ on purpose")
     assert not stale, f"firmware/ is stale ({', '.join(stale)}): run `make firmware` and commit"
 
 
