@@ -42,10 +42,8 @@ def test_committed_firmware_is_up_to_date(fw_default: Built) -> None:
     stale = [name for name, data in generated.items() if committed[name] != data]
     # The manifest records the solver versions: a fresh install of others than pyproject.toml's pins
     # shows here first, and regenerating would only hide it.
-    solvers = {k: (json.loads(committed["manifest.json"])["tables"].get(k), v)
-               for k, v in json.loads(generated["manifest.json"])["tables"].items()
-               if k in ("cvxpy", "clarabel")}
-    drift = {k: pair for k, pair in solvers.items() if pair[0] != pair[1]}
+    was, now = (json.loads(files["manifest.json"])["tables"] for files in (committed, generated))
+    drift = {k: (was.get(k), now[k]) for k in ("cvxpy", "clarabel") if was.get(k) != now[k]}
     assert not drift, (f"installed solver versions differ from the committed tables' (committed, installed): {drift}; "
                        "install pyproject.toml's pins, or move the pins and regenerate firmware/ on purpose")
     assert not stale, f"firmware/ is stale ({', '.join(stale)}): run `make firmware` and commit"
