@@ -1,0 +1,300 @@
+"""Tests of the independent plant (tests/helpers/independent_plant.py): physics against closed forms, then the
+firmware in closed loop on it.
+
+Hand derivation of the modes (all referred to the gearbox input, SI)
+---------------------------------------------------------------------
+Slipping: the clutch torque s friction_scale a does not depend on any speed, so it is an input and the
+engine decouples; the disc, shaft and car, x = [w_g, w_v, theta], obey dx/dt = M_slip x + inputs with::
+
+    M_slip = [[-beta/J_g,  beta/J_g, -k/J_g],
+              [ beta/J_v, -beta/J_v,  k/J_v],
+              [ 1,        -1,         0    ]]
+
+One eigenvalue is 0 (rigid motion w_g = w_v, theta = 0); the relative coordinate theta obeys
+theta'' = -(1/J_g + 1/J_v)(k theta + beta theta'), i.e. lambda^2 + (beta/J_t2) lambda + k/J_t2 = 0 with
+J_t2 = J_g J_v / (J_g + J_v): omega_n = sqrt(k / J_t2) [rad/s], zeta = beta / (2 sqrt(k J_t2)) [1].
+
+Locked: engine and disc are one inertia J_a = J_e + J_g, x = [w_c, w_v, theta], M_lock is M_slip with J_g
+replaced by J_a, omega_n = sqrt(k / J_t3), zeta = beta / (2 sqrt(k J_t3)), J_t3 = J_a J_v / (J_a + J_v).
+
+Reference car (J_v = (1175 0.29^2 + 3.2) / 14^2 = 0.5205 kg m^2): slipping 8.88 Hz, zeta 0.233;
+locked 3.37 Hz, zeta 0.088 (the vehicle file's comment: 8.9 Hz / 0.23 and 3.4 Hz / 0.09).
+The test takes the Jacobian of the plant's own right-hand side (finite differences of the code, not of
+the formulas) and checks its oscillatory pair against both.
+
+Momentum: the internal torques Gamma_c and T_s cancel in J_e dw_e/dt + J_g dw_g/dt + J_v dw_v/dt, which is
+therefore Gamma_e on a flat road (as long as the no-roll-back hold is not acting); integrated,
+J_e w_e + J_g w_g + J_v w_v - L(0) = integral Gamma_e dt, through lock-ups and break-aways too.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers.fwfixtures import Built
+from helpers.independent_plant import (
+    L_GE,
+    L_WC,
+    L_WV,
+    S_GE,
+    S_WE,
+    S_WG,
+    S_WV,
+    Array,
+    LaunchResult,
+    PlantParams,
+    StepController,
+    locked_rhs,
+    run_launch,
+    slip_rhs,
+)
+
+from gen.codegen.layout import Phase
+from gen.config import Vehicle, load_vehicle
+from gen.sim.hil import CController
+
+PEDALS = (0.2, 0.4, 0.6, 0.8, 1.0)
+
+
+@pytest.fixture(scope="module")
+def veh() -> Vehicle:
+    """The packaged reference car."""
+    return load_vehicle()
+
+
+@pytest.fixture(scope="module")
+def par(veh: Vehicle) -> PlantParams:
+    """Its plant parameters (J_v from the [plant] formula)."""
+    return PlantParams.from_vehicle(veh)
+
+
+def jacobian(f: object, y0: Array, h: float = 1e-6) -> Array:
+    """Central finite-difference Jacobian of f(y) at y0."""
+    fun = f  # a callable Array -> Array
+    assert callable(fun)
+    n = y0.size
+    J = np.empty((n, n))
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = h
+        J[:, i] = (fun(y0 + e) - fun(y0 - e)) / (2 * h)
+    return J
+
+
+def oscillatory_pair(M: Array) -> tuple[float, float]:
+    """(natural frequency [Hz], damping ratio [1]) of the one complex pair of M's eigenvalues."""
+    lam = np.linalg.eigvals(M)
+    pair = lam[np.abs(lam.imag) > 1e-6]
+    assert pair.size == 2, lam
+    w_n = float(np.abs(pair[0]))
+    return w_n / (2 * math.pi), float(-pair[0].real / w_n)
+
+
+def hand_matrix(J_1: float, J_v: float, k: float, beta: float) -> Array:
+    """M of the docstring for a driving inertia J_1 (J_g slipping, J_e + J_g locked) against J_v."""
+    return np.array([[-beta / J_1, beta / J_1, -k / J_1],
+                     [beta / J_v, -beta / J_v, k / J_v],
+                     [1.0, -1.0, 0.0]])
+
+
+def closed_form(J_1: float, J_v: float, k: float, beta: float) -> tuple[float, float]:
+    """(omega_n / 2 pi [Hz], zeta [1]) of the two-inertia shaft."""
+    J_s = J_1 * J_v / (J_1 + J_v)
+    return math.sqrt(k / J_s) / (2 * math.pi), beta / (2 * math.sqrt(k * J_s))
+
+
+# --------------------------------------------------------------------------- (a) physics
+
+
+def test_slipping_mode(par: PlantParams) -> None:
+    # Engine above idle and under the rev limiter, car rolling: no governor, no hold, no saturation.
+    y0 = np.array([150.0, 60.0, 59.0, 0.6, 50.0, 40.0, 1.0, 0.0])
+    J = jacobian(lambda y: slip_rhs(par, y, 1.0, 45.0, 55.0), y0)
+    f, zeta = oscillatory_pair(J)
+    f_hand, zeta_hand = oscillatory_pair(hand_matrix(par.J_g, par.J_v, par.k, par.beta))
+    f_cf, zeta_cf = closed_form(par.J_g, par.J_v, par.k, par.beta)
+    assert f == pytest.approx(f_hand, rel=1e-6) and f == pytest.approx(f_cf, rel=1e-6)
+    assert zeta == pytest.approx(zeta_hand, rel=1e-6) and zeta == pytest.approx(zeta_cf, rel=1e-6)
+    assert round(f, 1) == 8.9 and round(zeta, 2) == 0.23
+    # The other eigenvalues: the two lags and four zeros (engine speed, rigid motion, crank, impulse).
+    lam = np.sort_complex(np.linalg.eigvals(J)[np.abs(np.linalg.eigvals(J).imag) <= 1e-6].real)
+    assert lam[0] == pytest.approx(-1 / par.actuator_lag, rel=1e-6)
+    assert lam[1] == pytest.approx(-1 / par.engine_lag, rel=1e-6)
+    assert np.allclose(lam[2:], 0.0, atol=1e-6)
+
+
+def test_locked_mode(par: PlantParams) -> None:
+    y0 = np.array([150.0, 149.0, 0.6, 50.0, 120.0, 1.0, 0.0])
+    J = jacobian(lambda y: locked_rhs(par, y, 150.0, 55.0), y0)
+    f, zeta = oscillatory_pair(J)
+    J_a = par.J_e + par.J_g
+    f_hand, zeta_hand = oscillatory_pair(hand_matrix(J_a, par.J_v, par.k, par.beta))
+    f_cf, zeta_cf = closed_form(J_a, par.J_v, par.k, par.beta)
+    assert f == pytest.approx(f_hand, rel=1e-6) and f == pytest.approx(f_cf, rel=1e-6)
+    assert zeta == pytest.approx(zeta_hand, rel=1e-6) and zeta == pytest.approx(zeta_cf, rel=1e-6)
+    assert round(f, 1) == 3.4 and round(zeta, 2) == 0.09
+
+
+def test_vehicle_inertia_from_plant_section(veh: Vehicle, par: PlantParams) -> None:
+    p = veh.plant
+    assert par.J_v == pytest.approx((p.mass * p.wheel_radius**2 + p.wheel_inertia) / p.ratio**2)
+    assert par.J_v == pytest.approx(veh.driveline.J_v, rel=0.02)
+
+
+def test_pointwise_momentum_balance(par: PlantParams) -> None:
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        w = rng.uniform(1, 300, 3)
+        th, ge, a = rng.uniform(-1, 1), rng.uniform(0, 200), rng.uniform(0, 250)
+        for s in (1.0, -1.0):
+            y = np.array([w[0], w[1], w[2], th, ge, a, 0.0, 0.0])
+            d = slip_rhs(par, y, s, 100.0, 50.0)
+            assert par.J_e * d[S_WE] + par.J_g * d[S_WG] + par.J_v * d[S_WV] == pytest.approx(y[S_GE], rel=1e-12)
+        y = np.array([w[0], w[2], th, ge, a, 0.0, 0.0])
+        d = locked_rhs(par, y, 100.0, 50.0)
+        assert (par.J_e + par.J_g) * d[L_WC] + par.J_v * d[L_WV] == pytest.approx(y[L_GE], rel=1e-12)
+
+
+class Scripted:
+    """A stand-in controller: engine request 60 N m from 0.1 s; clutch up to 55 N m (lock-up), down to
+    20 N m at 1.9 s (break-away), up to 150 N m from 2.2 s (lock-up again). Records what it is given."""
+
+    def __init__(self) -> None:
+        self.outputs: dict[str, Array] = {}
+        self.t = 0.0
+        self.seen: list[tuple[float, float, float, float, float]] = []
+
+    def reset(self, n_cars: int) -> None:
+        self.t = 0.0
+        self.seen = []
+
+    def step(self, pedal: Array, engine_speed_can: Array, engine_torque_can: Array, gearbox_speed: Array,
+             engine_frame_counter: Array) -> tuple[Array, Array, Array]:
+        t = self.t
+        self.seen.append((t, float(engine_speed_can[0]), float(engine_torque_can[0]), float(gearbox_speed[0]),
+                          float(engine_frame_counter[0])))
+        engine = 60.0 if t >= 0.1 else 0.0
+        clutch = min(55.0, max(0.0, 400.0 * (t - 0.1))) if t < 1.9 else (20.0 if t < 2.2 else 150.0)
+        z = np.zeros(1)
+        self.outputs = {"engine_torque_request_active": z + 1, "engine_speed_pred": z, "clutch_torque_est": z,
+                        "slip_ref": z}
+        self.t += 0.005
+        return z + clutch, z + engine, z + Phase.OPEN_LOOP
+
+
+@pytest.fixture(scope="module")
+def scripted(veh: Vehicle) -> tuple[LaunchResult, Scripted]:
+    ctl = Scripted()
+    res = run_launch(veh, ctl, 0.5, t_min=2.7, after_lock=0.0, t_max=2.7)
+    return res, ctl
+
+
+def test_stick_slip_and_momentum_over_a_launch(par: PlantParams,
+                                               scripted: tuple[LaunchResult, Scripted]) -> None:
+    res, _ = scripted
+    s = res.samples
+    # Locked at about 1.6 s, broke away after 1.9 s, locked again after 2.2 s.
+    assert len(res.locks) == 2 and len(res.breakaways) == 1 and not res.stalled
+    assert 1.0 < res.locks[0].t < 1.9 < res.breakaways[0] < 2.2 < res.locks[1].t
+    for lk in res.locks:
+        assert abs(lk.hold_torque) <= lk.capacity and lk.dy1_dt < 0
+    locked = np.array(s.locked)
+    gc, act = s.array("gamma_c"), s.array("actuator")
+    cap = par.static_ratio * par.friction_scale * act
+    assert np.all(np.abs(gc[locked]) <= cap[locked] + 1e-6)  # stuck: within the static capacity
+    assert np.allclose(np.abs(gc[~locked]), par.friction_scale * act[~locked], atol=1e-12)  # slipping: dynamic
+    i_break = int(np.flatnonzero(np.isclose(s.array("t"), res.breakaways[0]) & locked)[-1])
+    assert abs(gc[i_break]) == pytest.approx(cap[i_break], abs=1e-5)  # break-away exactly at the capacity
+    assert not any(s.held)
+    L = par.J_e * s.array("w_e") + par.J_g * s.array("w_g") + par.J_v * s.array("w_v")
+    err = L - L[0] - s.array("impulse")
+    assert np.max(np.abs(err)) < 1e-6 * np.max(np.abs(L))
+    # Speeds equal while locked; slip never changes sign without a lock (no reversal in this script).
+    y1 = s.array("w_e") - s.array("w_g")
+    assert np.all(y1[locked] == 0.0) and np.all(y1 >= -1e-6)
+
+
+def test_can_frames(veh: Vehicle, par: PlantParams, scripted: tuple[LaunchResult, Scripted]) -> None:
+    """Speed register written at top dead centres (found here by integrating w_e), 10 ms frames, 40 ms late."""
+    res, ctl = scripted
+    s = res.samples
+    t, w_e = s.array("t"), s.array("w_e")
+    phi = np.concatenate([[0.0], np.cumsum(0.5 * (w_e[1:] + w_e[:-1]) * np.diff(t))])  # crank angle [rad]
+    n_tdc = int(phi[-1] // (2 * math.pi))
+    t_tdc = np.interp(2 * math.pi * np.arange(n_tdc + 1), phi, t)
+    w_tdc = np.interp(t_tdc, t, w_e)
+    period, delay = veh.can.period, veh.can.delay
+    w_g_all, g_e = s.array("w_g"), s.array("gamma_e")
+    for t_task, speed, torque, w_g, counter in ctl.seen:
+        j = math.floor((t_task - delay) / period + 1e-6)  # newest frame received
+        if j < 0:
+            assert (speed, torque, counter) == (par.idle_speed, 0.0, 0)
+            continue
+        t_b = j * period
+        i = int(np.searchsorted(t_tdc, t_b + 1e-9)) - 1  # last top dead centre at or before the broadcast
+        assert speed == pytest.approx(w_tdc[i], abs=2e-3)
+        assert counter == (j + 1) % 16
+        assert torque == pytest.approx(np.interp(t_b + delay - veh.can.torque_delay, t, g_e), abs=1e-6)
+        assert w_g == pytest.approx(np.interp(t_task, t, w_g_all), abs=1e-9)
+
+
+# --------------------------------------------------------------------------- (b) closed loop
+
+
+@pytest.fixture(scope="module")
+def firmware(fw_default: Built, fw_root: Path) -> StepController:
+    """The reference car's firmware C (the session's build, equal to the committed firmware/)."""
+    return CController(fw_default.path, fw_default.spec, build_dir=fw_root / "build")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("pedal", PEDALS)
+def test_closed_loop_launch(veh: Vehicle, par: PlantParams, firmware: StepController, pedal: float) -> None:
+    res = run_launch(veh, firmware, pedal)
+    detail = (f"pedal {pedal}: lock {res.t_lock}, phases {res.phases}, min w_e {res.min_engine_speed:.2f} rad/s, "
+              f"stalled {res.stalled}")
+    assert not res.stalled, detail
+    assert res.t_lock is not None and res.t_lock <= 3.0, detail
+    assert res.phases == (Phase.IDLE, Phase.OPEN_LOOP, Phase.OPTIMAL, Phase.LOCKED), detail
+    assert res.t_phase3 is not None and res.t_phase3 <= 3.0, detail
+    assert res.min_engine_speed > veh.controller.stall_guard, detail
+    # The launch ends locked (no break-away left it slipping) and obeys the momentum balance.
+    assert res.samples.locked[-1], detail
+    s = res.samples
+    assert not any(s.held)
+    L = par.J_e * s.array("w_e") + par.J_g * s.array("w_g") + par.J_v * s.array("w_v")
+    assert np.max(np.abs(L - L[0] - s.array("impulse"))) < 1e-6 * np.max(np.abs(L))
+
+
+# --------------------------------------------------------------------------- (c) the project's plant against it
+
+
+@pytest.mark.slow
+def test_the_project_plant_agrees_with_the_independent_one_in_closed_loop(
+        veh: Vehicle, firmware: StepController, fw_default: Built, fw_root: Path) -> None:
+    """gen/sim/plant.py and can.py (RK4 at plant.step, events on its grid) against this plant (adaptive, events
+    located), both driving the same C at the five nominal pedals.
+
+    The two integrate the same equations far below every input lsb, so the C sees the same raw inputs at almost
+    every task and takes its decisions (the switch to phase 2, the end of the horizon) at the same task: the
+    activations must coincide to one controller period. The lock-up then differs by what an occasional
+    one-lsb input difference does to the phase-2 commands, plus the project's lock-up interpolation within a
+    plant step: allowed two controller periods. The lowest engine speed of a launch (from the open-loop
+    phase, where the controller is a table) must agree to 0.1 rad/s, the CAN speed's lsb order.
+    """
+    from gen.sim.simulate import SCENARIOS, fleet_of, simulate
+
+    ours = [run_launch(veh, firmware, p) for p in PEDALS]
+    ctl = CController(fw_default.path, fw_default.spec, build_dir=fw_root / "build")
+    theirs = simulate(ctl, veh, fleet_of(veh, [SCENARIOS[f"nominal_p{round(100 * p)}"] for p in PEDALS]),
+                      duration=3.0).metrics
+    period = veh.controller.period
+    for i, r in enumerate(ours):
+        assert r.t_lock is not None and r.t_activation is not None
+        detail = f"pedal {r.pedal}"
+        assert abs(r.t_activation - float(theirs.t_activation[i])) <= period + 1e-9, detail
+        assert abs(r.t_lock - float(theirs.t_lock[i])) <= 2 * period, detail
+        assert abs(r.min_engine_speed - float(theirs.min_engine_speed[i])) <= 0.1, detail
