@@ -30,7 +30,9 @@ J_e w_e + J_g w_g + J_v w_v - L(0) = integral Gamma_e dt, through lock-ups and b
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -283,7 +285,8 @@ def test_the_project_plant_agrees_with_the_independent_one_in_closed_loop(
     activations must coincide to one controller period. The lock-up then differs by what an occasional
     one-lsb input difference does to the phase-2 commands, plus the project's lock-up interpolation within a
     plant step: allowed two controller periods. The lowest engine speed of a launch (from the open-loop
-    phase, where the controller is a table) must agree to 0.1 rad/s, the CAN speed's lsb order.
+    phase, where the controller is a table) must agree to 0.1 rad/s, the CAN speed's lsb order. The table of
+    both plants in docs/simulation.md must be these runs.
     """
     from gen.sim.simulate import SCENARIOS, fleet_of, simulate
 
@@ -298,3 +301,24 @@ def test_the_project_plant_agrees_with_the_independent_one_in_closed_loop(
         assert abs(r.t_activation - float(theirs.t_activation[i])) <= period + 1e-9, detail
         assert abs(r.t_lock - float(theirs.t_lock[i])) <= 2 * period, detail
         assert abs(r.min_engine_speed - float(theirs.min_engine_speed[i])) <= 0.1, detail
+    _the_documented_table_is(ours, theirs)
+
+
+def _the_documented_table_is(ours: list[LaunchResult], theirs: Any) -> None:
+    """docs/simulation.md's table of the two plants, number by number at the precision it prints."""
+    text = (Path(__file__).resolve().parents[2] / "docs" / "simulation.md").read_text()
+    section = text.split("## On a plant written by someone else", 1)[1].split("\n## ", 1)[0]
+    rows = {}
+    for line in section.splitlines():
+        m = re.match(r"\|\s*(\d+) %\s*\|(.*)\|\s*$", line)
+        if m:
+            rows[int(m.group(1))] = [float(x) for x in re.findall(r"[-+]?\d+(?:\.\d+)?", m.group(2))]
+    assert sorted(rows) == [round(100 * p) for p in PEDALS]
+    for i, r in enumerate(ours):
+        assert r.t_lock is not None and r.dy1_dt_lock is not None and r.predicted_sync is not None
+        assert r.peak_jerk_after_lock is not None
+        want = [float(f"{theirs.t_lock[i]:.3f}"), float(f"{r.t_lock:.3f}"),
+                float(f"{theirs.slip_rate_at_lock[i]:.1f}"), float(f"{r.dy1_dt_lock:.1f}"),
+                float(f"{1e3 * theirs.sync_error[i]:.0f}"), float(f"{1e3 * (r.t_lock - r.predicted_sync):.0f}"),
+                float(f"{theirs.peak_jerk[i]:.2f}"), float(f"{r.peak_jerk_after_lock:.2f}")]
+        assert rows[round(100 * r.pedal)] == pytest.approx(want, abs=1e-9), (r.pedal, want)
