@@ -252,10 +252,17 @@ def firmware(fw_default: Built, fw_root: Path) -> StepController:
     return CController(fw_default.path, fw_default.spec, build_dir=fw_root / "build")
 
 
+@pytest.fixture(scope="module")
+def launches(veh: Vehicle, firmware: StepController) -> dict[float, LaunchResult]:
+    """The C launched on this plant at each pedal of PEDALS, once for the module."""
+    return {p: run_launch(veh, firmware, p) for p in PEDALS}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("pedal", PEDALS)
-def test_closed_loop_launch(veh: Vehicle, par: PlantParams, firmware: StepController, pedal: float) -> None:
-    res = run_launch(veh, firmware, pedal)
+def test_closed_loop_launch(veh: Vehicle, par: PlantParams, launches: dict[float, LaunchResult],
+                            pedal: float) -> None:
+    res = launches[pedal]
     detail = (f"pedal {pedal}: lock {res.t_lock}, phases {res.phases}, min w_e {res.min_engine_speed:.2f} rad/s, "
               f"stalled {res.stalled}")
     assert not res.stalled, detail
@@ -276,7 +283,7 @@ def test_closed_loop_launch(veh: Vehicle, par: PlantParams, firmware: StepContro
 
 @pytest.mark.slow
 def test_the_project_plant_agrees_with_the_independent_one_in_closed_loop(
-        veh: Vehicle, firmware: StepController, fw_default: Built, fw_root: Path) -> None:
+        veh: Vehicle, launches: dict[float, LaunchResult], fw_default: Built, fw_root: Path) -> None:
     """gen/sim/plant.py and can.py (RK4 at plant.step, events on its grid) against this plant (adaptive, events
     located), both driving the same C at the five nominal pedals.
 
@@ -290,7 +297,7 @@ def test_the_project_plant_agrees_with_the_independent_one_in_closed_loop(
     """
     from gen.sim.simulate import SCENARIOS, fleet_of, simulate
 
-    ours = [run_launch(veh, firmware, p) for p in PEDALS]
+    ours = [launches[p] for p in PEDALS]
     ctl = CController(fw_default.path, fw_default.spec, build_dir=fw_root / "build")
     theirs = simulate(ctl, veh, fleet_of(veh, [SCENARIOS[f"nominal_p{round(100 * p)}"] for p in PEDALS]),
                       duration=3.0).metrics
