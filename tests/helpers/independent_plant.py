@@ -541,11 +541,6 @@ class LaunchResult:
     frames_received: int
     t_end: float
 
-    @property
-    def locked_without_stall(self) -> bool:
-        """Locked up and never stalled."""
-        return self.t_lock is not None and not self.stalled
-
 
 def _compress(values: list[int]) -> tuple[int, ...]:
     out: list[int] = []
