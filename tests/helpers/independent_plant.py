@@ -65,7 +65,7 @@ reference, as paper eq. (5)), and reaches the gearbox unit at t_b + can.delay [s
 that instant sees it. Before any frame the unit holds idle values: speed idle_speed, torque 0 N m,
 counter 0. The gearbox speed input is w_g (w_c when locked) at the task instant.
 
-Controller: the committed firmware's C through gen.sim.hil.controller_for, stepped every
+Controller: any gen.sim.hil controller (the firmware's C, or the float reference), stepped every
 controller.period [s] at t_k = k period; its commands are held over [t_k, t_k + period). Start:
 car at rest (w_g = w_v = theta = 0), engine at idle speed with Gamma_e = 0 N m (the governor's
 balance with an open clutch), actuator 0 N m. Pedal [1]: 0 until 0.1 s, linear to its level at
