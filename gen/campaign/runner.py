@@ -2,11 +2,15 @@
 
 The client generates each variant's firmware once, checks the output folder (and
 marks it as a campaign's once the cluster is reached), ships one
-:class:`~gen.campaign.chunks.VariantJob` per variant to every worker (``scatter``),
-submits one task per chunk not yet in the folder and writes each partition as its
-chunk completes, in whatever order that is. Dask reschedules the chunks of a lost
-worker; an interrupted run leaves every finished partition in place for
-``--resume``. The summary is built from the partitions alone, so a resumed campaign
+:class:`~gen.campaign.chunks.VariantJob` per variant as the result of a task of its
+own, submits one task per chunk not yet in the folder and writes each partition as
+its chunk completes, in whatever order that is. Dask reschedules the chunks of a
+lost worker. The job is a task's result and not scattered data because the
+scheduler can recompute a lost result from the task, which holds the job, while
+scattered data lost with its last holder is gone for good (and the scheduler's
+memory manager may drop a broadcast's extra copies at any time), and every chunk
+that needs it is cancelled. An interrupted run leaves every finished partition in
+place for ``--resume``. The summary is built from the partitions alone, so a resumed campaign
 and an uninterrupted one end with the same files.
 
 ``scheduler="synchronous"`` runs every chunk in this process with Dask's synchronous
@@ -157,6 +161,11 @@ def run_campaign(spec: CampaignSpec, out: Path, *, scheduler: str | None = None,
     return run
 
 
+def _job(job: VariantJob) -> VariantJob:
+    """The job itself: a task whose result a lost worker's replacement can recompute."""
+    return job
+
+
 def _synchronous(todo: list[tuple[VariantJob, int]], done: Callable[[ChunkResult, Any], None]) -> None:
     from dask.delayed import delayed
 
@@ -193,7 +202,8 @@ def _distributed(todo: list[tuple[VariantJob, int]], done: Callable[[ChunkResult
         run.cluster_s = time.perf_counter() - start
         begin()
         start = time.perf_counter()
-        shipped = {j.name: client.scatter(j, broadcast=True, hash=False) for j, _ in todo}
+        shipped = {j.name: client.submit(_job, j, pure=False, key=f"job-{j.name}-{os.getpid()}-{time.monotonic_ns()}")
+                   for j in {j.name: j for j, _ in todo}.values()}
         futures = [client.submit(run_chunk, shipped[j.name], i, pure=False, key=f"chunk-{j.name}-{i:06d}-"
                                  f"{os.getpid()}-{time.monotonic_ns()}") for j, i in todo]
         for fut in as_completed(futures):  # type: ignore[no-untyped-call]
