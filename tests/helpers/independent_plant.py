@@ -47,14 +47,18 @@ rtol 1e-9, atol 1e-9 on every state), restarted at every controller task and CAN
 instant (the inputs are piecewise constant between them) and at every mode switch, with event
 location (root finding on the dense output) for slip zero crossings, break-away, stall and the
 crank's top dead centres (sin(phi / 2) = 0, non-terminal). The signals of the records are read
-from the dense output every 0.25 ms and at every event.
+from the dense output at most 0.25 ms apart within each piece, and at its end (every task, broadcast
+and terminal event).
 
 How it differs in construction from a fixed-step simulator: no fixed step at all; mode switches
-happen at the located instants (not at the next grid point), the locked model is a different ODE
-with fewer states rather than a stiff or clamped friction law, the top dead centres (when the engine
-ECU samples its speed) are located exactly rather than detected on a grid, and the jerk is computed
-analytically from the right-hand side (d/dt of the vehicle acceleration: (k y2 + beta dy2/dt) / J_v
-times wheel_radius / ratio) instead of by differencing samples.
+happen at the located instants (not at the end of a step, with an interpolated fraction), the locked
+model is a different ODE with fewer states rather than a merge of two speeds, and the top dead centres
+(when the engine ECU samples its speed) are located by root finding rather than interpolated within a
+step. The jerk is d/dt of the vehicle acceleration from the right-hand side, (k y2 + beta dy2/dt) / J_v
+times wheel_radius / ratio.
+
+The stick-slip logic needs static_ratio >= 1 (a clutch that sticks holds at least what it transmits
+slipping): PlantParams.from_vehicle refuses less.
 
 CAN (engine ECU -> gearbox unit): the ECU writes the instantaneous engine speed into its register at
 every top dead centre (phi a multiple of 2 pi; phi = 0 at t = 0, so the register starts at w_e(0)).
@@ -77,7 +81,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -130,6 +134,8 @@ class PlantParams:
     def from_vehicle(cls, veh: Vehicle) -> PlantParams:
         """The plant of a vehicle: J_v [kg m^2] from (mass r^2 + wheel_inertia) / ratio^2, the rest as read."""
         p, d = veh.plant, veh.driveline
+        if p.static_ratio < 1.0:
+            raise ValueError(f"static_ratio = {p.static_ratio}: this plant needs at least 1")
         J_v = (p.mass * p.wheel_radius**2 + p.wheel_inertia) / p.ratio**2
         return cls(J_e=d.J_e, J_g=d.J_g, J_v=J_v, k=d.k, beta=d.beta, wheel_radius=p.wheel_radius,
                    ratio=p.ratio, friction_scale=p.friction_scale, static_ratio=p.static_ratio,
@@ -294,7 +300,7 @@ def record_state(par: PlantParams, out: Samples, t: float, y: Array, locked: boo
 class _Event:
     """A solve_ivp event: g(t, y) with the attributes solve_ivp reads (terminal, direction)."""
 
-    def __init__(self, fun: Any, terminal: bool, direction: float) -> None:
+    def __init__(self, fun: Callable[[float, Array], float], terminal: bool, direction: float) -> None:
         self.fun = fun
         self.terminal = terminal
         self.direction = direction
@@ -326,7 +332,6 @@ class IndependentPlant:
         self.stalled = False
         self.tdc_register = par.idle_speed  # engine speed written at the last top dead centre [rad/s]
         self.tdc_count = 0  # top dead centres passed (t = 0 is number 0)
-        self.tdc_times: list[float] = [0.0]
         self.locks: list[LockEvent] = []
         self.breakaways: list[float] = []
         self.slip_reversals: list[float] = []
@@ -357,7 +362,6 @@ class IndependentPlant:
         if n > self.tdc_count:
             self.tdc_count = n
             self.tdc_register = w_e
-            self.tdc_times.append(t)
 
     def _model(self, clutch_cmd: float, request: float) -> tuple[Callable[[float, Array], Array], list[_Event]]:
         """Right-hand side and events of the current mode: [slip or break-away, stall, top dead centre]."""
@@ -466,7 +470,7 @@ class CanBus:
         self.frames_sent += 1
         self.pending.append(Frame(t, t + self.delay, register, self.frames_sent % 16))
 
-    def deliver(self, t: float, torque_at: Any) -> None:
+    def deliver(self, t: float, torque_at: Callable[[float], float]) -> None:
         """Frames due by t [s] reach the unit; ``torque_at(t)`` gives the true engine torque [N m] at t."""
         while self.pending and self.pending[0].t_receive <= t + TIME_EPS:
             f = self.pending.pop(0)
@@ -650,13 +654,15 @@ def _f(x: float | None, fmt: str) -> str:
 
 def table(results: list[LaunchResult]) -> str:
     """Markdown table of launches: lock-up [s], dy1/dt there [rad/s^2], lowest engine speed [rad/s], peak jerk
-    in the second after lock-up [m/s^3], phases, and lock-up minus the planned t_0 + horizon [s]."""
+    in the second after lock-up and over the whole launch [m/s^3], phases, and lock-up minus the planned
+    t_0 + horizon [s]."""
     rows = ["| pedal | lock-up [s] | dy1/dt at lock-up [rad/s^2] | min w_e [rad/s] | peak jerk 1 s after lock-up "
-            "[m/s^3] | phases | lock-up - (t_0 + horizon) [s] |", "|" + " --- |" * 7]
+            "[m/s^3] | peak jerk over the launch [m/s^3] | phases | lock-up - (t_0 + horizon) [s] |",
+            "|" + " --- |" * 8]
     for r in results:
         sync = None if r.t_lock is None or r.predicted_sync is None else r.t_lock - r.predicted_sync
         rows.append(f"| {r.pedal * 100:.0f} % | {_f(r.t_lock, '.3f')} | {_f(r.dy1_dt_lock, '.1f')} "
-                    f"| {r.min_engine_speed:.1f} | {_f(r.peak_jerk_after_lock, '.2f')} "
+                    f"| {r.min_engine_speed:.1f} | {_f(r.peak_jerk_after_lock, '.2f')} | {r.peak_jerk:.2f} "
                     f"| {', '.join(map(str, r.phases))} | {_f(sync, '+.3f')} |")
     return "\n".join(rows)
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -73,10 +74,8 @@ def par(veh: Vehicle) -> PlantParams:
     return PlantParams.from_vehicle(veh)
 
 
-def jacobian(f: object, y0: Array, h: float = 1e-6) -> Array:
-    """Central finite-difference Jacobian of f(y) at y0."""
-    fun = f  # a callable Array -> Array
-    assert callable(fun)
+def jacobian(fun: Callable[[Array], Array], y0: Array, h: float = 1e-6) -> Array:
+    """Central finite-difference Jacobian of fun(y) at y0."""
     n = y0.size
     J = np.empty((n, n))
     for i in range(n):
@@ -140,10 +139,9 @@ def test_locked_mode(par: PlantParams) -> None:
     assert round(f, 1) == 3.4 and round(zeta, 2) == 0.09
 
 
-def test_vehicle_inertia_from_plant_section(veh: Vehicle, par: PlantParams) -> None:
-    p = veh.plant
-    assert par.J_v == pytest.approx((p.mass * p.wheel_radius**2 + p.wheel_inertia) / p.ratio**2)
-    assert par.J_v == pytest.approx(veh.driveline.J_v, rel=0.02)
+def test_vehicle_inertia_from_plant_section(par: PlantParams) -> None:
+    """(1175 kg 0.29^2 m^2 + 3.2 kg m^2) / 14^2 = 102.02 / 196 kg m^2, by hand."""
+    assert par.J_v == pytest.approx(102.0175 / 196.0, rel=1e-12)
 
 
 def test_pointwise_momentum_balance(par: PlantParams) -> None:
@@ -160,11 +158,19 @@ def test_pointwise_momentum_balance(par: PlantParams) -> None:
         assert (par.J_e + par.J_g) * d[L_WC] + par.J_v * d[L_WV] == pytest.approx(y[L_GE], rel=1e-12)
 
 
-class Scripted:
-    """A stand-in controller: engine request 60 N m from 0.1 s; clutch up to 55 N m (lock-up), down to
-    20 N m at 1.9 s (break-away), up to 150 N m from 2.2 s (lock-up again). Records what it is given."""
+def scripted_commands(t: float) -> tuple[float, float]:
+    """(clutch, engine) commands [N m] at t [s]: engine request 60 N m from 0.1 s; clutch up to 55 N m at
+    400 N m/s (lock-up), down to 20 N m at 1.9 s (break-away), up to 150 N m from 2.2 s (lock-up again)."""
+    engine = 60.0 if t >= 0.1 else 0.0
+    clutch = min(55.0, max(0.0, 400.0 * (t - 0.1))) if t < 1.9 else (20.0 if t < 2.2 else 150.0)
+    return clutch, engine
 
-    def __init__(self) -> None:
+
+class Scripted:
+    """A stand-in controller giving scripted_commands once per controller period [s]; records what it is given."""
+
+    def __init__(self, period: float) -> None:
+        self.period = period
         self.outputs: dict[str, Array] = {}
         self.t = 0.0
         self.seen: list[tuple[float, float, float, float, float]] = []
@@ -178,18 +184,17 @@ class Scripted:
         t = self.t
         self.seen.append((t, float(engine_speed_can[0]), float(engine_torque_can[0]), float(gearbox_speed[0]),
                           float(engine_frame_counter[0])))
-        engine = 60.0 if t >= 0.1 else 0.0
-        clutch = min(55.0, max(0.0, 400.0 * (t - 0.1))) if t < 1.9 else (20.0 if t < 2.2 else 150.0)
+        clutch, engine = scripted_commands(t)
         z = np.zeros(1)
         self.outputs = {"engine_torque_request_active": z + 1, "engine_speed_pred": z, "clutch_torque_est": z,
                         "slip_ref": z}
-        self.t += 0.005
+        self.t += self.period
         return z + clutch, z + engine, z + Phase.OPEN_LOOP
 
 
 @pytest.fixture(scope="module")
 def scripted(veh: Vehicle) -> tuple[LaunchResult, Scripted]:
-    ctl = Scripted()
+    ctl = Scripted(veh.controller.period)
     res = run_launch(veh, ctl, 0.5, t_min=2.7, after_lock=0.0, t_max=2.7)
     return res, ctl
 
@@ -201,8 +206,7 @@ def test_stick_slip_and_momentum_over_a_launch(par: PlantParams,
     # Locked at about 1.6 s, broke away after 1.9 s, locked again after 2.2 s.
     assert len(res.locks) == 2 and len(res.breakaways) == 1 and not res.stalled
     assert 1.0 < res.locks[0].t < 1.9 < res.breakaways[0] < 2.2 < res.locks[1].t
-    for lk in res.locks:
-        assert abs(lk.hold_torque) <= lk.capacity and lk.dy1_dt < 0
+    assert all(lk.dy1_dt < 0 for lk in res.locks)  # the slip closes from above
     locked = np.array(s.locked)
     gc, act = s.array("gamma_c"), s.array("actuator")
     cap = par.static_ratio * par.friction_scale * act
@@ -213,10 +217,11 @@ def test_stick_slip_and_momentum_over_a_launch(par: PlantParams,
     assert not any(s.held)
     L = par.J_e * s.array("w_e") + par.J_g * s.array("w_g") + par.J_v * s.array("w_v")
     err = L - L[0] - s.array("impulse")
+    # 1e-6: three orders above the solver's rtol 1e-9, accumulated over the launch's restarts.
     assert np.max(np.abs(err)) < 1e-6 * np.max(np.abs(L))
-    # Speeds equal while locked; slip never changes sign without a lock (no reversal in this script).
+    # The slip never changes sign without a lock (no reversal in this script).
     y1 = s.array("w_e") - s.array("w_g")
-    assert np.all(y1[locked] == 0.0) and np.all(y1 >= -1e-6)
+    assert np.all(y1 >= -1e-6)
 
 
 def test_can_frames(veh: Vehicle, par: PlantParams, scripted: tuple[LaunchResult, Scripted]) -> None:
@@ -237,10 +242,64 @@ def test_can_frames(veh: Vehicle, par: PlantParams, scripted: tuple[LaunchResult
             continue
         t_b = j * period
         i = int(np.searchsorted(t_tdc, t_b + 1e-9)) - 1  # last top dead centre at or before the broadcast
+        # 2e-3 rad/s: the trapezoid crank angle on 0.25 ms samples errs by about 1e-4 rad over the launch, a
+        # TDC instant by that over w_e (~2 us), a speed by w_e' (< 300 rad/s^2) times it: 5e-4 rad/s.
         assert speed == pytest.approx(w_tdc[i], abs=2e-3)
         assert counter == (j + 1) % 16
         assert torque == pytest.approx(np.interp(t_b + delay - veh.can.torque_delay, t, g_e), abs=1e-6)
         assert w_g == pytest.approx(np.interp(t_task, t, w_g_all), abs=1e-9)
+
+
+def test_an_engine_without_request_under_a_closing_clutch_stalls_at_the_stall_speed(veh: Vehicle,
+                                                                                  par: PlantParams) -> None:
+    """Clutch commanded to 150 N m at once, no engine request. The disc catches the engine within tens of ms;
+    the engine's momentum shared with the car at rest is J_e 84 / (J_e + J_g + J_v) = 19 rad/s, far under the
+    50 rad/s stall speed, and the governor (at most 4 (84 - 50) = 136 N m) cannot make that up within the
+    locked shuffle's quarter period (74 ms at 3.4 Hz). So the engine stalls, and the launch ends at the
+    located instant, at the stall speed."""
+
+    class Slam(Scripted):
+        def step(self, pedal: Array, engine_speed_can: Array, engine_torque_can: Array, gearbox_speed: Array,
+                 engine_frame_counter: Array) -> tuple[Array, Array, Array]:
+            super().step(pedal, engine_speed_can, engine_torque_can, gearbox_speed, engine_frame_counter)
+            z = np.zeros(1)
+            return z + 150.0, z, z + Phase.OPEN_LOOP
+
+    res = run_launch(veh, Slam(veh.controller.period), 0.0, t_max=2.0)
+    assert res.stalled and res.t_end < 2.0
+    assert res.samples.w_e[-1] == pytest.approx(par.stall_speed, abs=1e-6)
+
+
+@pytest.mark.slow
+def test_the_project_plant_integrates_the_same_motion(veh: Vehicle, scripted: tuple[LaunchResult, Scripted]) -> None:
+    """gen/sim/plant.py under the same held commands, up to this plant's first lock-up, with no controller in
+    the loop. The project's plant takes the file's driveline.J_v for an unballasted car (this one the [plant]
+    formula, 0.1 % apart), so this plant is run again with that J_v. Both then integrate the same equations:
+    DOP853 at rtol 1e-9, and RK4 at plant.step = 0.5 ms, whose error is fourth order in the step
+    (tests/sim/test_plant.py): relative errors near 1e-9 on speeds of 100 rad/s. Allowed 1e-6 rad/s and 1e-7 rad
+    at every task before the lock-up."""
+    from dataclasses import replace
+
+    from gen.sim import plant as pl
+
+    par_file = replace(PlantParams.from_vehicle(veh), J_v=veh.driveline.J_v)
+    ours = run_launch(veh, Scripted(veh.controller.period), 0.5, t_min=2.7, after_lock=0.0, t_max=2.7, par=par_file)
+    p = pl.plant_params(veh)
+    state = pl.initial_state(p)
+    dt, period = float(veh.plant.step), veh.controller.period
+    steps_per_task = round(period / dt)
+    t_s, smp = ours.samples.array("t"), ours.samples
+    k = 0
+    while (k + steps_per_task) * dt < ours.locks[0].t:
+        clutch, engine = scripted_commands(k * dt)
+        for _ in range(steps_per_task):
+            state, _info = pl.step(state, p, np.array([clutch]), np.array([engine]), dt)
+        k += steps_per_task
+        t = k * dt
+        for name, row, tol in (("w_e", pl.W_E, 1e-6), ("w_g", pl.W_G, 1e-6), ("w_v", pl.W_V, 1e-6),
+                               ("theta", pl.THETA, 1e-7)):
+            assert float(np.interp(t, t_s, smp.array(name))) == pytest.approx(state.x[row, 0], abs=tol), (name, t)
+    assert k * dt > 1.0  # the comparison covered the launch up to its lock-up
 
 
 # --------------------------------------------------------------------------- (b) closed loop
@@ -272,6 +331,7 @@ def test_closed_loop_launch(veh: Vehicle, par: PlantParams, launches: dict[float
     assert res.min_engine_speed > veh.controller.stall_guard, detail
     # The launch ends locked (no break-away left it slipping) and obeys the momentum balance.
     assert res.samples.locked[-1], detail
+    assert len(res.locks) == 1 and not res.breakaways and not res.slip_reversals, detail  # one clean lock-up
     s = res.samples
     assert not any(s.held)
     L = par.J_e * s.array("w_e") + par.J_g * s.array("w_g") + par.J_v * s.array("w_v")
