@@ -271,7 +271,7 @@ def test_an_engine_without_request_under_a_closing_clutch_stalls_at_the_stall_sp
 
 
 @pytest.mark.slow
-def test_the_project_plant_integrates_the_same_motion(veh: Vehicle, scripted: tuple[LaunchResult, Scripted]) -> None:
+def test_the_project_plant_integrates_the_same_motion(veh: Vehicle) -> None:
     """gen/sim/plant.py under the same held commands, up to this plant's first lock-up, with no controller in
     the loop. The project's plant takes the file's driveline.J_v for an unballasted car (this one the [plant]
     formula, 0.1 % apart), so this plant is run again with that J_v. Both then integrate the same equations:
@@ -343,7 +343,7 @@ def test_closed_loop_launch(veh: Vehicle, par: PlantParams, launches: dict[float
 
 @pytest.mark.slow
 def test_the_project_plant_agrees_with_the_independent_one_in_closed_loop(
-        veh: Vehicle, launches: dict[float, LaunchResult], fw_default: Built, fw_root: Path) -> None:
+        veh: Vehicle, launches: dict[float, LaunchResult], firmware: StepController) -> None:
     """gen/sim/plant.py and can.py (RK4 at plant.step, events on its grid) against this plant (adaptive, events
     located), both driving the same C at the five nominal pedals.
 
@@ -358,8 +358,8 @@ def test_the_project_plant_agrees_with_the_independent_one_in_closed_loop(
     from gen.sim.simulate import SCENARIOS, fleet_of, simulate
 
     ours = [launches[p] for p in PEDALS]
-    ctl = CController(fw_default.path, fw_default.spec, build_dir=fw_root / "build")
-    theirs = simulate(ctl, veh, fleet_of(veh, [SCENARIOS[f"nominal_p{round(100 * p)}"] for p in PEDALS]),
+    assert isinstance(firmware, CController)  # the same compiled C drives the project's plant
+    theirs = simulate(firmware, veh, fleet_of(veh, [SCENARIOS[f"nominal_p{round(100 * p)}"] for p in PEDALS]),
                       duration=3.0).metrics
     period = veh.controller.period
     for i, r in enumerate(ours):
