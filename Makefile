@@ -26,13 +26,14 @@ tools:
 firmware: $(STAMP)
 	$(BIN)/clutchgen firmware --out firmware
 
-# pytest-xdist: one worker per CPU; --dist loadscope keeps each test module (and its module fixtures) on one worker.
+# pytest-xdist: one worker per CPU; --dist loadscope keeps each test module (and its module fixtures) on one worker,
+# and --no-loadscope-reorder sends the modules in collection order: the costliest first (tests/helpers/schedule.py).
 # --durations: the 40 slowest steps in the log, so that the CI run's 20-minute budget can be watched.
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 # No `lint` prerequisite: tests/cli/test_lint.py runs ruff, mypy --strict and import-linter inside the suite,
 # in parallel with the rest, instead of a serial minute before it.
 test: $(STAMP)
-	$(BIN)/python -m pytest -n $(JOBS) --dist loadscope --durations=40
+	$(BIN)/python -m pytest -n $(JOBS) --dist loadscope --no-loadscope-reorder --durations=40
 
 bench: $(STAMP)
 	$(BIN)/clutchgen bench

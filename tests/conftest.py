@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 from helpers.fwfixtures import Built, build_firmware
+from helpers.schedule import costliest_modules_first
 from helpers.summary import pytest_unconfigure
 
 
@@ -19,6 +20,11 @@ def fw_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def fw_default(fw_root: Path) -> Built:
     """The reference vehicle's firmware (full tables, 16-bit)."""
     return build_firmware(fw_root)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The costliest modules first (helpers.schedule says why)."""
+    items[:] = costliest_modules_first(items)
 
 
 __all__ = ["pytest_unconfigure"]  # the hook, re-exported for pytest to find

@@ -25,7 +25,7 @@ from gen.campaign.runner import CampaignRun, run_campaign
 from gen.campaign.spec import parse_spec
 from gen.cli import main
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.cost(210)]
 
 SIZES = {"reference": 2, "heavy": 2}
 

@@ -19,6 +19,8 @@ from gen.cli import main
 from gen.config import load_vehicle
 from gen.sim.montecarlo import DISPERSION, DRAWN, draw
 
+pytestmark = pytest.mark.cost(40)  # scheduling only: tests/helpers/schedule.py
+
 VEH = load_vehicle()
 CLUTCHGEN = Path(sys.executable).parent / "clutchgen"
 

@@ -31,7 +31,7 @@ from gen.checks.ranges import ProbedTwin, RangeProbe
 from gen.checks.replay import observe_ranges, replay_trace, trace_corpus
 from gen.checks.tools import ToolMissingError
 
-pytestmark = pytest.mark.slow  # libFuzzer, sanitizer and valgrind builds and runs
+pytestmark = [pytest.mark.slow, pytest.mark.cost(140)]  # libFuzzer, sanitizer and valgrind builds and runs
 
 REPO = Path(__file__).resolve().parents[2]
 CI = os.environ.get("CI") == "true"

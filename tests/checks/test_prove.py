@@ -18,7 +18,7 @@ from helpers.fwfixtures import Built, build_firmware
 from gen.checks.prove import EVA_SECTION, Alarm, EvaResult, justified_alarms, prove, unjustified
 from gen.checks.tools import ToolMissingError
 
-pytestmark = pytest.mark.slow  # Frama-C Eva runs
+pytestmark = [pytest.mark.slow, pytest.mark.cost(60)]  # Frama-C Eva runs
 
 REPO = Path(__file__).resolve().parents[2]
 CI = os.environ.get("CI") == "true"

@@ -22,7 +22,7 @@ from gen.checks.static import Finding, clang_analyze, cppcheck_misra, parse_devi
 from gen.checks.tools import misra_addon
 from gen.codegen.toolchain import run as real_run
 
-pytestmark = pytest.mark.slow  # cppcheck MISRA and clang --analyze over every variant
+pytestmark = [pytest.mark.slow, pytest.mark.cost(80)]  # cppcheck MISRA and clang --analyze over every variant
 
 VARIANTS = {"full-16": {}, "separable-16": {"table_layout": "separable"}, "full-32": {"word_length": 32}}
 

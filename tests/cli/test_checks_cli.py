@@ -14,6 +14,8 @@ from pathlib import Path
 import pytest
 from helpers.fwfixtures import Built
 
+pytestmark = pytest.mark.cost(50)  # scheduling only: tests/helpers/schedule.py
+
 REPO = Path(__file__).resolve().parents[2]
 CLUTCHGEN = [sys.executable, "-m", "gen.cli"]
 

@@ -13,6 +13,8 @@ from pathlib import Path
 import pytest
 from helpers.measured import as_generated
 
+pytestmark = pytest.mark.cost(40)  # scheduling only: tests/helpers/schedule.py
+
 REPO = Path(__file__).resolve().parents[2]
 #: What a clone holds but a source copy for building need not.
 NOT_SOURCES = shutil.ignore_patterns(".venv", ".git", "build", "dist", "*.egg-info", "__pycache__", ".*_cache",

@@ -30,6 +30,8 @@ import pytest
 from gen.interrupt import ENV_CHECKPOINTS, ENV_HOLD, POINTS
 from gen.output import write_tree_atomic
 
+pytestmark = pytest.mark.cost(80)  # scheduling only: tests/helpers/schedule.py
+
 REPO = Path(__file__).resolve().parents[2]
 CLUTCHGEN = [sys.executable, "-m", "gen.cli"]
 INTERRUPTED = "clutchgen: interrupted; nothing written"

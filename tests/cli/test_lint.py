@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.cost(90)  # scheduling only: tests/helpers/schedule.py
+
 REPO = Path(__file__).resolve().parents[2]
 
 

@@ -15,6 +15,8 @@ from gen.errors import UserError
 from gen.output import MANIFEST, Target, commit, foreign_entry, write_tree_atomic
 from gen.workfolder import work_folder
 
+pytestmark = pytest.mark.cost(160)  # scheduling only: tests/helpers/schedule.py
+
 REPO = Path(__file__).resolve().parents[2]
 CLUTCHGEN = [sys.executable, "-m", "gen.cli"]
 

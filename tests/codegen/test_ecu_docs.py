@@ -21,6 +21,8 @@ from helpers.fwfixtures import Built, build_firmware
 
 from gen.checks.ecu_report import EcuCheck
 
+pytestmark = pytest.mark.cost(70)  # scheduling only: tests/helpers/schedule.py
+
 REPO = Path(__file__).resolve().parents[2]
 VARIANTS = {"full-16": {}, "separable-16": {"table_layout": "separable"}, "full-32": {"word_length": 32}}
 ASAM_TYPE = {"int16_t": "SWORD", "int32_t": "SLONG", "uint8_t": "UBYTE", "uint16_t": "UWORD"}

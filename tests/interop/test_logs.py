@@ -26,7 +26,7 @@ from gen.interop.mdf import simulate_recorded, to_bytes
 from gen.interop.replay import CAN_TIMEOUT_FRAMES
 from gen.sim.simulate import SCENARIOS
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.cost(70)]
 
 
 @pytest.fixture(scope="module")

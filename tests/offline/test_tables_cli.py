@@ -17,6 +17,8 @@ from helpers.terminal import run_on_a_terminal
 from gen.cli import build_parser
 from gen.config import load_vehicle
 
+pytestmark = pytest.mark.cost(70)  # scheduling only: tests/helpers/schedule.py
+
 REPO = Path(__file__).resolve().parents[2]
 REFERENCE = REPO / "gen" / "config" / "reference.toml"  # packaged: the clone stands on its own
 CLUTCHGEN = REPO / ".venv" / "bin" / "clutchgen"

@@ -16,6 +16,8 @@ from gen.sim.simulate import (
     simulate,
 )
 
+pytestmark = pytest.mark.cost(50)  # scheduling only: tests/helpers/schedule.py
+
 VEH = load_vehicle()
 D = VEH.driveline
 NOMINAL = [f"nominal_p{round(100 * lv)}" for lv in NOMINAL_PEDALS]

@@ -21,6 +21,8 @@ from gen.config import Vehicle, load_vehicle, with_overrides
 from gen.sim.hil import CController
 from gen.sim.simulate import SCENARIOS, fleet_of, simulate
 
+pytestmark = pytest.mark.cost(40)  # scheduling only: tests/helpers/schedule.py
+
 VEH = load_vehicle()
 BASE = SCENARIOS["nominal_p40"]
 FAULTS = {

@@ -13,6 +13,8 @@ from gen.sim import plant as pl
 from gen.sim.baselines import ManualController
 from gen.sim.simulate import SCENARIOS, Fleet, fleet_of, run_scenario, simulate
 
+pytestmark = pytest.mark.cost(100)  # scheduling only: tests/helpers/schedule.py
+
 VEH = load_vehicle()
 DT = VEH.plant.step
 

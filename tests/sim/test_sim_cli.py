@@ -17,6 +17,8 @@ from gen.sim import montecarlo as mc
 from gen.sim.report import METRIC_UNITS, STRATEGIES
 from gen.sim.simulate import SCENARIOS
 
+pytestmark = pytest.mark.cost(230)  # scheduling only: tests/helpers/schedule.py
+
 VEH = load_vehicle()
 CLUTCHGEN = Path(sys.executable).parent / "clutchgen"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
