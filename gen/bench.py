@@ -199,6 +199,7 @@ def _simulator() -> list[str]:
     from gen.sim.hil import controller_for
     from gen.sim.report import build_report, run_matrix
     from gen.sim.simulate import SCENARIOS, run_scenario
+    from gen.sim.targets import lockup_checks, summary_line
 
     veh = load_vehicle(None)
     start = time.perf_counter()
@@ -236,6 +237,8 @@ def _simulator() -> list[str]:
         target = TARGET_MONTECARLO_S if name == "optimal" else None
         lines.append(verdict(f"1000-car Monte Carlo, {name} (yield {100 * st.yield_:.1f} %)", st.wall_s, target))
     lines.append(verdict("1000-car Monte Carlo, all three strategies", total, TARGET_MONTECARLO_S))
+    checks = lockup_checks(run, mc)
+    lines += ["", summary_line(checks), *[c.line() for c in checks]]
     return lines
 
 

@@ -186,12 +186,25 @@ def report_markdown(run: MatrixRun, figs: dict[str, list[str]]) -> str:
               "shaft torque peak-to-peak in the second after lock-up; RMS of y1 - y1*(t) over phase 2; "
               "predicted synchronisation = activation + horizon, its error = actual lock-up - predicted "
               "(the paper measured 36.9 s against 37 s predicted, -100 ms).", "",
-              metrics_table(run), "## Figures", ""]
+              metrics_table(run), *_targets_section(run), "## Figures", ""]
     for sc in run.scenarios:
         lines += [f"### `{sc.name}`: {sc.description}", ""]
         lines += [f"![{p.rsplit('/', 1)[-1]}]({p})" for p in figs.get(sc.name, [])]
         lines.append("")
     return "\n".join(lines)
+
+
+def _targets_section(run: MatrixRun) -> list[str]:
+    """Issue 9's lock-up targets for the matrix's scenarios (none without the optimal and standard strategies)."""
+    from gen.sim.targets import BASELINE, STRATEGY, lockup_checks, markdown_table, summary_line
+
+    if not {STRATEGY, BASELINE} <= set(run.results):
+        return []
+    checks = lockup_checks(run)
+    return ["## Lock-up targets", "",
+            f"The targets of issue 9 for the {STRATEGY} strategy on these scenarios (the Monte Carlo's are "
+            f"printed by `make bench`); a relative bound is a multiple of the {BASELINE} strategy's figure. "
+            f"{summary_line(checks).strip().capitalize()}.", "", markdown_table(checks)]
 
 
 #: Every metric of one run with its unit, in the order printed by ``clutchgen simulate``.

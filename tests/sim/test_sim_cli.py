@@ -247,6 +247,14 @@ def test_report_writes_the_matrix_table_and_every_figure(tmp_path: Path, capsys:
         cells = [c.strip() for c in row.strip("|").split("|")]
         if cells[1] == "optimal":
             assert cells[2] == "locked" and re.fullmatch(r"[+-]\d+", cells[-1]), row
+    # Issue 9's targets: 5 per nominal launch, 3 per other scenario, each row a measured figure, a bound and
+    # whether it is met (tests/sim/test_targets.py checks the figures).
+    section = md.split("## Lock-up targets", 1)[1].split("\n## ", 1)[0]
+    trows = [x for x in section.splitlines() if re.match(r"\| \w+ \| .+ \| (<=|>=) [-+.\de]+ \S+ \| (yes|no) \|$", x)]
+    nominal = sum(s.startswith("nominal_") for s in SCENARIOS)
+    assert len(trows) == 5 * nominal + 3 * (len(SCENARIOS) - nominal)
+    met = sum(x.endswith("| yes |") for x in trows)
+    assert f"Lock-up targets of issue 9: {met} of {len(trows)} met." in section
     names = sorted(p.name for p in logs.iterdir() if p.name != "manifest.json")  # the folder's list, see gen.output
     assert names == sorted(f"{sc}_{st}.mf4" for sc in SCENARIOS for st in STRATEGIES)
     with MDF(str(logs / "nominal_p40_standard.mf4")) as mdf:
