@@ -238,7 +238,7 @@ def _simulator() -> list[str]:
         lines.append(verdict(f"1000-car Monte Carlo, {name} (yield {100 * st.yield_:.1f} %)", st.wall_s, target))
     lines.append(verdict("1000-car Monte Carlo, all three strategies", total, TARGET_MONTECARLO_S))
     checks = lockup_checks(run, mc)
-    lines += ["", summary_line(checks), *[c.line() for c in checks]]
+    lines += ["", f"  {summary_line(checks)}", *[c.line() for c in checks]]
     return lines
 
 

@@ -204,7 +204,7 @@ def _targets_section(run: MatrixRun) -> list[str]:
     return ["## Lock-up targets", "",
             f"The targets of issue 9 for the {STRATEGY} strategy on these scenarios (the Monte Carlo's are "
             f"printed by `make bench`); a relative bound is a multiple of the {BASELINE} strategy's figure. "
-            f"{summary_line(checks).strip().capitalize()}.", "", markdown_table(checks)]
+            f"{summary_line(checks)}.", "", markdown_table(checks)]
 
 
 #: Every metric of one run with its unit, in the order printed by ``clutchgen simulate``.

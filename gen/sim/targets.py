@@ -56,6 +56,11 @@ class Check:
     at_least: bool = False
 
     @property
+    def sign(self) -> str:
+        """The bound's relation, ``>=`` or ``<=``."""
+        return ">=" if self.at_least else "<="
+
+    @property
     def met(self) -> bool:
         """Within the bound (a NaN never is)."""
         if not (math.isfinite(self.measured) and math.isfinite(self.bound)):
@@ -64,10 +69,9 @@ class Check:
 
     def line(self) -> str:
         """``where  what  measured unit  target <= bound  MET/MISS``."""
-        sign = ">=" if self.at_least else "<="
         mark = "MET" if self.met else "MISS"
         return (f"  {self.where:<20} {self.what:<26} {self.measured:9.3g} {self.unit:<7} "
-                f"target {sign} {self.bound:.3g}   {mark}")
+                f"target {self.sign} {self.bound:.3g}   {mark}")
 
 
 def matrix_checks(run: MatrixRun) -> list[Check]:
@@ -99,21 +103,17 @@ def matrix_checks(run: MatrixRun) -> list[Check]:
 
 
 def montecarlo_checks(mc: MonteCarlo) -> list[Check]:
-    """The Monte Carlo targets over the optimal strategy's cars."""
-    m = mc.metrics[STRATEGY]
-    ok = m.success
-    n = int(m.n_cars)
-    where = f"Monte Carlo, {n} cars"
+    """The Monte Carlo targets over the optimal strategy's cars (its summary's yield and percentiles)."""
+    from gen.sim.montecarlo import percentiles
 
-    def p95(values: np.ndarray) -> float:
-        v = values[ok]
-        v = v[np.isfinite(v)]
-        return float(np.percentile(v, 95)) if v.size else math.nan
-
+    m, st = mc.metrics[STRATEGY], mc.stats[STRATEGY]
+    where = f"Monte Carlo, {st.n} cars"
+    # The summary's slip-rate percentiles are of the signed rate; the target is on its size.
+    rate_p95 = percentiles(np.abs(m.slip_rate_at_lock[m.success]))["p95"]
     return [
-        Check(where, "yield", float(np.count_nonzero(ok)) / n, MC_YIELD, "1", at_least=True),
-        Check(where, "p95 |dy1/dt at lock|", p95(np.abs(m.slip_rate_at_lock)), MC_SLIP_RATE_P95, "rad/s^2"),
-        Check(where, "p95 peak jerk", p95(m.peak_jerk), MC_JERK_P95, "m/s^3"),
+        Check(where, "yield", st.yield_, MC_YIELD, "1", at_least=True),
+        Check(where, "p95 |dy1/dt at lock|", rate_p95, MC_SLIP_RATE_P95, "rad/s^2"),
+        Check(where, "p95 peak jerk", st.peak_jerk_m_s3["p95"], MC_JERK_P95, "m/s^3"),
     ]
 
 
@@ -125,14 +125,13 @@ def lockup_checks(run: MatrixRun, mc: MonteCarlo | None = None) -> list[Check]:
 def summary_line(checks: list[Check]) -> str:
     """How many targets are met."""
     met = sum(c.met for c in checks)
-    return f"  lock-up targets of issue 9: {met} of {len(checks)} met"
+    return f"Lock-up targets of issue 9: {met} of {len(checks)} met"
 
 
 def markdown_table(checks: list[Check]) -> str:
     """The checks as one Markdown table: where, what, measured, target, met."""
     rows = ["| where | target | measured | bound | met |", "| --- | --- | --- | --- | --- |"]
     for c in checks:
-        sign = ">=" if c.at_least else "<="
         rows.append(f"| {c.where} | {c.what.replace('|', chr(92) + '|')} | {c.measured:.3g} {c.unit} | "
-                    f"{sign} {c.bound:.3g} {c.unit} | {'yes' if c.met else 'no'} |")
+                    f"{c.sign} {c.bound:.3g} {c.unit} | {'yes' if c.met else 'no'} |")
     return "\n".join(rows) + "\n"

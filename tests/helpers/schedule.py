@@ -29,14 +29,14 @@ def costliest_modules_first(items: Sequence[pytest.Item]) -> list[pytest.Item]:
     first: dict[str, int] = {}
     cost: dict[str, float] = {}
     for n, item in enumerate(items):
-        module = _module(item)
+        module = module_of(item)
         first.setdefault(module, n)
         cost[module] = max(cost.get(module, 0.0), module_cost(item))
     rank = {m: r for r, m in enumerate(sorted(first, key=lambda m: (-cost[m], first[m])))}
-    ordered = sorted(enumerate(items), key=lambda pair: (rank[_module(pair[1])], pair[0]))
+    ordered = sorted(enumerate(items), key=lambda pair: (rank[module_of(pair[1])], pair[0]))
     return [item for _, item in ordered]
 
 
-def _module(item: pytest.Item) -> str:
+def module_of(item: pytest.Item) -> str:
     """The test module's path in the node id (``tests/sim/test_plant.py``)."""
     return item.nodeid.split("::", 1)[0]
