@@ -144,6 +144,10 @@ def interface_signals(d: ControllerDesign) -> tuple[list[Signal], list[Signal]]:
     return [signal(s) for s in INPUTS], [signal(s) for s in OUTPUTS]
 
 
+#: Significant digits of a table's quantisation error in interface.json.
+MAX_ERROR_DIGITS = 6
+
+
 def _describe_tables(qt: QuantisedTables, fs: int, ft: int) -> dict[str, Table]:
     out: dict[str, Table] = {}
     for name, t in qt.tables.items():
@@ -151,7 +155,9 @@ def _describe_tables(qt: QuantisedTables, fs: int, ft: int) -> dict[str, Table]:
         out[name] = {
             "name": name, "c_name": f"CLUTCH_{name.upper()}", "ctype": t.ctype, "frac": t.frac,
             "lsb": t.lsb, "unit": t.unit, "shape": list(t.shape), "axes": list(t.axes),
-            "max_error": t.max_error, "bytes": t.nbytes, "doc": t.doc,
+            # Six significant digits: the QP's solution moves in the 11th from one CPU or numpy release
+            # to another, and interface.json must be the same bytes wherever it is generated.
+            "max_error": float(f"{t.max_error:.{MAX_ERROR_DIGITS}g}"), "bytes": t.nbytes, "doc": t.doc,
             "up": f_int - t.frac, "internal": f"Q{f_int}",
             "raw": t.raw.tolist(),
         }

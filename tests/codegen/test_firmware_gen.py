@@ -17,6 +17,7 @@ from helpers.fwfixtures import Built, build_firmware
 from helpers.measured import as_generated
 
 from gen.codegen.firmware import generate
+from gen.codegen.spec import MAX_ERROR_DIGITS
 from gen.codegen.toolchain import compile_firmware
 from gen.config import load_vehicle
 from gen.offline.design import choose_pole, design_observer, observer_bound
@@ -105,7 +106,8 @@ def test_table_memory_matches_the_paper(fw_root: Path, fw_default: Built) -> Non
     for b in (b32, fw_default):
         for t in b.spec["tables"].values():
             assert np.prod(t["shape"]) * (int(t["ctype"][3:5]) // 8) == t["bytes"]
-            assert t["max_error"] <= t["lsb"] / 2 + 1e-12  # rounding to nearest
+            # Rounding to nearest; interface.json states the error to MAX_ERROR_DIGITS significant digits.
+            assert t["max_error"] <= t["lsb"] / 2 * (1 + 10.0 ** (1 - MAX_ERROR_DIGITS))
             # The binary point is the finest that holds the table: one more bit would overflow.
             hi = 2 ** (int(t["ctype"][3:5]) - 1) - 1
             vmax = max(abs(v) for v in np.ravel(t["raw"]))
