@@ -11,12 +11,13 @@ from gen import interrupt
 from gen.codegen import fixedpoint, layout, quantise, render, spectypes
 from gen.config import sections
 from gen.interop import fmu, mdf
-from gen.offline import design, model
+from gen.offline import design, friction, model
 from gen.twins import twin
 from gen.sim import can, hil, metrics, plant, simulate
 
 bench._default_compiled_once  # registered by the @section decorator, run by bench.run_all
 bench._default_rebuilt  # registered by @section
+bench._friction_candidate  # registered by @section
 bench._default_1ms  # registered by @section
 bench._firmware  # registered by @section
 bench._step_instructions  # registered by @section
@@ -91,3 +92,4 @@ spectypes.Spec.ctrl_consts  # idem: templates/c/clutch_ctrl.c.j2
 sections.Vehicle.plausibility  # a record field: the [vehicle] switch kept in the typed vehicle (gen/config/vehicle.py)
 interrupt.POINTS  # the checkpoint names in order: tests/cli/test_interrupt.py
 interrupt._handler.signum  # the signal handler's signature, fixed by signal.signal
+friction.FrictionGains.f_sd  # the filter's posterior spread, checked against the batch estimate's by its test

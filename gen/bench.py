@@ -242,6 +242,23 @@ def _simulator() -> list[str]:
     return lines
 
 
+@section("issue 9's candidate: the TDC friction observer, float (python-tdc, not yet in the C)")
+def _friction_candidate() -> list[str]:
+    from gen.config import load_vehicle
+    from gen.sim import montecarlo
+    from gen.sim.report import run_matrix
+    from gen.sim.targets import lockup_checks, summary_line
+
+    veh = load_vehicle(None)
+    start = time.perf_counter()
+    run = run_matrix(veh, controller="python-tdc")
+    mc = montecarlo.run(veh, 1000, 0, strategies=("optimal",), controller="python-tdc")
+    wall = time.perf_counter() - start
+    checks = lockup_checks(run, mc)
+    return [verdict("report matrix and 1000-car Monte Carlo, float controller", wall), "",
+            f"  {summary_line(checks)}", *[c.line() for c in checks]]
+
+
 #: The sign-off campaign of issue 14: 20 variants x 10^5 cars x 3 strategies [launches].
 SIGN_OFF_LAUNCHES = 6_000_000
 #: Cars per chunk of the timed Dask runs, and the two chunk sizes of the per-chunk fit.

@@ -203,7 +203,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
 
 def register(sub: Any) -> None:
     """Add the pipeline's subcommands to the subparsers sub."""
-    from gen.sim.simulate import CONTROLLERS, SCENARIOS, STRATEGIES
+    from gen.sim.simulate import CONTROLLER_HELP, CONTROLLERS, SCENARIOS, STRATEGIES
 
     scenarios = ", ".join(SCENARIOS)
     strategies = ", ".join(STRATEGIES)
@@ -241,8 +241,7 @@ def register(sub: Any) -> None:
     p.add_argument("--scenario", required=True, metavar="NAME", help=f"one of {scenarios}")
     p.add_argument("--strategy", required=True, metavar="NAME", help=f"one of {strategies}")
     p.add_argument("--controller", default="c", metavar="KIND",
-                   help=f"implementation of the optimal strategy: {' or '.join(CONTROLLERS)} "
-                   "(c: the generated fixed point, default; python: the float reference)")
+                   help=f"implementation of the optimal strategy: {', '.join(CONTROLLERS)} ({CONTROLLER_HELP})")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--plot", metavar="DIR", help="write the paper's Figures 1-5 of this scenario as PNGs here")
     p.add_argument("--mdf", metavar="FILE", help="write every signal of the launch as an ASAM MDF4 file (.mf4)")
@@ -255,7 +254,7 @@ def register(sub: Any) -> None:
     add_common(p)
     p.add_argument("--n", type=int, default=1000, help="number of cars (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the draw (default 0)")
-    p.add_argument("--controller", default="c", metavar="KIND", help="c (default) or python")
+    p.add_argument("--controller", default="c", metavar="KIND", help=CONTROLLER_HELP)
     p.add_argument("--duration", type=float, default=DURATION_S, metavar="S",
                    help=f"simulated time per launch [s]; a car not locked by then has failed (default {DURATION_S:g})")
     p.add_argument("--out", metavar="DIR", help="write montecarlo.md, summary.json, cars.csv, histograms.png here")
@@ -267,7 +266,7 @@ def register(sub: Any) -> None:
                        "per scenario, written into DIR all or nothing.")
     add_common(p)
     p.add_argument("--out", metavar="DIR", default="report", help="output folder (default: report)")
-    p.add_argument("--controller", default="c", metavar="KIND", help="c (default) or python")
+    p.add_argument("--controller", default="c", metavar="KIND", help=CONTROLLER_HELP)
     p.add_argument("--mdf", metavar="DIR", help="also write every launch as <scenario>_<strategy>.mf4 (ASAM MDF4) here")
     p.set_defaults(func=cmd_report)
 

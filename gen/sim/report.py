@@ -24,7 +24,17 @@ import numpy as np
 from gen.codegen.firmware import Firmware
 from gen.config import Vehicle
 from gen.sim.baselines import BASELINES
-from gen.sim.simulate import CONTROLLERS, SCENARIOS, STRATEGIES, Controller, Scenario, SimResult, fleet_of, simulate
+from gen.sim.simulate import (
+    CONTROLLER_NAMES,
+    CONTROLLERS,
+    SCENARIOS,
+    STRATEGIES,
+    Controller,
+    Scenario,
+    SimResult,
+    fleet_of,
+    simulate,
+)
 
 __all__ = ["CONTROLLERS", "STRATEGIES"]  # defined with the scenarios, which the CLI's help lists cheaply
 
@@ -171,7 +181,7 @@ def report_markdown(run: MatrixRun, figs: dict[str, list[str]]) -> str:
     lines.append(f"Vehicle file SHA-256 `{veh.sha256}`; plant step {veh.plant.step * 1e3:g} ms, controller "
                  f"period {veh.controller.period * 1e3:g} ms, CAN delay {veh.can.delay * 1e3:g} ms, "
                  f"optimal horizon {veh.optimal.horizon:g} s. The optimal strategy runs the "
-                 f"{'generated fixed-point C' if run.controller == 'c' else 'float reference controller'}.")
+                 f"{CONTROLLER_NAMES[run.controller]}.")
     if run.firmware is not None:
         d = run.firmware.design
         lines.append(f"Observer double pole lambda = {d.observer.lam:.2f} rad/s (k1 = {d.observer.k1:.1f} 1/s, "

@@ -165,8 +165,17 @@ def _scenarios() -> dict[str, Scenario]:
 SCENARIOS: dict[str, Scenario] = _scenarios()
 #: Strategy names, in the order of every table (section 1 and 4 of the paper).
 STRATEGIES: tuple[str, ...] = ("optimal", "standard", "manual")
-#: Controller implementations of the optimal strategy: the generated fixed-point C, or the float reference.
-CONTROLLERS: tuple[str, ...] = ("c", "python")
+#: Controller implementations of the optimal strategy: the generated fixed-point C, the float reference,
+#: and the float form of issue 9's candidate (the TDC friction observer, not yet in the C).
+CONTROLLERS: tuple[str, ...] = ("c", "python", "python-tdc")
+#: What each controller is, as a report names it.
+CONTROLLER_NAMES: dict[str, str] = {
+    "c": "generated fixed-point C", "python": "float reference controller",
+    "python-tdc": "float reference controller with the TDC friction observer and the gentle close "
+                  "(a candidate not yet in the C; docs/design-notes.md)"}
+#: The command-line help of ``--controller``.
+CONTROLLER_HELP = ("c: the generated fixed point, default; python: the float reference; python-tdc: the float "
+                   "reference with the TDC friction observer and the gentle close, a candidate not yet in the C")
 
 
 # --------------------------------------------------------------------------- fleets
@@ -428,7 +437,7 @@ def run_scenario(controller: Controller, veh: Vehicle, scenario: str | Scenario,
 
 
 __all__ = [
-    "CONTROLLER_CHANNELS", "SCENARIOS",
+    "CONTROLLERS", "CONTROLLER_CHANNELS", "CONTROLLER_HELP", "CONTROLLER_NAMES", "SCENARIOS",
     "TRACE_CHANNELS",
     "Controller", "Fleet", "Scenario", "SimResult", "Trace", "fleet_for", "run_scenario", "simulate",
 ]

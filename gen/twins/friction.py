@@ -1,0 +1,154 @@
+"""The float form of issue 9's candidate controller: the TDC friction observer and the gentle close.
+
+Not yet in the generated C nor in the integer twin; the simulator runs it as the
+``python-tdc`` controller so that it can be measured beside the paper's. It is the
+float reference controller of :mod:`gen.twins.reference` with three changes:
+
+* In phases 1 and 2 the slip is the friction observer's current engine speed
+  estimate (the schedule and its model are in :mod:`gen.offline.friction`) minus the
+  gearbox speed, instead of the paper's tau_0 predictor. The paper's observer and
+  predictor still run: they feed the stall guard, the fallback and the outputs.
+* At the switch k_corr = 1 / f_hat, and the cell's dGamma_c is f_hat a - Gamma_cf
+  with a the command through the nominal actuator lag (one time base, now).
+* After the horizon, while the estimated slip is above y_g = J_s a_lock^2 / (2 r_close),
+  the clutch closes at r = min(J_s a_lock^2 / (2 y1_hat), r_close): a ramp r from a slip
+  y at rest reaches zero at the rate sqrt(2 r y / J_s), so r is the ramp that locks at
+  a_lock = LOCK_RATE. At most GENTLE_MAX, then the paper's close.
+"""
+
+from __future__ import annotations
+
+from gen.codegen.layout import Phase
+from gen.config import Vehicle
+from gen.offline.design import ControllerDesign
+from gen.offline.friction import A_MIN, M_LAST, FrictionSchedule, friction_schedule
+from gen.offline.tables import Tables
+from gen.twins.reference import COUNTER_MODULO, ReferenceController, toward
+
+#: Slip rate the gentle close locks at [rad/s^2]: the no-lurch bound of issue 9.
+LOCK_RATE = 20.0
+#: Longest gentle close [s]: after it the clutch closes at close_rate whatever the estimate.
+GENTLE_MAX = 0.3
+
+
+class FrictionObserver:
+    """omega_hat now [rad/s] and f_hat [1], from the held CAN values and the unit's own command.
+
+    A history of the last ``meas_steps + 1`` periods keeps omega_hat and S = int a dt / J_e
+    [rad/s per unit f], so that each new speed value is compared with the estimate of its
+    own TDC instant and the correction is carried forward to every later entry.
+    """
+
+    def __init__(self, veh: Vehicle, sched: FrictionSchedule) -> None:
+        self.sched = sched
+        self.J_e = veh.driveline.J_e
+        self.T = veh.controller.period
+        self.reset(0.0)
+
+    def reset(self, omega: float) -> None:
+        """Clutch open at rest: the speed is the measurement, f its prior 1."""
+        n = self.sched.meas_steps + 1
+        self.omega, self.f, self.m, self.a, self.S = omega, 1.0, 0, 0.0, 0.0
+        self.hist_omega = [omega] * n
+        self.hist_S = [0.0] * n
+        self.S_prev: float | None = None  # S at the last sample's TDC (None: the next sample only resets)
+
+    def propagate(self, command: float, gamma_e_bar: float) -> None:
+        """One period under the held command [N m] and CAN torque [N m]: exact ZOH of the actuator lag."""
+        s = self.sched
+        a0 = self.a
+        int_a = command * self.T + (a0 - command) * s.act_lag * (1.0 - s.act_decay)  # [N m s]
+        self.a = a0 * s.act_decay + command * (1.0 - s.act_decay)
+        self.omega += (gamma_e_bar * self.T - self.f * int_a) / self.J_e
+        self.S += int_a / self.J_e
+        self.hist_omega = [*self.hist_omega[1:], self.omega]
+        self.hist_S = [*self.hist_S[1:], self.S]
+
+    def sample(self, omega_meas: float) -> None:
+        """A new TDC value [rad/s]: correct its instant, then every later estimate."""
+        s = self.sched
+        e = omega_meas - self.hist_omega[0]
+        S_j = self.hist_S[0]
+        if self.a < A_MIN or self.S_prev is None or S_j - self.S_prev <= 0.0:
+            dw, df = e, 0.0  # nothing to say about f: take the speed
+        else:
+            m = min(self.m, M_LAST)
+            f_new = min(max(self.f - s.g_f[m] * e / (S_j - self.S_prev), s.f_min), s.f_max)
+            dw, df = s.k_w[m] * e, f_new - self.f
+            self.m += 1
+        self.S_prev = S_j
+        self.f += df
+        self.hist_omega = [w + dw - df * (S - S_j) for w, S in zip(self.hist_omega, self.hist_S, strict=True)]
+        self.omega = self.hist_omega[-1]
+
+    def skip(self) -> None:
+        """Frames were lost: the next value's TDC can lie anywhere in the unseen span."""
+        self.S_prev = None
+
+
+class FrictionController(ReferenceController):
+    """The float reference with the friction observer in phases 1 and 2 and the gentle close."""
+
+    def __init__(self, veh: Vehicle, tab: Tables, design: ControllerDesign,
+                 sched: FrictionSchedule | None = None) -> None:
+        super().__init__(veh, tab, design)
+        self.friction = FrictionObserver(veh, sched if sched is not None else friction_schedule(veh))
+        self.last_counter: int | None = None
+        self.last_value: float | None = None
+        self.gentle_time = 0.0  # time spent in the gentle close [s]
+        self.gentle = False  # the gentle close may run (set at the switch)
+        self.y1_now = 0.0
+
+    def step(self, pedal: float, engine_speed_can: float, engine_torque_can: float,
+             gearbox_speed: float, engine_frame_counter: float) -> dict[str, float]:
+        """The friction observer's period, then the reference controller's."""
+        s, o = self.state, self.friction
+        o.propagate(s.clutch_cmd, s.can_torque)
+        counter = int(engine_frame_counter) % COUNTER_MODULO
+        moved = None if self.last_counter is None else (counter - self.last_counter) % COUNTER_MODULO
+        self.last_counter = counter
+        if (s.phase == Phase.IDLE and s.clutch_cmd == 0.0) or self.last_value is None:
+            o.reset(engine_speed_can)
+            self.last_value = engine_speed_can
+        elif moved is not None and moved > 1:
+            o.skip()
+            self.last_value = engine_speed_can
+        elif moved == 1 and engine_speed_can != self.last_value and s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
+            o.sample(engine_speed_can)
+            self.last_value = engine_speed_can
+        self.y1_now = o.omega - gearbox_speed
+        out = super().step(pedal, engine_speed_can, engine_torque_can, gearbox_speed, engine_frame_counter)
+        if s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
+            out["engine_speed_pred"] = o.omega  # the estimate the slip of these phases is made of
+        return out
+
+    def _open_loop(self, pedal: float, y1: float) -> None:
+        s, d = self.state, self.d
+        was = s.phase
+        saved = s.obs.gamma_c_hat
+        # The cell and k_corr from the friction estimate, one time base: the reference's
+        # switch reads Gamma_c_hat, so it is given f_hat a for the period.
+        s.obs.gamma_c_hat = self.friction.f * self.friction.a
+        super()._open_loop(pedal, self.y1_now)
+        s.obs.gamma_c_hat = saved
+        if s.phase == Phase.OPTIMAL and was != Phase.OPTIMAL:
+            s.k_corr = min(max(1.0 / self.friction.f, d.k_corr_min), d.k_corr_max)
+            self.gentle, self.gentle_time = True, 0.0
+
+    def _optimal(self, pedal: float, y1: float) -> None:
+        super()._optimal(pedal, self.y1_now)
+
+    def _locked(self, pedal: float) -> None:
+        s, d = self.state, self.d
+        y_gentle = d.J_s * LOCK_RATE ** 2 / (2.0 * d.close_rate)  # [rad/s]
+        if self.gentle and s.phase in (Phase.OPTIMAL, Phase.LOCKED) and self.y1_now > y_gentle \
+                and self.gentle_time < GENTLE_MAX - 1e-9:
+            rate = min(d.J_s * LOCK_RATE ** 2 / (2.0 * self.y1_now), d.close_rate)  # [N m/s]
+            self.gentle_time += d.period
+            s.phase = Phase.LOCKED
+            s.clutch_cmd = toward(s.clutch_cmd, d.clamp_torque, rate * d.period)
+            request = self.launch(pedal, d.launch_engine) if pedal >= d.pedal_on else 0.0
+            s.engine_cmd = toward(s.engine_cmd, request, d.clutch_rate * d.period)
+            return
+        self.gentle = False
+        super()._locked(pedal)

@@ -1,0 +1,80 @@
+"""Issue 9's candidate (gen.twins.friction, float) on the independently written plant.
+
+The facts asserted come from the plant and the CAN timing, not from the observer:
+
+* the friction factor the observer ends a launch with is the plant's own
+  (``friction_scale``, the real friction over the calibrated one), to the precision
+  the samples carry: a sample's error is at most T_can / 2 |omega_e'| (its TDC lies
+  somewhere in a CAN period), under 1 rad/s, and over a revolution late in phase 2 the
+  clutch takes b = int a dt / J_e above 30 rad/s per unit f (a >= 60 N m for 75 ms),
+  so f is known to about 1 / 30: 3 %;
+* in phase 2 its engine speed estimate is, in RMS, within one sample's worst timing
+  error of the true engine speed, and closer than the paper's tau_0 predictor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from helpers.independent_plant import LaunchResult, PlantParams, run_launch
+
+from gen.codegen.layout import Phase
+from gen.config import Vehicle, load_vehicle
+from gen.sim.hil import PythonController, controller_for
+from gen.twins.friction import FrictionController
+
+pytestmark = [pytest.mark.slow, pytest.mark.cost(40)]
+
+PEDAL = 0.6
+
+
+@pytest.fixture(scope="module")
+def veh() -> Vehicle:
+    """The packaged reference car."""
+    return load_vehicle()
+
+
+def _launch(veh: Vehicle, kind: str, friction: float) -> tuple[LaunchResult, PythonController]:
+    ctl, _ = controller_for(veh, kind)
+    assert isinstance(ctl, PythonController)
+    par = dataclasses.replace(PlantParams.from_vehicle(veh), friction_scale=friction)
+    return run_launch(veh, ctl, PEDAL, par=par), ctl
+
+
+def _phase2_speed_error(res: LaunchResult) -> tuple[float, float]:
+    """(RMS of estimate - true engine speed over phase 2, T_can / 2 max |omega_e'| there) [rad/s]."""
+    tk, s = res.tasks, res.samples
+    t, phase = np.array(tk.t), np.array(tk.phase)
+    in2 = phase == Phase.OPTIMAL
+    w_e = np.interp(t[in2], s.array("t"), s.array("w_e"))
+    err = np.array(tk.speed_pred)[in2] - w_e
+    ts, ws = s.array("t"), s.array("w_e")
+    keep = np.diff(ts) > 0
+    accel = np.diff(ws)[keep] / np.diff(ts)[keep]
+    mid = 0.5 * (ts[1:] + ts[:-1])[keep]
+    window = (mid >= t[in2][0]) & (mid <= t[in2][-1])
+    return float(np.sqrt(np.mean(err**2))), 0.005 * float(np.max(np.abs(accel[window])))
+
+
+@pytest.mark.parametrize("friction", [0.8, 1.0, 1.2])
+def test_the_friction_estimate_is_the_plants(veh: Vehicle, friction: float) -> None:
+    """The estimate at lock-up (frozen from then on) against the plant's friction factor."""
+    res, ctl = _launch(veh, "python-tdc", friction)
+    assert res.t_lock is not None and not res.stalled
+    car = ctl.cars[0]
+    assert isinstance(car, FrictionController)
+    assert car.friction.f == pytest.approx(friction, rel=0.03)
+    assert car.friction.m >= 4  # it did learn from the samples, not from the prior
+
+
+@pytest.mark.parametrize("friction", [0.8, 1.0])
+def test_the_speed_estimate_is_within_a_samples_timing_error(veh: Vehicle, friction: float) -> None:
+    """Phase 2's engine speed estimate, RMS against the true speed, for the candidate and the paper."""
+    res, _ = _launch(veh, "python-tdc", friction)
+    rms, timing = _phase2_speed_error(res)
+    paper, _ = _launch(veh, "python", friction)
+    rms_paper, _ = _phase2_speed_error(paper)
+    assert rms <= timing
+    assert rms < rms_paper
