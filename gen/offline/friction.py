@@ -27,7 +27,7 @@ interval outweighs the earlier ones, since b grows with the clutch torque while 
 torque ramp's noise dies out. The schedule is that filter run here, offline, on the
 nominal launch of every breakpoint of the ``[launch]`` tables (the rigid slipping
 engine, the vehicle file's nominal ``[plant]`` lags and idle speed), and its gains are
-the medians over the breakpoints for each m, saturating at :data:`M_LAST`. The update
+the medians over the breakpoints for each m (each gain on its own), saturating at :data:`M_LAST`. The update
 then needs one division, by the measured b:
 
     omega(t_j) += K_w[m] e,   f += -G[m] e / b,   e = omega_j - omega_hat(t_j),   G = -K_f b.
@@ -100,8 +100,10 @@ def nominal_events(veh: Vehicle, engine_torque: float, clutch_target: float) -> 
 
     The engine starts at idle, its torque rises through the engine lag, the clutch command
     ramps at the launch rate through the actuator lag, and the slip is never closed
-    (the rigid slipping engine); samples with a < A_MIN carry no friction information and
-    restart the interval. Stops when the engine falls to the stall guard.
+    (the rigid slipping engine). As in the observer, the first sample after the start only
+    fixes the speed (its interval began before the observer's reset), and samples with
+    a < A_MIN at their instant carry no friction information and restart the interval.
+    Stops when the engine falls to the stall guard.
     """
     J_e = veh.driveline.J_e
     tau_a, tau_e = veh.plant.actuator_lag, veh.plant.engine_lag
@@ -109,6 +111,7 @@ def nominal_events(veh: Vehicle, engine_torque: float, clutch_target: float) -> 
     h = NOMINAL_STEP
     omega, crank, a, gamma_e = veh.plant.idle_speed, 0.0, 0.0, 0.0
     b = q_acc = 0.0
+    first = True  # no sample since the reset yet
     out: list[FrictionEvent] = []
     for n in range(round(NOMINAL_DURATION / h)):
         t = n * h
@@ -124,10 +127,11 @@ def nominal_events(veh: Vehicle, engine_torque: float, clutch_target: float) -> 
         revs = math.floor(crank / (2.0 * math.pi))
         crank += omega * h
         if math.floor(crank / (2.0 * math.pi)) > revs:
-            if a >= A_MIN:
+            if a >= A_MIN and not first:
                 r = (t_can ** 2 / 12.0) * accel ** 2 + SPEED_LSB ** 2 / 12.0
                 out.append(FrictionEvent(b=b, r=r, q=q_acc ** 2))
             b = q_acc = 0.0
+            first = False
         if omega <= veh.controller.stall_guard:
             break
     return out

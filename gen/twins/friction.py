@@ -6,10 +6,14 @@ float reference controller of :mod:`gen.twins.reference` with three changes:
 
 * In phases 1 and 2 the slip is the friction observer's current engine speed
   estimate (the schedule and its model are in :mod:`gen.offline.friction`) minus the
-  gearbox speed, instead of the paper's tau_0 predictor. The paper's observer and
-  predictor still run: they feed the stall guard, the fallback and the outputs.
-* At the switch k_corr = 1 / f_hat, and the cell's dGamma_c is f_hat a - Gamma_cf
-  with a the command through the nominal actuator lag (one time base, now).
+  gearbox speed, instead of the paper's tau_0 predictor; the engine speed output of these
+  phases is that estimate. The paper's observer and predictor still run: they feed the
+  stall guard, phases 3 to 5 and the clutch torque estimate output.
+* At the switch the cell's dGamma_c is f_hat a - Gamma_cf with a the command through the
+  nominal actuator lag (one time base, now). In phase 2 k_corr = 1 / f_hat at every
+  period, since the samples of phase 2 go on refining f_hat; and the command leads the
+  planned torque by the actuator lag tau_a (a first-order lag delays a ramp by tau_a),
+  while the slip is compared with y1* of the present period.
 * After the horizon, while the estimated slip is above y_g = J_s a_lock^2 / (2 r_close),
   the clutch closes at r = min(J_s a_lock^2 / (2 y1_hat), r_close): a ramp r from a slip
   y at rest reaches zero at the rate sqrt(2 r y / J_s), so r is the ramp that locks at
@@ -23,7 +27,7 @@ from gen.config import Vehicle
 from gen.offline.design import ControllerDesign
 from gen.offline.friction import A_MIN, M_LAST, FrictionSchedule, friction_schedule
 from gen.offline.tables import Tables
-from gen.twins.reference import COUNTER_MODULO, ReferenceController, toward
+from gen.twins.reference import COUNTER_MODULO, ReferenceController, stab, toward
 
 #: Slip rate the gentle close locks at [rad/s^2]: the no-lurch bound of issue 9.
 LOCK_RATE = 20.0
@@ -34,9 +38,10 @@ GENTLE_MAX = 0.3
 class FrictionObserver:
     """omega_hat now [rad/s] and f_hat [1], from the held CAN values and the unit's own command.
 
-    A history of the last ``meas_steps + 1`` periods keeps omega_hat and S = int a dt / J_e
-    [rad/s per unit f], so that each new speed value is compared with the estimate of its
-    own TDC instant and the correction is carried forward to every later entry.
+    A history of the last ``meas_steps + 1`` periods keeps omega_hat, S = int a dt / J_e
+    [rad/s per unit f] and a [N m], so that each new speed value is compared with the
+    estimate of its own TDC instant, f is held when a was under A_MIN at that instant,
+    and the correction is carried forward to every later entry.
     """
 
     def __init__(self, veh: Vehicle, sched: FrictionSchedule) -> None:
@@ -51,6 +56,7 @@ class FrictionObserver:
         self.omega, self.f, self.m, self.a, self.S = omega, 1.0, 0, 0.0, 0.0
         self.hist_omega = [omega] * n
         self.hist_S = [0.0] * n
+        self.hist_a = [0.0] * n
         self.S_prev: float | None = None  # S at the last sample's TDC (None: the next sample only resets)
 
     def propagate(self, command: float, gamma_e_bar: float) -> None:
@@ -63,13 +69,14 @@ class FrictionObserver:
         self.S += int_a / self.J_e
         self.hist_omega = [*self.hist_omega[1:], self.omega]
         self.hist_S = [*self.hist_S[1:], self.S]
+        self.hist_a = [*self.hist_a[1:], self.a]
 
     def sample(self, omega_meas: float) -> None:
         """A new TDC value [rad/s]: correct its instant, then every later estimate."""
         s = self.sched
         e = omega_meas - self.hist_omega[0]
         S_j = self.hist_S[0]
-        if self.a < A_MIN or self.S_prev is None or S_j - self.S_prev <= 0.0:
+        if self.hist_a[0] < A_MIN or self.S_prev is None or S_j - self.S_prev <= 0.0:
             dw, df = e, 0.0  # nothing to say about f: take the speed
         else:
             m = min(self.m, M_LAST)
@@ -136,7 +143,22 @@ class FrictionController(ReferenceController):
             self.gentle, self.gentle_time = True, 0.0
 
     def _optimal(self, pedal: float, y1: float) -> None:
-        super()._optimal(pedal, self.y1_now)
+        s, d = self.state, self.d
+        if s.k >= d.horizon_steps or s.cell is None or self.omega_pred < d.stall_guard:
+            super()._optimal(pedal, self.y1_now)
+            return
+        # The clutch follows its command through the actuator lag, which delays a ramp by tau_a:
+        # the command leads the planned torque by that lag, the slip is compared with y1* now.
+        lead = round(self.friction.sched.act_lag / d.period)
+        gamma_c_ref, _ = self.interp.traj(s.cell, s.k + lead)
+        _, y1_ref = self.interp.traj(s.cell, s.k)
+        # k_corr follows the friction estimate, which phase 2's samples go on refining.
+        s.k_corr = min(max(1.0 / self.friction.f, d.k_corr_min), d.k_corr_max)
+        cmd = s.k_corr * gamma_c_ref + stab(d, self.y1_now, y1_ref)
+        s.clutch_cmd = min(max(cmd, 0.0), d.clamp_torque)
+        s.engine_cmd = s.gamma_e0
+        s.slip_ref = y1_ref
+        s.k += 1
 
     def _locked(self, pedal: float) -> None:
         s, d = self.state, self.d

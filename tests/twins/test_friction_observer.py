@@ -9,7 +9,12 @@ The facts asserted come from the plant and the CAN timing, not from the observer
   clutch takes b = int a dt / J_e above 30 rad/s per unit f (a >= 60 N m for 75 ms),
   so f is known to about 1 / 30: 3 %;
 * in phase 2 its engine speed estimate is, in RMS, within one sample's worst timing
-  error of the true engine speed, and closer than the paper's tau_0 predictor.
+  error of the true engine speed, and closer than the paper's tau_0 predictor;
+* in phase 2 the torque the clutch transmits is the planned Gamma_c*(t) plus the
+  stabiliser's correction: a first-order actuator lag left alone delays a falling ramp
+  by tau_a, an error of tau_a |dGamma_c*/dt|, which the command's lead removes, and
+  k_corr = 1 / f_hat scales the command to the plant's friction; so the RMS residual
+  stays under that lag error.
 """
 
 from __future__ import annotations
@@ -78,3 +83,29 @@ def test_the_speed_estimate_is_within_a_samples_timing_error(veh: Vehicle, frict
     rms_paper, _ = _phase2_speed_error(paper)
     assert rms <= timing
     assert rms < rms_paper
+
+
+@pytest.mark.parametrize("friction", [0.8, 1.0, 1.2])
+def test_the_clutch_transmits_the_planned_torque(veh: Vehicle, friction: float) -> None:
+    """Transmitted clutch torque against Gamma_c*(t) + f Gamma_stab over phase 2 (after the switch's
+    transient), in RMS, against tau_a times the RMS rate of Gamma_c*."""
+    res, ctl = _launch(veh, "python-tdc", friction)
+    car = ctl.cars[0]
+    assert isinstance(car, FrictionController) and car.state.cell is not None
+    tk, s = res.tasks, res.samples
+    period, tau_a = car.d.period, veh.plant.actuator_lag
+    rows = [j for j, ph in enumerate(tk.phase) if ph == Phase.OPTIMAL]
+    residual, rate = [], []
+    for k, j in enumerate(rows):
+        now, _ = car.interp.traj(car.state.cell, k + 1)  # the plan at the end of the period
+        before, _ = car.interp.traj(car.state.cell, k)
+        stab = car.d.kp * (tk.speed_pred[j] - tk.gearbox_speed[j] - tk.slip_ref[j])
+        transmitted = float(np.interp(tk.t[j] + period, s.array("t"), s.array("gamma_c")))
+        residual.append(transmitted - (now + friction * stab))
+        rate.append((now - before) / period)
+    # Left out: the switch's own transient, three actuator lags and the stabiliser's time constant
+    # (the offset it removes from the switch on goes through the lag uncompensated).
+    skip = round((3 * tau_a + veh.stabiliser.time_constant) / period)
+    rms = float(np.sqrt(np.mean(np.square(residual[skip:]))))
+    lag_error = tau_a * float(np.sqrt(np.mean(np.square(rate[skip:]))))
+    assert rms < lag_error
