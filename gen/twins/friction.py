@@ -15,9 +15,13 @@ float reference controller of :mod:`gen.twins.reference` with three changes:
   planned torque by the actuator lag tau_a (a first-order lag delays a ramp by tau_a),
   while the slip is compared with y1* of the present period.
 * After the horizon, while the estimated slip is above y_g = J_s a_lock^2 / (2 r_close),
-  the clutch closes at r = min(J_s a_lock^2 / (2 y1_hat), r_close): a ramp r from a slip
-  y at rest reaches zero at the rate sqrt(2 r y / J_s), so r is the ramp that locks at
-  a_lock = LOCK_RATE. At most GENTLE_MAX, then the paper's close.
+  the clutch torque moves at the ramp r that locks at the slip rate a_lock = LOCK_RATE.
+  In the slow model J_s y1'' = -r, so from a slip y with rate v the slip rate falls
+  linearly to -a_lock over t = 2 y / (a_lock - v), which takes r = J_s (a_lock^2 - v^2) / (2 y).
+  r is negative (the clutch opens) when the slip already falls faster than a_lock, and is
+  bounded by +-r_close. v is the observer's engine acceleration (Gamma_e_bar - f_hat a) / J_e
+  minus the gearbox speed's change over the last tau_a. At most GENTLE_MAX, then the
+  paper's close.
 """
 
 from __future__ import annotations
@@ -31,8 +35,16 @@ from gen.twins.reference import COUNTER_MODULO, ReferenceController, stab, towar
 
 #: Slip rate the gentle close locks at [rad/s^2]: the no-lurch bound of issue 9.
 LOCK_RATE = 20.0
-#: Longest gentle close [s]: after it the clutch closes at close_rate whatever the estimate.
-GENTLE_MAX = 0.3
+#: Longest gentle close [s]: after it the clutch closes at close_rate whatever the estimate. From a
+#: slip y at rest the gentle ramp takes 2 y / LOCK_RATE, so 1 s covers a residual slip of 10 rad/s
+#: at t_s (the nominal launches leave at most 5.5); longer would only add heat.
+GENTLE_MAX = 1.0
+
+
+def lock_ramp(slip: float, slip_rate: float, J_s: float, lock_rate: float = LOCK_RATE) -> float:
+    """Clutch torque ramp [N m/s] that brings a slip [rad/s] falling at ``slip_rate`` [rad/s^2, < 0
+    when closing] to zero at -``lock_rate`` in the slow model J_s y1'' = -ramp (J_s [kg m^2])."""
+    return J_s * (lock_rate ** 2 - slip_rate ** 2) / (2.0 * slip)
 
 
 class FrictionObserver:
@@ -105,11 +117,15 @@ class FrictionController(ReferenceController):
         self.gentle_time = 0.0  # time spent in the gentle close [s]
         self.gentle = False  # the gentle close may run (set at the switch)
         self.y1_now = 0.0
+        # Gearbox speeds of the last tau_a [rad/s]: the slip rate the gentle close needs.
+        self.rate_steps = max(1, round(veh.plant.actuator_lag / design.period))
+        self.gearbox_hist: list[float] = []
 
     def step(self, pedal: float, engine_speed_can: float, engine_torque_can: float,
              gearbox_speed: float, engine_frame_counter: float) -> dict[str, float]:
         """The friction observer's period, then the reference controller's."""
         s, o = self.state, self.friction
+        self.gearbox_hist = [*self.gearbox_hist, gearbox_speed][-(self.rate_steps + 1):]
         o.propagate(s.clutch_cmd, s.can_torque)
         counter = int(engine_frame_counter) % COUNTER_MODULO
         moved = None if self.last_counter is None else (counter - self.last_counter) % COUNTER_MODULO
@@ -164,11 +180,14 @@ class FrictionController(ReferenceController):
         s, d = self.state, self.d
         y_gentle = d.J_s * LOCK_RATE ** 2 / (2.0 * d.close_rate)  # [rad/s]
         if self.gentle and s.phase in (Phase.OPTIMAL, Phase.LOCKED) and self.y1_now > y_gentle \
-                and self.gentle_time < GENTLE_MAX - 1e-9:
-            rate = min(d.J_s * LOCK_RATE ** 2 / (2.0 * self.y1_now), d.close_rate)  # [N m/s]
+                and self.gentle_time < GENTLE_MAX - 1e-9 and len(self.gearbox_hist) > self.rate_steps:
+            o = self.friction
+            gearbox_rate = (self.gearbox_hist[-1] - self.gearbox_hist[0]) / (self.rate_steps * d.period)
+            slip_rate = (s.can_torque - o.f * o.a) / d.J_e - gearbox_rate  # [rad/s^2]
+            rate = min(max(lock_ramp(self.y1_now, slip_rate, d.J_s), -d.close_rate), d.close_rate)
             self.gentle_time += d.period
             s.phase = Phase.LOCKED
-            s.clutch_cmd = toward(s.clutch_cmd, d.clamp_torque, rate * d.period)
+            s.clutch_cmd = min(max(s.clutch_cmd + rate * d.period, 0.0), d.clamp_torque)
             request = self.launch(pedal, d.launch_engine) if pedal >= d.pedal_on else 0.0
             s.engine_cmd = toward(s.engine_cmd, request, d.clutch_rate * d.period)
             return

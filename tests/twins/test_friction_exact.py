@@ -20,7 +20,7 @@ import pytest
 from gen.config import Vehicle, load_vehicle
 from gen.offline import friction as fr
 from gen.offline.friction import friction_schedule
-from gen.twins.friction import FrictionObserver
+from gen.twins.friction import FrictionObserver, lock_ramp
 
 
 @pytest.fixture(scope="module")
@@ -102,3 +102,18 @@ def test_the_observer_is_the_batch_estimate_of_its_samples(veh: Vehicle) -> None
     now = arrivals[used - 1]
     assert obs.f == pytest.approx(f, abs=1e-9)
     assert obs.omega == pytest.approx(w0 + gamma_e * (now - t0) * T / J_e - f * (S_of[now] - S0), abs=1e-7)
+
+
+@pytest.mark.parametrize(("slip", "slip_rate"), [(5.0, 0.0), (5.0, -60.0), (2.0, 15.0), (0.5, -10.0)])
+def test_the_gentle_ramp_locks_at_the_lock_rate(slip: float, slip_rate: float) -> None:
+    """Integrate J_s y'' = -ramp from (slip, slip_rate) until the slip reaches zero: the rate there
+    must be -20 rad/s^2, whichever way the ramp goes (it opens the clutch when the slip already
+    falls faster)."""
+    J_s, h = 0.123, 1e-5
+    ramp = lock_ramp(slip, slip_rate, J_s, 20.0)
+    y, v = slip, slip_rate
+    while y > 0.0:
+        v_next = v - ramp / J_s * h
+        y += 0.5 * (v + v_next) * h
+        v = v_next
+    assert v == pytest.approx(-20.0, abs=1e-2)
