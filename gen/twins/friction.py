@@ -8,20 +8,25 @@ float reference controller of :mod:`gen.twins.reference` with three changes:
   estimate (the schedule and its model are in :mod:`gen.offline.friction`) minus the
   gearbox speed, instead of the paper's tau_0 predictor; the engine speed output of these
   phases is that estimate. The paper's observer and predictor still run: they feed the
-  stall guard, phases 3 to 5 and the clutch torque estimate output.
+  stall guard, the fallback, the paper's close after the gentle one and the clutch torque
+  estimate output. The gentle close reads the friction observer (without its samples).
 * At the switch the cell's dGamma_c is f_hat a - Gamma_cf with a the command through the
   nominal actuator lag (one time base, now). In phase 2 k_corr = 1 / f_hat at every
   period, since the samples of phase 2 go on refining f_hat; and the command leads the
   planned torque by the actuator lag tau_a (a first-order lag delays a ramp by tau_a),
   while the slip is compared with y1* of the present period.
-* After the horizon, while the estimated slip is above y_g = J_s a_lock^2 / (2 r_close),
+* After the horizon, while the estimated slip is above y_g = J_s a_lock^2 / (2 r_close)
+  (under it the paper's close, which on the gentle ramp's own path locks at no more than
+  sqrt(2) a_lock),
   the clutch torque moves at the ramp r that locks at the slip rate a_lock = LOCK_RATE.
   In the slow model J_s y1'' = -r, so from a slip y with rate v the slip rate falls
-  linearly to -a_lock over t = 2 y / (a_lock - v), which takes r = J_s (a_lock^2 - v^2) / (2 y).
-  r is negative (the clutch opens) when the slip already falls faster than a_lock, and is
-  bounded by +-r_close. v is the observer's engine acceleration (Gamma_e_bar - f_hat a) / J_e
-  minus the gearbox speed's change over the last tau_a. At most GENTLE_MAX, then the
-  paper's close.
+  linearly to -a_lock over t = 2 y / (a_lock - v), which takes r = J_s (a_lock^2 - v^2) / (2 y)
+  (:func:`lock_ramp`). r is negative (the clutch opens) when the slip already falls faster
+  than a_lock, but never below cf Gamma_e_bar / f_hat, the torque a locked driveline
+  carries, and is bounded by +-r_close. v is
+  the observer's engine acceleration (Gamma_e_bar - f_hat a) / J_e minus the gearbox speed's
+  change over the last tau_a (centred tau_a / 2 back: the two halves of v are not of quite
+  the same instant). At most GENTLE_MAX, then the paper's close.
 """
 
 from __future__ import annotations
@@ -42,9 +47,17 @@ GENTLE_MAX = 1.0
 
 
 def lock_ramp(slip: float, slip_rate: float, J_s: float, lock_rate: float = LOCK_RATE) -> float:
-    """Clutch torque ramp [N m/s] that brings a slip [rad/s] falling at ``slip_rate`` [rad/s^2, < 0
-    when closing] to zero at -``lock_rate`` in the slow model J_s y1'' = -ramp (J_s [kg m^2])."""
-    return J_s * (lock_rate ** 2 - slip_rate ** 2) / (2.0 * slip)
+    """Clutch torque ramp [N m/s] that brings a slip [rad/s] moving at ``slip_rate`` [rad/s^2, < 0
+    when closing] to zero at -``lock_rate`` in the slow model J_s y1'' = -ramp (J_s [kg m^2]).
+
+    From (y, v) a constant ramp r reaches zero at the rate -sqrt(v^2 + 2 r y / J_s), so
+    r = J_s (a^2 - v^2) / (2 y). It is negative (the clutch opens) when the slip falls faster
+    than a. A slip rising faster than a cannot lock at a under any ramp: there the ramp is
+    J_s (v^2 - a^2) / (2 y), still closing (opening would only speed the rise), and the lock
+    comes at sqrt(2 v^2 - a^2).
+    """
+    ramp = J_s * (lock_rate ** 2 - slip_rate ** 2) / (2.0 * slip)
+    return abs(ramp) if slip_rate > 0.0 else ramp
 
 
 class FrictionObserver:
@@ -185,9 +198,13 @@ class FrictionController(ReferenceController):
             gearbox_rate = (self.gearbox_hist[-1] - self.gearbox_hist[0]) / (self.rate_steps * d.period)
             slip_rate = (s.can_torque - o.f * o.a) / d.J_e - gearbox_rate  # [rad/s^2]
             rate = min(max(lock_ramp(self.y1_now, slip_rate, d.J_s), -d.close_rate), d.close_rate)
+            # Opening stops at the torque a locked driveline carries, Gamma_cf = cf Gamma_e_bar through
+            # f_hat: the estimate runs on the model alone here, and should the clutch already be stuck,
+            # a capacity above that keeps it stuck.
+            floor = min(s.clutch_cmd, d.cf_ratio * s.can_torque / o.f)
             self.gentle_time += d.period
             s.phase = Phase.LOCKED
-            s.clutch_cmd = min(max(s.clutch_cmd + rate * d.period, 0.0), d.clamp_torque)
+            s.clutch_cmd = min(max(s.clutch_cmd + rate * d.period, floor, 0.0), d.clamp_torque)
             request = self.launch(pedal, d.launch_engine) if pedal >= d.pedal_on else 0.0
             s.engine_cmd = toward(s.engine_cmd, request, d.clutch_rate * d.period)
             return

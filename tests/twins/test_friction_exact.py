@@ -56,7 +56,8 @@ def test_the_observer_recovers_a_model_exact_engine(veh: Vehicle, f_true: float)
 def test_the_observer_is_the_batch_estimate_of_its_samples(veh: Vehicle) -> None:
     """With the filter's own gains for this very sample sequence, the observer's recursion must
     give the regularised least-squares estimate of [omega(t_0), f] from all the samples at once:
-    the prior (the reset speed +- SPEED_PRIOR_SD, f = 1 +- FRICTION_PRIOR_SD), the model
+    the prior (the first sample's speed, which the reset takes, +- SPEED_PRIOR_SD, and
+    f = 1 +- FRICTION_PRIOR_SD), the model
     omega(t_j) = omega(t_0) + Gamma_e (t_j - t_0) / J_e - f (S_j - S_0), S = int a dt / J_e, and
     the samples. Any slip in the history's indexing, the carry-forward or the actuator integral
     breaks the equality."""
@@ -104,16 +105,21 @@ def test_the_observer_is_the_batch_estimate_of_its_samples(veh: Vehicle) -> None
     assert obs.omega == pytest.approx(w0 + gamma_e * (now - t0) * T / J_e - f * (S_of[now] - S0), abs=1e-7)
 
 
-@pytest.mark.parametrize(("slip", "slip_rate"), [(5.0, 0.0), (5.0, -60.0), (2.0, 15.0), (0.5, -10.0)])
-def test_the_gentle_ramp_locks_at_the_lock_rate(slip: float, slip_rate: float) -> None:
+@pytest.mark.parametrize(("slip", "slip_rate", "lock"), [
+    (5.0, 0.0, 20.0), (5.0, -60.0, 20.0), (2.0, 15.0, 20.0), (0.5, -10.0, 20.0),
+    # rising faster than the lock rate: no ramp reaches 20; the ramp closes, locking at sqrt(2 v^2 - a^2)
+    (5.0, 30.0, math.sqrt(2 * 30.0**2 - 20.0**2)),
+])
+def test_the_gentle_ramp_locks_at_the_lock_rate(slip: float, slip_rate: float, lock: float) -> None:
     """Integrate J_s y'' = -ramp from (slip, slip_rate) until the slip reaches zero: the rate there
     must be -20 rad/s^2, whichever way the ramp goes (it opens the clutch when the slip already
-    falls faster)."""
+    falls faster), or the closing compromise when no ramp can give 20."""
     J_s, h = 0.123, 1e-5
     ramp = lock_ramp(slip, slip_rate, J_s, 20.0)
+    assert ramp > 0.0 or slip_rate < -20.0  # it opens only a slip falling faster than the lock rate
     y, v = slip, slip_rate
     while y > 0.0:
         v_next = v - ramp / J_s * h
         y += 0.5 * (v + v_next) * h
         v = v_next
-    assert v == pytest.approx(-20.0, abs=1e-2)
+    assert v == pytest.approx(-lock, abs=1e-2)

@@ -94,18 +94,20 @@ def test_the_clutch_transmits_the_planned_torque(veh: Vehicle, friction: float) 
     assert isinstance(car, FrictionController) and car.state.cell is not None
     tk, s = res.tasks, res.samples
     period, tau_a = car.d.period, veh.plant.actuator_lag
+    # The first phase-2 row is the switch period, still on the open loop's command: the row n runs
+    # the table's period n - 1, and at its end the plan is traj(n).
     rows = [j for j, ph in enumerate(tk.phase) if ph == Phase.OPTIMAL]
     residual, rate = [], []
-    for k, j in enumerate(rows):
-        now, _ = car.interp.traj(car.state.cell, k + 1)  # the plan at the end of the period
-        before, _ = car.interp.traj(car.state.cell, k)
+    for n, j in enumerate(rows[1:], start=1):
+        now, _ = car.interp.traj(car.state.cell, n)  # the plan at the end of the period
+        before, _ = car.interp.traj(car.state.cell, n - 1)
         stab = car.d.kp * (tk.speed_pred[j] - tk.gearbox_speed[j] - tk.slip_ref[j])
         transmitted = float(np.interp(tk.t[j] + period, s.array("t"), s.array("gamma_c")))
         residual.append(transmitted - (now + friction * stab))
         rate.append((now - before) / period)
     # Left out: the switch's own transient, three actuator lags and the stabiliser's time constant
     # (the offset it removes from the switch on goes through the lag uncompensated).
-    skip = round((3 * tau_a + veh.stabiliser.time_constant) / period)
+    skip = round((3 * tau_a + veh.stabiliser.time_constant) / period) - 1
     rms = float(np.sqrt(np.mean(np.square(residual[skip:]))))
     lag_error = tau_a * float(np.sqrt(np.mean(np.square(rate[skip:]))))
     assert rms < lag_error
