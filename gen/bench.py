@@ -199,7 +199,7 @@ def _simulator() -> list[str]:
     from gen.sim.hil import controller_for
     from gen.sim.report import build_report, run_matrix
     from gen.sim.simulate import SCENARIOS, run_scenario
-    from gen.sim.targets import lockup_checks, summary_line
+    from gen.sim.targets import lockup_checks, text_lines
 
     veh = load_vehicle(None)
     start = time.perf_counter()
@@ -238,7 +238,7 @@ def _simulator() -> list[str]:
         lines.append(verdict(f"1000-car Monte Carlo, {name} (yield {100 * st.yield_:.1f} %)", st.wall_s, target))
     lines.append(verdict("1000-car Monte Carlo, all three strategies", total, TARGET_MONTECARLO_S))
     checks = lockup_checks(run, mc)
-    lines += ["", f"  {summary_line(checks)}", *[c.line() for c in checks]]
+    lines += ["", *text_lines(checks)]
     return lines
 
 
@@ -247,7 +247,7 @@ def _friction_candidate() -> list[str]:
     from gen.config import load_vehicle
     from gen.sim import montecarlo
     from gen.sim.report import run_matrix
-    from gen.sim.targets import lockup_checks, summary_line
+    from gen.sim.targets import lockup_checks, text_lines
 
     veh = load_vehicle(None)
     start = time.perf_counter()
@@ -255,8 +255,7 @@ def _friction_candidate() -> list[str]:
     mc = montecarlo.run(veh, 1000, 0, strategies=("optimal",), controller="python-tdc")
     wall = time.perf_counter() - start
     checks = lockup_checks(run, mc)
-    return [verdict("report matrix and 1000-car Monte Carlo, float controller", wall), "",
-            f"  {summary_line(checks)}", *[c.line() for c in checks]]
+    return [verdict("report matrix and 1000-car Monte Carlo, float controller", wall), "", *text_lines(checks)]
 
 
 #: The sign-off campaign of issue 14: 20 variants x 10^5 cars x 3 strategies [launches].

@@ -128,6 +128,11 @@ def summary_line(checks: list[Check]) -> str:
     return f"Lock-up targets of issue 9: {met} of {len(checks)} met"
 
 
+def text_lines(checks: list[Check]) -> list[str]:
+    """The summary line, then one line per check, as ``make bench`` prints them."""
+    return [f"  {summary_line(checks)}", *[c.line() for c in checks]]
+
+
 def markdown_table(checks: list[Check]) -> str:
     """The checks as one Markdown table: where, what, measured, target, met."""
     rows = ["| where | target | measured | bound | met |", "| --- | --- | --- | --- | --- |"]

@@ -130,8 +130,10 @@ class FrictionController(ReferenceController):
         self.gentle_time = 0.0  # time spent in the gentle close [s]
         self.gentle = False  # the gentle close may run (set at the switch)
         self.y1_now = 0.0
-        # Gearbox speeds of the last tau_a [rad/s]: the slip rate the gentle close needs.
-        self.rate_steps = max(1, round(veh.plant.actuator_lag / design.period))
+        # The nominal actuator lag in periods: the command's lead in phase 2, and the span of the
+        # gearbox speeds [rad/s] the gentle close differentiates (at least one period).
+        self.lag_steps = round(self.friction.sched.act_lag / design.period)
+        self.rate_steps = max(1, self.lag_steps)
         self.gearbox_hist: list[float] = []
 
     def step(self, pedal: float, engine_speed_can: float, engine_torque_can: float,
@@ -158,18 +160,15 @@ class FrictionController(ReferenceController):
             out["engine_speed_pred"] = o.omega  # the estimate the slip of these phases is made of
         return out
 
+    def switch_torque(self) -> float:
+        """The cell is planned from f_hat a [N m], the clutch torque now (one time base)."""
+        return self.friction.f * self.friction.a
+
     def _open_loop(self, pedal: float, y1: float) -> None:
-        s, d = self.state, self.d
-        was = s.phase
-        saved = s.obs.gamma_c_hat
-        # The cell and k_corr from the friction estimate, one time base: the reference's
-        # switch reads Gamma_c_hat, so it is given f_hat a for the period.
-        s.obs.gamma_c_hat = self.friction.f * self.friction.a
+        was = self.state.phase
         super()._open_loop(pedal, self.y1_now)
-        s.obs.gamma_c_hat = saved
-        if s.phase == Phase.OPTIMAL and was != Phase.OPTIMAL:
-            s.k_corr = min(max(1.0 / self.friction.f, d.k_corr_min), d.k_corr_max)
-            self.gentle, self.gentle_time = True, 0.0
+        if self.state.phase == Phase.OPTIMAL and was != Phase.OPTIMAL:
+            self.gentle, self.gentle_time = True, 0.0  # k_corr is set at every period of phase 2
 
     def _optimal(self, pedal: float, y1: float) -> None:
         s, d = self.state, self.d
@@ -178,8 +177,7 @@ class FrictionController(ReferenceController):
             return
         # The clutch follows its command through the actuator lag, which delays a ramp by tau_a:
         # the command leads the planned torque by that lag, the slip is compared with y1* now.
-        lead = round(self.friction.sched.act_lag / d.period)
-        gamma_c_ref, _ = self.interp.traj(s.cell, s.k + lead)
+        gamma_c_ref, _ = self.interp.traj(s.cell, s.k + self.lag_steps)
         _, y1_ref = self.interp.traj(s.cell, s.k)
         # k_corr follows the friction estimate, which phase 2's samples go on refining.
         s.k_corr = min(max(1.0 / self.friction.f, d.k_corr_min), d.k_corr_max)

@@ -236,11 +236,15 @@ class ReferenceController:
             s.engine_cmd = 0.0
             s.clutch_cmd = toward(s.clutch_cmd, 0.0, d.clutch_rate * d.period)
 
+    def switch_torque(self) -> float:
+        """The clutch torque estimate the switch plans from [N m]: the observer's Gamma_c_hat."""
+        return self.state.obs.gamma_c_hat
+
     def _open_loop(self, pedal: float, y1: float) -> None:
         s, d = self.state, self.d
         gamma_e = self.launch(pedal, d.launch_engine)
         target = self.launch(pedal, d.launch_clutch)
-        dg = s.obs.gamma_c_hat - d.cf_ratio * gamma_e
+        dg = self.switch_torque() - d.cf_ratio * gamma_e
         s.phase = Phase.OPEN_LOOP
         s.engine_cmd = gamma_e
         s.clutch_cmd = toward(s.clutch_cmd, target, d.clutch_rate * d.period)
@@ -254,7 +258,7 @@ class ReferenceController:
             if y1 <= self.interp.y10(cell):
                 s.cell = cell
                 s.gamma_e0 = gamma_e
-                est = s.obs.gamma_c_hat
+                est = self.switch_torque()
                 s.k_corr = d.k_corr_max if est <= 0 else float(np.clip(s.clutch_cmd / est, d.k_corr_min, d.k_corr_max))
                 s.k = 0
                 s.phase = Phase.OPTIMAL  # the trajectory starts with the next period
