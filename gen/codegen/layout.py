@@ -122,6 +122,27 @@ DELAY = Struct("clutch_delay_t", "clutch_predictor.h", (
     Field("head", "uint16_t", "next slot to overwrite"),
 ), width=35)
 
+#: The C macro of the friction observer's window length (``clutch_friction.h``).
+#: The friction observer (issue 9's candidate) is a block of its own, rendered and verified on its own
+#: (:func:`gen.codegen.render.render_friction`); no supervisor calls it yet, so it is not in :data:`STRUCTS`.
+FRIC_LENGTH = "CLUTCH_FRIC_N"
+
+FRICTION = Struct("clutch_friction_t", "clutch_friction.h", (
+    Field("omega_hat", "int32_t", "engine speed estimate now", fmt="speed"),
+    Field("f_hat", "int32_t", "clutch friction factor f: the clutch transmits f a_hat", fmt="friction"),
+    Field("a_hat", "int32_t", "clutch torque command through the nominal actuator lag", fmt="torque"),
+    Field("win_u", "int32_t", "Gamma_e_bar T / J_e of each period of the window", fmt="speed", length=FRIC_LENGTH),
+    Field("win_s", "int32_t", "dS = int a_hat dt / J_e of each period of the window, per unit f", fmt="speed",
+          length=FRIC_LENGTH),
+    Field("sum_u", "int32_t", "sum of win_u", fmt="speed"),
+    Field("sum_s", "int32_t", "sum of win_s, S(now) - S(t_j), per unit f", fmt="speed"),
+    Field("b_acc", "int32_t", "S(now) - S at the last sample's instant, per unit f", fmt="speed"),
+    Field("a_mask", "uint32_t", "bit n: a_hat >= FRIC_A_MIN n periods ago"),
+    Field("head", "uint16_t", "next window slot to overwrite"),
+    Field("m", "uint8_t", "friction updates since the reset, saturating at FRIC_M_LAST"),
+    Field("b_valid", "uint8_t", "1: b_acc starts at the last sample's instant"),
+), width=34)
+
 CTRL = Struct("clutch_ctrl_t", "clutch_ctrl.h", (
     Field("obs", OBSERVER.name, "Theorem 1 observer, at t - tau_0"),
     Field("delay", DELAY.name, "engine torque estimates awaiting alignment"),

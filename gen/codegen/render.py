@@ -22,7 +22,8 @@ import jinja2
 
 from gen.codegen.cformat import column_limit, format_c
 from gen.codegen.fixedpoint import CTYPES
-from gen.codegen.layout import BY_NAME, LAUNCH_LENGTH
+from gen.codegen.friction_spec import FRICTION_FRAC, STEP_BITS, FrictionSpec
+from gen.codegen.layout import BY_NAME, FRICTION, LAUNCH_LENGTH
 from gen.codegen.spectypes import Const, Range, Spec
 
 #: The templates: package data ``gen.templates`` (the repository's top-level ``templates/``).
@@ -116,6 +117,28 @@ def render_c(spec: Spec) -> dict[str, bytes]:
     ctx = context(spec)
     out: dict[str, bytes] = {}
     for name in C_TEMPLATES:
+        template = f"c/{name}.j2"
+        out[name] = format_c(name, env.get_template(template).render(ctx, template=template)).encode()
+    return out
+
+
+#: The friction observer block (issue 9's candidate), rendered on its own: no supervisor calls it yet.
+FRICTION_TEMPLATES = ("clutch_friction.h", "clutch_friction.c")
+
+
+def render_friction(spec: Spec, friction: FrictionSpec) -> dict[str, bytes]:
+    """The friction observer's header and source, for the firmware of ``spec`` (they include its
+    clutch_fixed.h and clutch_consts.h)."""
+    env = environment()
+    ctx = context(spec)
+    ctx["consts"] = {**spec["consts"], **friction["consts"]}
+    ctx["cdef"] = _cdef(ctx["consts"])
+    ctx["fmt"]["friction"] = _Fmt({"ctype": "int32_t", "frac": FRICTION_FRAC, "unit": "1"})
+    ctx["structs"] = {**BY_NAME, FRICTION.name: FRICTION}
+    ctx["friction"] = friction
+    ctx["friction_step_bits"] = STEP_BITS
+    out: dict[str, bytes] = {}
+    for name in FRICTION_TEMPLATES:
         template = f"c/{name}.j2"
         out[name] = format_c(name, env.get_template(template).render(ctx, template=template)).encode()
     return out

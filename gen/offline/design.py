@@ -46,6 +46,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from gen.config import Vehicle
+from gen.offline.friction import FrictionSchedule, friction_schedule
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,7 @@ class ControllerDesign:
     can_timeout: float  # [s]
     speed_max: float  # [rad/s]
     torque_max: float  # [N m]
+    friction: FrictionSchedule  # the TDC friction observer's gains and constants (issue 9)
 
 
 def observer_bound(J_e: float, lam: float, a: float, b: float) -> float:
@@ -160,4 +162,5 @@ def design(veh: Vehicle) -> ControllerDesign:
         can_timeout=veh.can.timeout,
         speed_max=c.speed_max,
         torque_max=c.torque_max,
+        friction=friction_schedule(veh),
     )

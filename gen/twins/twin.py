@@ -15,6 +15,7 @@ from typing import Any, TypeVar
 
 from gen.codegen import layout
 from gen.codegen.fixedpoint import sat, shr_rnd
+from gen.codegen.friction_spec import STEP_BITS, FrictionSpec
 from gen.codegen.layout import Phase
 from gen.codegen.spectypes import Spec
 
@@ -470,3 +471,107 @@ class Twin:
             "engine_torque_request_active": self.request_active(s.phase, pedal),
             "can_frames_lost": s.can_lost,
         }
+
+
+# ------------------------------------------------------------------ the friction observer block
+
+
+@dataclass
+class Friction:
+    """Twin of clutch_friction_t (:data:`gen.codegen.layout.FRICTION`)."""
+
+    omega_hat: int = 0
+    f_hat: int = 0
+    a_hat: int = 0
+    win_u: list[int] = field(default_factory=list)
+    win_s: list[int] = field(default_factory=list)
+    sum_u: int = 0
+    sum_s: int = 0
+    b_acc: int = 0
+    a_mask: int = 0
+    head: int = 0
+    m: int = 0
+    b_valid: int = 0
+
+
+class FrictionTwin:
+    """The friction observer block (``clutch_friction.c``) as integer Python, operation for operation."""
+
+    def __init__(self, spec: Spec, friction: FrictionSpec) -> None:
+        self.c = {**{name: item["value"] for name, item in spec["consts"].items()},
+                  **{name: item["value"] for name, item in friction["consts"].items()}}
+        self.n = friction["n"]
+        self.speed_frac, self.torque_frac = spec["fmt"]["speed"]["frac"], spec["fmt"]["torque"]["frac"]
+        self.k_w, self.g_f = friction["k_w"], friction["g_f"]
+
+    def reset(self, fr: Friction, omega_meas: int) -> None:
+        """Twin of clutch_friction_reset."""
+        c = self.c
+        fr.omega_hat = sat(omega_meas, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        fr.f_hat, fr.a_hat = c["FRIC_ONE"], 0
+        fr.win_u, fr.win_s = [0] * self.n, [0] * self.n
+        fr.sum_u = fr.sum_s = fr.b_acc = fr.a_mask = fr.head = fr.m = fr.b_valid = 0
+
+    def propagate(self, fr: Friction, command: int, gamma_e_bar: int) -> None:
+        """Twin of clutch_friction_propagate."""
+        c = self.c
+        tsm = c["TORQUE_STATE_MAX"]
+        cmd = sat(command, 0, tsm)
+        a0 = sat(fr.a_hat, 0, tsm)
+        ge = sat(gamma_e_bar, c["TORQUE_STATE_MIN"], tsm)
+        f = sat(fr.f_hat, c["FRIC_F_MIN"], c["FRIC_F_MAX"])
+        h = fr.head if fr.head < self.n else 0
+        a = sat(a0 + cf_gain(cmd - a0, c["FRIC_ACT"], c["FRIC_ACT_SHIFT"]), 0, tsm)
+        ds = sat(cf_gain(cmd, c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"])
+                 + cf_gain(a0 - cmd, c["FRIC_LAG_JE"], c["FRIC_LAG_JE_SHIFT"]), -c["FRIC_S_MAX"], c["FRIC_S_MAX"])
+        du = sat(cf_gain(ge, c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"]), -c["FRIC_U_MAX"], c["FRIC_U_MAX"])
+        w = sat(fr.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) + du - shr_rnd(f * ds, 14)
+        su = (sat(fr.sum_u, -c["FRIC_SUM_U_MAX"], c["FRIC_SUM_U_MAX"]) + du
+              - sat(fr.win_u[h], -c["FRIC_U_MAX"], c["FRIC_U_MAX"]))
+        ss = (sat(fr.sum_s, -c["FRIC_SUM_S_MAX"], c["FRIC_SUM_S_MAX"]) + ds
+              - sat(fr.win_s[h], -c["FRIC_S_MAX"], c["FRIC_S_MAX"]))
+        b = sat(fr.b_acc, -c["FRIC_B_CAP"], c["FRIC_B_CAP"]) + ds
+        fr.omega_hat = sat(w, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        fr.sum_u = sat(su, -c["FRIC_SUM_U_MAX"], c["FRIC_SUM_U_MAX"])
+        fr.sum_s = sat(ss, -c["FRIC_SUM_S_MAX"], c["FRIC_SUM_S_MAX"])
+        fr.win_u[h], fr.win_s[h] = du, ds
+        fr.head = h + 1 if h + 1 < self.n else 0
+        if b >= c["FRIC_B_CAP"] or b <= -c["FRIC_B_CAP"]:
+            fr.b_valid = 0
+        fr.b_acc = sat(b, -c["FRIC_B_CAP"], c["FRIC_B_CAP"])
+        fr.a_mask = (((fr.a_mask << 1) & 0xFFFFFFFF) | int(a >= c["FRIC_A_MIN"])) & c["FRIC_MASK"]
+        fr.a_hat = a
+
+    @staticmethod
+    def step(e: int, g: int, b: int) -> int:
+        """Twin of friction_step: trunc(|g e| / (2 b)) with the sign of e, saturating at 2^STEP_BITS - 1."""
+        num = abs(g * e)
+        top = (1 << STEP_BITS) - 1
+        q = top if num >= (2 * b) << STEP_BITS else num // (2 * b)
+        return q if e >= 0 else -q
+
+    def sample(self, fr: Friction, omega_meas: int) -> None:
+        """Twin of clutch_friction_sample."""
+        c = self.c
+        f = sat(fr.f_hat, c["FRIC_F_MIN"], c["FRIC_F_MAX"])
+        su = sat(fr.sum_u, -c["FRIC_SUM_U_MAX"], c["FRIC_SUM_U_MAX"])
+        ss = sat(fr.sum_s, -c["FRIC_SUM_S_MAX"], c["FRIC_SUM_S_MAX"])
+        w = sat(fr.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        w_j = sat(w - su + shr_rnd(f * ss, 14), c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        e = sat(omega_meas, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) - w_j
+        b = sat(fr.b_acc, -c["FRIC_B_CAP"], c["FRIC_B_CAP"]) - ss
+        dw, df = e, 0
+        if fr.a_mask & c["FRIC_BIT_J"] and fr.b_valid != 0 and b > 0:
+            m = min(fr.m, c["FRIC_M_LAST"])
+            df = sat(f - self.step(e, self.g_f[m], b), c["FRIC_F_MIN"], c["FRIC_F_MAX"]) - f
+            dw = shr_rnd(self.k_w[m] * e, 15)
+            fr.m = min(m + 1, c["FRIC_M_LAST"])
+        fr.f_hat = f + df
+        fr.omega_hat = sat(w + dw - shr_rnd(df * ss, 14), c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        fr.b_acc = ss
+        fr.b_valid = 1
+
+    @staticmethod
+    def skip(fr: Friction) -> None:
+        """Twin of clutch_friction_skip."""
+        fr.b_valid = 0

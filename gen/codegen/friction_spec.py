@@ -1,0 +1,111 @@
+"""The fixed-point description of the TDC friction observer block (issue 9's candidate), beside the spec.
+
+The float form is :class:`gen.twins.friction.FrictionObserver`, its gains
+:func:`gen.offline.friction.friction_schedule`. The block keeps the same estimates
+with O(1) work a period: instead of a history of estimates that every sample corrects,
+it keeps the window of the last N = ``meas_steps`` periods' increments
+
+    u_i = Gamma_e_bar T / J_e,   dS_i = int a dt / J_e   (per unit f),
+
+and their sums U and B, so that the estimate at the sample's TDC instant t_j, N periods
+back, is omega_hat - U + f B, and a correction (dw, df) made at t_j moves the estimate now by
+dw - df B (the float history's correction of its newest entry). S(t_j) - S(previous sample)
+is b = b_acc - B, with b_acc = S(now) - S(previous sample). The update's one division,
+G e / b, is a bounded long division (no division instruction, Cortex-M0).
+
+Formats: speeds and the S increments (rad/s per unit f) are the internal speed format
+Q fs, torques Q ft, f Q14 in [1 / k_corr_max, 1 / k_corr_min], the gains K_w and G Q15.
+No supervisor calls the block yet: :func:`gen.codegen.render.render_friction` renders it on
+its own and the tests verify it there (bit for bit against
+:class:`gen.twins.twin.FrictionTwin`, and Eva).
+"""
+
+from __future__ import annotations
+
+from typing import TypedDict
+
+from gen.codegen.fixedpoint import q
+from gen.codegen.spec import Builder
+from gen.codegen.spectypes import Const, Range, Spec
+from gen.offline.design import ControllerDesign
+from gen.offline.friction import A_MIN, M_LAST
+
+#: Fraction bits of f (as k_corr's Q14).
+FRICTION_FRAC = 14
+#: Fraction bits of the gains K_w and G (both in [0, 1]).
+GAIN_FRAC = 15
+#: Quotient bits of the friction update's long division: |df| < 2^17 in Q14 (8), beyond the f range.
+STEP_BITS = 17
+#: The widest window the a_mask bits hold (bit N is the sample's instant).
+N_MAX = 31
+
+
+class FrictionSpec(TypedDict):
+    """The block's constants, ranges and gain tables (Q15), and its window length ``n`` [periods]."""
+
+    consts: dict[str, Const]
+    ranges: list[Range]
+    k_w: list[int]
+    g_f: list[int]
+    n: int
+    m_last: int
+    act_lag: float
+    meas_steps: int
+
+
+def friction_spec(d: ControllerDesign, spec: Spec) -> FrictionSpec:
+    """The block's description for the firmware of ``spec``; OverflowError when it does not fit."""
+    sched = d.friction
+    n = sched.meas_steps
+    if not 1 <= n <= N_MAX:
+        raise OverflowError(f"constant FRIC_N = {n}: the window must hold 1 to {N_MAX} controller periods")
+    fs, ft = spec["fmt"]["speed"]["frac"], spec["fmt"]["torque"]["frac"]
+    c0 = spec["consts"]
+    sm, tm = c0["SPEED_STATE_MAX"]["value"], c0["TORQUE_STATE_MAX"]["value"]
+    b = Builder()
+    c, r = b.consts, b.ranges
+    T, J_e = d.period, d.J_e
+    lag = sched.act_lag * (1.0 - sched.act_decay)  # int of the lag's transient over a period [s]
+    c.add("FRIC_M_LAST", M_LAST, "uint32_t", "last entry of the gain schedule")
+    c.add("FRIC_MASK", (1 << (n + 1)) - 1, "uint32_t", "a_mask bits 0 .. CLUTCH_FRIC_N")
+    c.add("FRIC_BIT_J", 1 << n, "uint32_t", "a_mask bit of the sample's instant, CLUTCH_FRIC_N periods ago")
+    c.add("FRIC_A_MIN", q(A_MIN, ft), "int32_t", f"a_hat under which a sample says nothing of f ({A_MIN:g} N m), Q{ft}")
+    f_min, f_max = q(sched.f_min, FRICTION_FRAC), q(sched.f_max, FRICTION_FRAC)
+    c.add("FRIC_F_MIN", f_min, "int32_t", f"smallest f, 1 / k_corr_max = {sched.f_min:g}, Q14")
+    c.add("FRIC_F_MAX", f_max, "int32_t", f"largest f, 1 / k_corr_min = {sched.f_max:g}, Q14")
+    c.add("FRIC_ONE", q(1.0, FRICTION_FRAC), "int32_t", "f = 1, Q14")
+    b.gain("friction", "FRIC_ACT", 1.0 - sched.act_decay, ft, ft, tm, "1",
+           "1 - exp(-T / tau_a): the actuator lag's step under a held command")
+    b.gain("friction", "FRIC_T_JE", T / J_e, ft, fs, tm, "rad/s per N m", "T / J_e")
+    b.gain("friction", "FRIC_LAG_JE", lag / J_e, ft, fs, tm, "rad/s per N m",
+           "tau_a (1 - exp(-T / tau_a)) / J_e: the lag's transient over a period")
+    u_max = -(-(c.items["FRIC_T_JE"]["value"] * tm) >> c.items["FRIC_T_JE_SHIFT"]["value"]) + 1
+    ds_max = u_max + (-(-(c.items["FRIC_LAG_JE"]["value"] * tm) >> c.items["FRIC_LAG_JE_SHIFT"]["value"])) + 1
+    c.add("FRIC_U_MAX", u_max, "int32_t", f"bound of a window's u, Gamma_e_bar T / J_e, Q{fs}")
+    c.add("FRIC_S_MAX", ds_max, "int32_t", f"bound of a window's dS, Q{fs}")
+    c.add("FRIC_SUM_U_MAX", n * u_max, "int32_t", f"bound of U, Q{fs}")
+    c.add("FRIC_SUM_S_MAX", n * ds_max, "int32_t", f"bound of B, Q{fs}")
+    c.add("FRIC_B_CAP", sm, "int32_t", f"b_acc's saturation, the speed state bound, Q{fs}: past it b is unknown")
+    k_w = [q(g, GAIN_FRAC) for g in sched.k_w]
+    g_f = [q(g, GAIN_FRAC) for g in sched.g_f]
+    if not all(0 <= g <= 2**GAIN_FRAC for g in k_w + g_f):
+        raise OverflowError("constant FRIC_K_W: the gains must lie in [0, 1]")
+    sums = n * u_max + (f_max * n * ds_max >> FRICTION_FRAC) + 1
+    r.add("friction", "f_times_ds", "int64_t", fs + FRICTION_FRAC, "rad/s", -f_max * ds_max, f_max * ds_max,
+          "f dS, before the shift by 14")
+    r.add("friction", "omega_j", "int64_t", fs, "rad/s", -sm - sums, sm + sums,
+          "omega_hat - U + f B, the estimate at the sample's instant, before saturation")
+    r.add("friction", "e", "int32_t", fs, "rad/s", -2 * sm, 2 * sm, "innovation omega_meas - omega_hat(t_j)")
+    r.add("friction", "b", "int32_t", fs, "rad/s", -sm - n * ds_max, sm + n * ds_max, "b = b_acc - B")
+    r.product("friction", "g_times_e", (0, 2**GAIN_FRAC), (-2 * sm, 2 * sm), GAIN_FRAC + fs, "rad/s",
+              "G e, the long division's dividend")
+    r.product("friction", "step_part", (1, 2 * (sm + n * ds_max)), (1, 2**STEP_BITS), GAIN_FRAC + fs, "rad/s",
+              "2 b times the quotient bit tried, 2^17 (the saturation test) .. 1")
+    r.add("friction", "omega_new", "int64_t", fs, "rad/s", -sm - 2 * sm - (2 * f_max * n * ds_max >> FRICTION_FRAC) - 1,
+          sm + 2 * sm + (2 * f_max * n * ds_max >> FRICTION_FRAC) + 1, "omega_hat + dw - df B, before saturation")
+    return {
+        "consts": b.consts.items, "ranges": [row.as_dict() for row in b.ranges.rows],
+        "k_w": k_w, "g_f": g_f, "n": n, "m_last": M_LAST, "act_lag": sched.act_lag,
+        "meas_steps": sched.meas_steps,
+    }
+
