@@ -106,6 +106,10 @@ typedef struct {
      * controller period, physical = raw x 9.53674316e-05 [N m/s]; limits 9.53674316e-05 .. 50000 [N
      * m/s] (raw 1 .. 524288000) */
     int32_t abort_step;
+    /** the controller a launch runs: 0 the paper's, 1 the TDC friction observer's; taken at the
+     * start of each launch: uint8_t 0 paper, 1 tdc, physical = raw x 1 [1]; limits 0 .. 1 [1] (raw
+     * 0 .. 1) */
+    uint8_t strategy;
 } clutch_cal_t;
 
 /** The calibration the controller reads (clutch_cal.c). */

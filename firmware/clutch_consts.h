@@ -33,5 +33,15 @@
 #define TORQUE_STATE_MIN ((int32_t)-786432000)
 /** torque state bound 1.5 torque_max, Q21 */
 #define TORQUE_STATE_MAX ((int32_t)786432000)
+/** f = 1, Q14 */
+#define FRIC_ONE ((int32_t)16384)
+/** smallest f, 1 / k_corr_max = 0.5, Q14 */
+#define FRIC_F_MIN ((int32_t)8192)
+/** largest f, 1 / k_corr_min = 2, Q14 */
+#define FRIC_F_MAX ((int32_t)32768)
+/** T / J_e = 0.03125 rad/s per N m as c / 2^s */
+#define FRIC_T_JE ((int32_t)1073741824)
+/** binary point of FRIC_T_JE */
+#define FRIC_T_JE_SHIFT (37U)
 
 #endif /* CLUTCH_CONSTS_H */

@@ -29,6 +29,17 @@
  *   5 aborted    after clutch_ctrl_abort(): the clutch opens at 250.0 N m/s, no engine
  *                request, until clutch_ctrl_init().
  *
+ * Strategy (paper in this calibration; clutch_cal.strategy, taken at the start of each launch):
+ *   paper  the controller above as the paper prints it.
+ *   tdc    the same phases with the TDC friction observer (clutch_friction.h) in phases 1 and 2:
+ * the slip is its current engine speed less the gearbox speed, the switch plans from f_hat a_hat,
+ *          k_corr = 1 / f_hat at every period of phase 2, and the command reads the plan tau_a
+ *          (4 periods) ahead. After the horizon a gentle close moves the clutch on
+ *          the ramp that locks at the slip rate 20.0001 rad/s^2 (lock_step()), for at most
+ *          1 s and while the slip is above 0.165 rad/s, then phase 3 closes as above.
+ *          The paper's observer and predictor still run: they feed the stall guard, the fallback
+ * and the clutch torque estimate output.
+ *
  * Engine frames: a new engine_speed_can / engine_torque_can is taken only in a
  * period where the 4-bit alive counter engine_frame_counter moved; otherwise the
  * values of the last fresh frame are held (and fed to the observer and the
@@ -45,6 +56,7 @@
 #include "clutch_cal.h"
 #include "clutch_consts.h"
 #include "clutch_fixed.h"
+#include "clutch_friction.h"
 #include "clutch_interp.h"
 #include "clutch_observer.h"
 #include "clutch_predictor.h"
@@ -70,9 +82,36 @@
 #define CAN_COUNTER_MASK (15U)
 /** can_counter before the first frame since clutch_ctrl_init (no counter value) */
 #define CAN_COUNTER_NONE (16U)
+/** clutch_cal.strategy of the 'paper' controller */
+#define STRATEGY_PAPER (0U)
+/** clutch_cal.strategy of the 'tdc' controller */
+#define STRATEGY_TDC (1U)
+/** the nominal actuator lag tau_a in periods: the command's lead in phase 2 */
+#define LAG_STEPS (4U)
+/** longest gentle close (1 s) in periods */
+#define GENTLE_STEPS (200U)
+/** the lock slip rate a_lock = 20 rad/s^2 times T: per period, Q19 */
+#define LOCK_STEP ((int32_t)52429)
+/** slip J_s a_lock^2 / (2 close_rate) under which the gentle close hands over to phase 3's, Q19 */
+#define GENTLE_SLIP ((int32_t)86283)
+/** J_s / (2 T) [N m per rad/s], Q21 */
+#define GENTLE_K ((int32_t)25884848)
+/** bound of the slip rate per period, Q19 */
+#define GENTLE_V_MAX ((int32_t)33554432)
+/** quotient bits of the lock ramp's long division: CLOSE_STEP fits */
+#define GENTLE_BITS (21U)
+/** bound of the lock ramp's step: the close rate 150 N m/s of the vehicle file, per period, Q21 */
+#define GENTLE_STEP_MAX ((int32_t)1572864)
+/** a square of two Q19 speeds back to Q19 */
+#define GENTLE_SHIFT (19U)
+/** 1 / the gearbox speed's difference span in periods = 0.25 as c / 2^s */
+#define RATE_INV ((int32_t)1073741824)
+/** binary point of RATE_INV */
+#define RATE_INV_SHIFT (32U)
 
 void clutch_ctrl_init(clutch_ctrl_t *c)
 {
+    uint32_t i;
     clutch_observer_init(&c->obs);
     clutch_delay_init(&c->delay);
     c->cell.ie = 0U;
@@ -93,6 +132,17 @@ void clutch_ctrl_init(clutch_ctrl_t *c)
     c->can_torque = 0;
     c->can_age = 0U;
     c->can_lost = 0U;
+    clutch_friction_reset(&c->fric, 0);
+    for (i = 0U; i < CLUTCH_RATE_N; i++) {
+        c->gearbox[i] = 0;
+    }
+    c->fric_value = 0;
+    c->gentle_k = 0U;
+    c->strategy = (clutch_cal.strategy == (uint8_t)STRATEGY_TDC) ? (uint8_t)STRATEGY_TDC
+                                                                 : (uint8_t)STRATEGY_PAPER;
+    c->gentle = 0U;
+    c->gearbox_head = 0U;
+    c->gearbox_n = 0U;
 }
 
 void clutch_ctrl_abort(clutch_ctrl_t *c)
@@ -230,18 +280,127 @@ static int32_t k_corr_of(int32_t cmd, int32_t est)
     return r;
 }
 
-static void step_optimal(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t omega_pred);
+/* 1 when this launch runs the TDC strategy (clutch_cal.strategy, taken while idle and open). */
+static int32_t is_tdc(const clutch_ctrl_t *c)
+{
+    return (c->strategy == (uint8_t)STRATEGY_TDC) ? 1 : 0;
+}
 
-static void step_locked(clutch_ctrl_t *c, int32_t pedal, const launch_pos_t *lp)
+/* The friction observer's f_hat read back from the state, clamped to its range, Q14. */
+static int32_t fric_f(const clutch_ctrl_t *c)
+{
+    return cf_sat32((int64_t)c->fric.f_hat, FRIC_F_MIN, FRIC_F_MAX);
+}
+
+/* The clutch torque the friction observer estimates now, f_hat a_hat: Q14 times Q21, back to Q21.
+ */
+static int32_t fric_torque(const clutch_ctrl_t *c)
+{
+    int32_t a = cf_sat32((int64_t)c->fric.a_hat, 0, TORQUE_STATE_MAX);
+    return cf_sat32(cf_shr_rnd(cf_mul(fric_f(c), a), 14U), TORQUE_STATE_MIN, TORQUE_STATE_MAX);
+}
+
+/* The engine torque estimate of the last fresh frame, internal format. */
+static int32_t can_torque(const clutch_ctrl_t *c)
+{
+    return cf_sat32((int64_t)c->can_torque, CLUTCH_ENGINE_TORQUE_CAN_RAW_MIN,
+                    CLUTCH_ENGINE_TORQUE_CAN_RAW_MAX) *
+           IN_TORQUE_SCALE;
+}
+
+/* The lock ramp of one period, J_s (A^2 - V^2) / (2 T y): A = a_lock T and V = v T are the lock
+ * rate and the slip's rate per period, int32_t Q19 [rad/s]; a torque step int32_t Q21 [N m] within
+ * +-GENTLE_STEP_MAX. A slip rising faster than a_lock (V > 0, |V| > A) cannot lock at a_lock: the
+ * ramp closes by |A^2 - V^2|. */
+static int32_t lock_step(const clutch_ctrl_t *c, int32_t y)
+{
+    uint32_t oldest = ((uint32_t)c->gearbox_head < CLUTCH_RATE_N) ? (uint32_t)c->gearbox_head : 0U;
+    uint32_t newest = (oldest == 0U) ? (CLUTCH_RATE_N - 1U) : (oldest - 1U);
+    uint32_t k;
+    uint32_t q = 0U;
+    /* The gearbox speed's change over CLUTCH_RATE_N - 1 periods, each raw value saturated to the
+     * interface's range and scaled exactly to the internal format. */
+    int32_t dg = (cf_sat32((int64_t)c->gearbox[newest], CLUTCH_GEARBOX_SPEED_RAW_MIN,
+                           CLUTCH_GEARBOX_SPEED_RAW_MAX) -
+                  cf_sat32((int64_t)c->gearbox[oldest], CLUTCH_GEARBOX_SPEED_RAW_MIN,
+                           CLUTCH_GEARBOX_SPEED_RAW_MAX)) *
+                 IN_SPEED_SCALE;
+    /* V = (Gamma_e_bar - f_hat a_hat) T / J_e less the gearbox's mean change per period. */
+    int64_t v_model = cf_gain(can_torque(c) - fric_torque(c), FRIC_T_JE, FRIC_T_JE_SHIFT);
+    int32_t v =
+        cf_sat32(v_model - cf_gain(dg, RATE_INV, RATE_INV_SHIFT), -GENTLE_V_MAX, GENTLE_V_MAX);
+    /* A^2 - V^2 in Q38, below 2^51 in magnitude. */
+    int64_t num = cf_mul(LOCK_STEP, LOCK_STEP) - cf_mul(v, v);
+    uint64_t mag = (uint64_t)((num >= 0) ? num : -num);
+    /* |A^2 - V^2| back to Q19, times J_s / (2 T) Q21: the dividend, Q40; over y Q19, Q21. */
+    uint64_t rem = (uint64_t)cf_shr_rnd((int64_t)mag, GENTLE_SHIFT) * (uint64_t)GENTLE_K;
+    /* y 2^(GENTLE_BITS - 1): the first quotient bit tried, halved each bit by a constant shift. */
+    uint64_t part = (uint64_t)y << (GENTLE_BITS - 1U);
+    int32_t step;
+    if (rem >= (part << 1U)) {
+        q = (uint32_t)GENTLE_STEP_MAX; /* the quotient has more bits than the bound: saturated */
+    } else {
+        for (k = 0U; k < GENTLE_BITS; k++) {
+            q = q << 1U;
+            if (rem >= part) {
+                rem -= part;
+                q |= 1U;
+            }
+            part >>= 1U;
+        }
+    }
+    step = ((uint32_t)GENTLE_STEP_MAX < q) ? GENTLE_STEP_MAX : (int32_t)q;
+    return ((num >= 0) || (v > 0)) ? step : -step;
+}
+
+/* The TDC strategy's gentle close after the horizon, while the slip is above GENTLE_SLIP and for at
+ * most GENTLE_STEPS periods: the clutch torque moves by lock_step(). Opening stops at cf
+ * Gamma_e_bar / f_hat (Gamma_cf through k_corr = 1 / f_hat of the last optimal period): should the
+ * clutch already be stuck, a capacity above the torque a locked driveline carries keeps it stuck. 1
+ * when it ran. */
+static int32_t gentle_close(clutch_ctrl_t *c, int32_t pedal, const launch_pos_t *lp,
+                            int32_t y1_fric)
+{
+    int32_t ran = 0;
+    int32_t request = 0;
+    int32_t k_corr;
+    int32_t hold;
+    if ((is_tdc(c) != 0) && (c->gentle != 0U) &&
+        ((c->phase == CLUTCH_PHASE_OPTIMAL) || (c->phase == CLUTCH_PHASE_LOCKED)) &&
+        (y1_fric > GENTLE_SLIP) && ((uint32_t)c->gentle_k < GENTLE_STEPS) &&
+        ((uint32_t)c->gearbox_n >= CLUTCH_RATE_N)) {
+        k_corr = cf_sat32((int64_t)c->k_corr, clutch_cal.kcorr_min, clutch_cal.kcorr_max);
+        /* cf Gamma_e_bar (a gain of the torque) times k_corr Q14, back to Q21. */
+        hold = cf_sat32(
+            cf_shr_rnd(cf_mul((int32_t)cf_gain(can_torque(c), CF_RATIO, CF_RATIO_SHIFT), k_corr),
+                       14U),
+            0, c->clutch_cmd);
+        if (pedal >= clutch_cal.pedal_on) {
+            request = launch_at(lp, clutch_cal.launch_engine);
+        }
+        c->gentle_k = (uint16_t)(c->gentle_k + 1U);
+        c->phase = CLUTCH_PHASE_LOCKED;
+        c->clutch_cmd =
+            cf_sat32((int64_t)c->clutch_cmd + lock_step(c, y1_fric), hold, clutch_cal.clamp_torque);
+        c->engine_cmd = toward(c->engine_cmd, request, clutch_cal.clutch_step);
+        ran = 1;
+    }
+    return ran;
+}
+
+static void step_locked(clutch_ctrl_t *c, int32_t pedal, const launch_pos_t *lp, int32_t y1_fric)
 {
     int32_t request = 0; /* pedal released: no engine torque */
-    if (pedal >= clutch_cal.pedal_on) {
-        request = launch_at(lp, clutch_cal.launch_engine);
+    if (gentle_close(c, pedal, lp, y1_fric) == 0) {
+        c->gentle = 0U; /* once the paper's close has taken over, it keeps the clutch */
+        if (pedal >= clutch_cal.pedal_on) {
+            request = launch_at(lp, clutch_cal.launch_engine);
+        }
+        c->phase = CLUTCH_PHASE_LOCKED;
+        c->clutch_cmd = toward(c->clutch_cmd, clutch_cal.clamp_torque, clutch_cal.close_step);
+        /* The driver gets the engine back at the launch rate. */
+        c->engine_cmd = toward(c->engine_cmd, request, clutch_cal.clutch_step);
     }
-    c->phase = CLUTCH_PHASE_LOCKED;
-    c->clutch_cmd = toward(c->clutch_cmd, clutch_cal.clamp_torque, clutch_cal.close_step);
-    /* The driver gets the engine back at the launch rate. */
-    c->engine_cmd = toward(c->engine_cmd, request, clutch_cal.clutch_step);
 }
 
 /* Fallback (phase 4), reached when the engine speed estimate falls under the
@@ -264,7 +423,7 @@ static void step_fallback(clutch_ctrl_t *c, int32_t pedal, const launch_pos_t *l
     if ((y1 <= clutch_cal.lock_slip) && (timed_out == 0)) {
         /* The slip closed: phase 3 moves the clutch from this period on, so that
          * the switch period carries one rate limit, not two. */
-        step_locked(c, pedal, lp);
+        step_locked(c, pedal, lp, y1);
     } else if ((timed_out != 0) || (omega_pred < clutch_cal.stall_guard)) {
         /* After a CAN timeout the engine speed is unknown: only the branch that holds the
          * clutch below the engine torque keeps the engine from stalling at any speed. */
@@ -287,14 +446,26 @@ static void activate(clutch_ctrl_t *c, int32_t gamma_e0, const clutch_cell_t *ce
     c->k_corr = k_corr_of(c->clutch_cmd, gamma_c_hat);
     c->k = 0U;
     c->phase = CLUTCH_PHASE_OPTIMAL;
+    c->gentle =
+        (is_tdc(c) != 0) ? 1U : 0U; /* the TDC strategy's gentle close may follow the horizon */
+    c->gentle_k = 0U;
 }
 
-static void step_open_loop(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t omega_pred)
+/* y1 is the paper's slip and y1_fric the friction observer's: the TDC strategy plans from the
+ * latter. */
+static void step_open_loop(clutch_ctrl_t *c, int32_t pedal, int32_t y1_paper, int32_t y1_fric,
+                           int32_t omega_pred)
 {
     launch_pos_t lp = launch_pos(pedal); /* one look-up of the axis for both tables */
     int32_t gamma_e = launch_at(&lp, clutch_cal.launch_engine);
     int32_t target = launch_at(&lp, clutch_cal.launch_clutch);
-    int32_t gamma_c_hat = cf_sat32((int64_t)c->obs.gamma_c_hat, TORQUE_STATE_MIN, TORQUE_STATE_MAX);
+    int32_t tdc = is_tdc(c);
+    int32_t y1 = (tdc != 0) ? y1_fric : y1_paper;
+    /* The clutch torque the switch plans from: the observer's Gamma_c_hat(t - tau_0), or f_hat
+     * a_hat now. */
+    int32_t gamma_c_hat =
+        (tdc != 0) ? fric_torque(c)
+                   : cf_sat32((int64_t)c->obs.gamma_c_hat, TORQUE_STATE_MIN, TORQUE_STATE_MAX);
     /* dGamma_c = Gamma_c_hat - Gamma_cf(Gamma_e), Gamma_cf a gain of Gamma_e. */
     int32_t dg = gamma_c_hat - (int32_t)cf_gain(gamma_e, CF_RATIO, CF_RATIO_SHIFT);
     clutch_cell_t cell;
@@ -305,7 +476,7 @@ static void step_open_loop(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t 
     c->k = (c->k < (uint16_t)UINT16_MAX) ? (uint16_t)(c->k + 1U) : (uint16_t)UINT16_MAX;
     if (y1 <= clutch_cal.lock_slip) {
         /* Engaged before the optimal phase could start: nothing left to plan. */
-        step_locked(c, pedal, &lp);
+        step_locked(c, pedal, &lp, y1_fric);
     } else if ((omega_pred < clutch_cal.stall_guard) || (c->k > clutch_cal.open_loop_timeout)) {
         step_fallback(c, pedal, &lp, y1, omega_pred);
     } else if (dg >= ACT_DG_MIN) {
@@ -322,21 +493,35 @@ static void step_open_loop(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t 
     }
 }
 
-static void step_optimal(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t omega_pred)
+static void step_optimal(clutch_ctrl_t *c, int32_t pedal, int32_t y1_paper, int32_t y1_fric,
+                         int32_t omega_pred)
 {
     int32_t gamma_c_ref;
     int32_t y1_ref;
     int32_t k_corr;
     int64_t cmd;
     launch_pos_t lp;
+    int32_t tdc = is_tdc(c);
+    int32_t y1 = (tdc != 0) ? y1_fric : y1_paper;
     if (c->k >= HORIZON_STEPS) {
         lp = launch_pos(pedal);
-        step_locked(c, pedal, &lp);
+        step_locked(c, pedal, &lp, y1_fric);
     } else if (omega_pred < clutch_cal.stall_guard) {
         lp = launch_pos(pedal);
         step_fallback(c, pedal, &lp, y1, omega_pred);
     } else {
-        clutch_interp_traj(&c->cell, c->k, &gamma_c_ref, &y1_ref);
+        if (tdc != 0) {
+            /* The clutch follows its command through the actuator lag, which delays a ramp by
+             * tau_a: the command reads the plan LAG_STEPS ahead, the slip is compared with y1* of
+             * this period. */
+            clutch_interp_traj_at(&c->cell, (uint16_t)(c->k + LAG_STEPS), c->k, &gamma_c_ref,
+                                  &y1_ref);
+            /* k_corr follows f_hat, which the samples of this phase go on refining: 1 / f_hat in
+             * Q14. */
+            c->k_corr = k_corr_of(FRIC_ONE, fric_f(c));
+        } else {
+            clutch_interp_traj(&c->cell, c->k, &gamma_c_ref, &y1_ref);
+        }
         k_corr = cf_sat32((int64_t)c->k_corr, clutch_cal.kcorr_min, clutch_cal.kcorr_max);
         /* k_corr Q14 times Gamma_c* Q21, back to Q21, plus the stabiliser. */
         cmd = cf_shr_rnd(cf_mul(k_corr, gamma_c_ref), 14U) + (int64_t)clutch_stab(y1, y1_ref);
@@ -347,7 +532,8 @@ static void step_optimal(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t om
     }
 }
 
-static void step_idle(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t omega_pred)
+static void step_idle(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t y1_fric,
+                      int32_t omega_pred)
 {
     launch_pos_t lp;
     if (pedal >= clutch_cal.pedal_on) {
@@ -356,7 +542,7 @@ static void step_idle(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t omega
             lp = launch_pos(pedal);
             step_fallback(c, pedal, &lp, y1, omega_pred); /* no engine speed: the no-stall branch */
         } else {
-            step_open_loop(c, pedal, y1, omega_pred);
+            step_open_loop(c, pedal, y1, y1_fric, omega_pred);
         }
     } else {
         c->phase = CLUTCH_PHASE_IDLE;
@@ -400,6 +586,45 @@ static int16_t output(int32_t x, int16_t lo, int16_t hi, uint32_t shift)
     return (int16_t)cf_sat32((int64_t)cf_shr_rnd32(x, shift), (int32_t)lo, (int32_t)hi);
 }
 
+/* The TDC strategy's period, before the frame is taken (it compares the alive counter with the last
+ * fresh frame's): the gearbox speed joins its history; the friction observer propagates under the
+ * last period's command and CAN torque, then restarts while idle and open, starts a new interval
+ * after lost frames (a counter skip), or takes a new speed value (the counter moved by one and the
+ * value changed) in phases 1 and 2. */
+static void tdc_period(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, int32_t open_idle)
+{
+    uint32_t counter = (uint32_t)in->engine_frame_counter & CAN_COUNTER_MASK;
+    /* As in can_receive(): frames since the last fresh one, modulo 16, without an unsigned wrap. */
+    uint32_t moved =
+        ((counter + CAN_COUNTER_MASK + 1U) - ((uint32_t)c->can_counter & CAN_COUNTER_MASK)) &
+        CAN_COUNTER_MASK;
+    uint32_t known = ((uint32_t)c->can_counter <= CAN_COUNTER_MASK) ? 1U : 0U;
+    int16_t value =
+        (int16_t)cf_sat32((int64_t)in->engine_speed_can, CLUTCH_ENGINE_SPEED_CAN_RAW_MIN,
+                          CLUTCH_ENGINE_SPEED_CAN_RAW_MAX);
+    uint32_t h = ((uint32_t)c->gearbox_head < CLUTCH_RATE_N) ? (uint32_t)c->gearbox_head : 0U;
+    c->gearbox[h] = (int16_t)cf_sat32((int64_t)in->gearbox_speed, CLUTCH_GEARBOX_SPEED_RAW_MIN,
+                                      CLUTCH_GEARBOX_SPEED_RAW_MAX);
+    c->gearbox_head = (uint8_t)(((h + 1U) < CLUTCH_RATE_N) ? (h + 1U) : 0U);
+    c->gearbox_n =
+        (uint8_t)(((uint32_t)c->gearbox_n < CLUTCH_RATE_N) ? ((uint32_t)c->gearbox_n + 1U)
+                                                           : CLUTCH_RATE_N);
+    clutch_friction_propagate(&c->fric, c->clutch_cmd, can_torque(c));
+    if (open_idle != 0) {
+        clutch_friction_reset(&c->fric, (int32_t)value * IN_SPEED_SCALE);
+        c->fric_value = value;
+    } else if ((known != 0U) && (moved > 1U)) {
+        clutch_friction_skip(&c->fric);
+        c->fric_value = value;
+    } else if ((known != 0U) && (moved == 1U) && (value != c->fric_value) &&
+               ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (c->phase == CLUTCH_PHASE_OPTIMAL))) {
+        clutch_friction_sample(&c->fric, (int32_t)value * IN_SPEED_SCALE);
+        c->fric_value = value;
+    } else {
+        /* No new value, or one outside phases 1 and 2: the model alone. */
+    }
+}
+
 void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_out_t *out)
 {
     int32_t pedal = input(in->pedal, CLUTCH_PEDAL_RAW_MIN, CLUTCH_PEDAL_RAW_MAX, 1);
@@ -410,7 +635,19 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
     int32_t gamma_e_bar;
     int32_t omega_pred;
     int32_t y1;
+    int32_t y1_fric;
     launch_pos_t lp;
+    /* Idle with the clutch open: the clutch torque is known to be zero and the engine speed is the
+     * measurement, so the observers start every launch from them; the launch takes its strategy
+     * here. */
+    int32_t open_idle = ((c->phase == CLUTCH_PHASE_IDLE) && (c->clutch_cmd == 0)) ? 1 : 0;
+    if (open_idle != 0) {
+        c->strategy = (clutch_cal.strategy == (uint8_t)STRATEGY_TDC) ? (uint8_t)STRATEGY_TDC
+                                                                     : (uint8_t)STRATEGY_PAPER;
+    }
+    if (is_tdc(c) != 0) {
+        tdc_period(c, in, open_idle);
+    }
     /* The engine's values are those of the last fresh frame (the alive counter moved). */
     can_receive(c, in);
     omega_bar = input(c->can_speed, CLUTCH_ENGINE_SPEED_CAN_RAW_MIN,
@@ -419,10 +656,9 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
                                     CLUTCH_ENGINE_TORQUE_CAN_RAW_MAX);
     /* Gamma_e_bar(t - tau_0): a raw int16 from the line, scaled exactly. */
     gamma_e_bar = (int32_t)clutch_delay_push(&c->delay, gamma_e_raw) * IN_TORQUE_SCALE;
-    if ((c->phase == CLUTCH_PHASE_IDLE) && (c->clutch_cmd == 0)) {
-        /* Clutch open: the clutch torque is known to be zero and the delayed
-         * engine speed is the measurement, so the observer starts every launch
-         * from them instead of converging from whatever it held. */
+    if (open_idle != 0) {
+        /* The delayed engine speed is the measurement: the observer starts from it instead of
+         * converging from whatever it held. */
         c->obs.omega_hat = omega_bar;
         c->obs.gamma_c_hat = 0;
     }
@@ -430,18 +666,20 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
     omega_pred = clutch_predict(&c->obs, gamma_e_bar);
     /* Slip from the delay-free engine speed and the measured gearbox speed. */
     y1 = omega_pred - omega_g;
+    /* The TDC strategy's slip: the friction observer's current speed less the gearbox speed. */
+    y1_fric = cf_sat32((int64_t)c->fric.omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX) - omega_g;
     c->clutch_cmd = cf_sat32((int64_t)c->clutch_cmd, 0, clutch_cal.clamp_torque);
     c->engine_cmd = cf_sat32((int64_t)c->engine_cmd, 0, ENGINE_CMD_MAX);
     c->slip_ref = 0; /* y1*(t), written only by the optimal phase */
     switch (c->phase) {
     case CLUTCH_PHASE_OPEN_LOOP:
         if (pedal < clutch_cal.pedal_on) {
-            step_idle(c, pedal, y1, omega_pred); /* pedal released: reopen */
+            step_idle(c, pedal, y1, y1_fric, omega_pred); /* pedal released: reopen */
         } else if (can_timed_out(c) != 0) {
             lp = launch_pos(pedal);
             step_fallback(c, pedal, &lp, y1, omega_pred); /* no engine speed: the no-stall branch */
         } else {
-            step_open_loop(c, pedal, y1, omega_pred);
+            step_open_loop(c, pedal, y1, y1_fric, omega_pred);
         }
         break;
     case CLUTCH_PHASE_OPTIMAL:
@@ -449,16 +687,16 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
             lp = launch_pos(pedal);
             step_fallback(c, pedal, &lp, y1, omega_pred); /* the trajectory needs the slip */
         } else {
-            step_optimal(c, pedal, y1, omega_pred);
+            step_optimal(c, pedal, y1, y1_fric, omega_pred);
         }
         break;
     case CLUTCH_PHASE_LOCKED:
         lp = launch_pos(pedal);
-        step_locked(c, pedal, &lp);
+        step_locked(c, pedal, &lp, y1_fric);
         break;
     case CLUTCH_PHASE_FALLBACK:
         if (pedal < clutch_cal.pedal_on) {
-            step_idle(c, pedal, y1, omega_pred);
+            step_idle(c, pedal, y1, y1_fric, omega_pred);
         } else {
             lp = launch_pos(pedal);
             step_fallback(c, pedal, &lp, y1, omega_pred);
@@ -469,13 +707,18 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
         break;
     default:
         /* Idle, or a phase value no step writes: start from idle. */
-        step_idle(c, pedal, y1, omega_pred);
+        step_idle(c, pedal, y1, y1_fric, omega_pred);
         break;
     }
     out->clutch_torque_cmd = output(c->clutch_cmd, CLUTCH_CLUTCH_TORQUE_CMD_RAW_MIN,
                                     CLUTCH_CLUTCH_TORQUE_CMD_RAW_MAX, OUT_TORQUE_SHIFT);
     out->engine_torque_cmd = output(c->engine_cmd, CLUTCH_ENGINE_TORQUE_CMD_RAW_MIN,
                                     CLUTCH_ENGINE_TORQUE_CMD_RAW_MAX, OUT_TORQUE_SHIFT);
+    if ((is_tdc(c) != 0) &&
+        ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (c->phase == CLUTCH_PHASE_OPTIMAL))) {
+        /* The estimate the slip of these phases is made of. */
+        omega_pred = cf_sat32((int64_t)c->fric.omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX);
+    }
     out->engine_speed_pred = output(omega_pred, CLUTCH_ENGINE_SPEED_PRED_RAW_MIN,
                                     CLUTCH_ENGINE_SPEED_PRED_RAW_MAX, OUT_SPEED_SHIFT);
     out->clutch_torque_est = output(c->obs.gamma_c_hat, CLUTCH_CLUTCH_TORQUE_EST_RAW_MIN,

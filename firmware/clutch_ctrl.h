@@ -48,11 +48,14 @@
 #define CLUTCH_CTRL_H
 
 #include <stdint.h>
+#include "clutch_friction.h"
 #include "clutch_observer.h"
 #include "clutch_predictor.h"
 #include "clutch_interp.h"
 
 #define CLUTCH_CTRL_PERIOD_US (5000U) /* call period of clutch_ctrl_step [us] */
+/* Gearbox speeds the TDC strategy's gentle close keeps: its slip rate spans the actuator lag. */
+#define CLUTCH_RATE_N (5U)
 
 /* Phases of a launch (output "phase"). */
 #define CLUTCH_PHASE_IDLE ((uint8_t)0U)
@@ -138,10 +141,20 @@ typedef struct {
     uint8_t phase;         /* CLUTCH_PHASE_* */
     uint8_t
         can_counter; /* alive counter of the last fresh frame, 0..15; CAN_COUNTER_NONE before one */
-    int16_t can_speed;  /* engine_speed_can of the last fresh frame, raw interface format */
-    int16_t can_torque; /* engine_torque_can of the last fresh frame, raw interface format */
-    uint16_t can_age;   /* periods since the last fresh frame, saturating at 65535 */
-    uint16_t can_lost;  /* frames lost (alive counter skips) since init, saturating at 65535 */
+    int16_t can_speed;      /* engine_speed_can of the last fresh frame, raw interface format */
+    int16_t can_torque;     /* engine_torque_can of the last fresh frame, raw interface format */
+    uint16_t can_age;       /* periods since the last fresh frame, saturating at 65535 */
+    uint16_t can_lost;      /* frames lost (alive counter skips) since init, saturating at 65535 */
+    clutch_friction_t fric; /* TDC friction observer, at t (strategy tdc) */
+    int16_t gearbox[CLUTCH_RATE_N]; /* gearbox speeds of the last LAG_STEPS + 1 periods, raw
+                                       interface format */
+    int16_t fric_value; /* engine_speed_can of the friction observer's last sample or reset, raw */
+    uint16_t gentle_k;  /* periods spent in the gentle close */
+    uint8_t strategy;   /* STRATEGY_* of this launch, taken from clutch_cal.strategy while idle and
+                           open */
+    uint8_t gentle;     /* 1: the gentle close may run (set at the switch to phase 2) */
+    uint8_t gearbox_head; /* next gearbox slot to overwrite */
+    uint8_t gearbox_n;    /* gearbox speeds held, saturating at CLUTCH_RATE_N */
 } clutch_ctrl_t;
 
 /**

@@ -155,15 +155,17 @@ static int32_t trilinear(const int32_t s[8], int32_t we, int32_t wc, int32_t wt)
     return cf_lerp(cf_lerp(c00, c01, wc), cf_lerp(c10, c11, wc), we);
 }
 
-void clutch_interp_traj(const clutch_cell_t *cell, uint16_t k, int32_t *gamma_c_ref,
-                        int32_t *y1_ref)
+void clutch_interp_traj_at(const clutch_cell_t *cell, uint16_t k_c, uint16_t k_y,
+                           int32_t *gamma_c_ref, int32_t *y1_ref)
 {
     uint16_t ie;
     uint16_t ic;
     int32_t we;
     int32_t wc;
-    uint16_t it;
-    int32_t wt;
+    uint16_t itc;
+    int32_t wtc;
+    uint16_t ity;
+    int32_t wty;
     int32_t g[8];
     int32_t y[8];
     uint32_t de;
@@ -172,22 +174,27 @@ void clutch_interp_traj(const clutch_cell_t *cell, uint16_t k, int32_t *gamma_c_
     /* Gamma_cf in the internal format of Gamma_c* (the torque format), clamped to the grid. */
     int32_t gcf = clamp32(cell->gcf, GCF_MIN, GCF_MAX);
     safe_cell(cell, &ie, &ic, &we, &wc);
-    time_pos(k, &it, &wt);
+    time_pos(k_c, &itc, &wtc);
+    time_pos(k_y, &ity, &wty);
     for (de = 0U; de < 2U; de++) {
         for (dc = 0U; dc < 2U; dc++) {
             for (dt = 0U; dt < 2U; dt++) {
                 uint32_t n = (de * 4U) + (dc * 2U) + dt;
-                uint32_t kt = (uint32_t)it + dt;
-                if (kt < CLUTCH_NT) {
-                    g[n] = gamma_c_opt_at((uint32_t)ie + de, (uint32_t)ic + dc, kt);
-                    y[n] = y1_opt_at((uint32_t)ie + de, (uint32_t)ic + dc, kt);
-                } else {
-                    g[n] = gcf; /* t_s: the equilibrium (3), Gamma_cf and zero slip */
-                    y[n] = 0;
-                }
+                uint32_t kc = (uint32_t)itc + dt;
+                uint32_t ky = (uint32_t)ity + dt;
+                /* Past t_{N-1}: t_s, the equilibrium (3), Gamma_cf and zero slip. */
+                g[n] = (kc < CLUTCH_NT) ? gamma_c_opt_at((uint32_t)ie + de, (uint32_t)ic + dc, kc)
+                                        : gcf;
+                y[n] = (ky < CLUTCH_NT) ? y1_opt_at((uint32_t)ie + de, (uint32_t)ic + dc, ky) : 0;
             }
         }
     }
-    *gamma_c_ref = trilinear(g, we, wc, wt);
-    *y1_ref = trilinear(y, we, wc, wt);
+    *gamma_c_ref = trilinear(g, we, wc, wtc);
+    *y1_ref = trilinear(y, we, wc, wty);
+}
+
+void clutch_interp_traj(const clutch_cell_t *cell, uint16_t k, int32_t *gamma_c_ref,
+                        int32_t *y1_ref)
+{
+    clutch_interp_traj_at(cell, k, k, gamma_c_ref, y1_ref);
 }

@@ -46,7 +46,8 @@ int32_t clutch_interp_y10(const clutch_cell_t *cell);
 /**
  * @brief The optimal trajectory at t = k * 0.005 s after activation.
  *
- * Past the end of the table the last sample is held.
+ * Over the last table step, [t_{N-1}, t_s), both move linearly to the end of the
+ * problem, Gamma_cf and zero slip; from t_s on they hold it.
  * @param cell a cell from clutch_interp_cell() (any stored value is clamped first)
  * @param k controller periods since activation [1]
  * @param[out] gamma_c_ref optimal clutch torque Gamma_c*(t), int32_t Q21 [N m]
@@ -54,5 +55,17 @@ int32_t clutch_interp_y10(const clutch_cell_t *cell);
  */
 void clutch_interp_traj(const clutch_cell_t *cell, uint16_t k, int32_t *gamma_c_ref,
                         int32_t *y1_ref);
+
+/**
+ * @brief Gamma_c* and y1* of two instants of the same trajectory (clutch_interp_traj() has k_c =
+ * k_y): the TDC strategy's command leads the slip it tracks by the actuator lag.
+ * @param cell a cell from clutch_interp_cell() (any stored value is clamped first)
+ * @param k_c controller periods since activation of Gamma_c* [1]
+ * @param k_y controller periods since activation of y1* [1]
+ * @param[out] gamma_c_ref optimal clutch torque Gamma_c*(k_c T), int32_t Q21 [N m]
+ * @param[out] y1_ref optimal slip y1*(k_y T), int32_t Q19 [rad/s]
+ */
+void clutch_interp_traj_at(const clutch_cell_t *cell, uint16_t k_c, uint16_t k_y,
+                           int32_t *gamma_c_ref, int32_t *y1_ref);
 
 #endif /* CLUTCH_INTERP_H */

@@ -155,17 +155,19 @@ class ProbedTwin(Twin):
         return super().stab(y1, y1_ref)
 
     # supervisor
-    def _idle(self, s: Ctrl, pedal: int, y1: int, omega_pred: int) -> None:
+    def _idle(self, s: Ctrl, pedal: int, y1: int, y1_fric: int, omega_pred: int) -> None:
         self.probe.see("y1", y1)
-        super()._idle(s, pedal, y1, omega_pred)
+        super()._idle(s, pedal, y1, y1_fric, omega_pred)
 
-    def _open_loop(self, s: Ctrl, pedal: int, y1: int, omega_pred: int) -> None:
+    def _open_loop(self, s: Ctrl, pedal: int, y1_paper: int, y1_fric: int, omega_pred: int) -> None:
         c = self.c
+        tdc = self.is_tdc(s)
         gamma_e = self.launch_lookup(pedal, "engine")
-        gamma_c_hat = sat(s.obs.gamma_c_hat, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
-        self.probe.see("y1", y1)
+        gamma_c_hat = self.fric_torque(s) if tdc else sat(s.obs.gamma_c_hat, c["TORQUE_STATE_MIN"],
+                                                           c["TORQUE_STATE_MAX"])
+        self.probe.see("y1", y1_fric if tdc else y1_paper)
         self.probe.see("dgamma_c", gamma_c_hat - shr_rnd(gamma_e * c["CF_RATIO"], c["CF_RATIO_SHIFT"]))
-        super()._open_loop(s, pedal, y1, omega_pred)
+        super()._open_loop(s, pedal, y1_paper, y1_fric, omega_pred)
 
     def k_corr_of(self, cmd: int, est: int) -> int:
         if est > 0:
@@ -178,13 +180,19 @@ class ProbedTwin(Twin):
                     rem -= part
         return super().k_corr_of(cmd, est)
 
-    def _optimal(self, s: Ctrl, pedal: int, y1: int, omega_pred: int) -> None:
+    def _optimal(self, s: Ctrl, pedal: int, y1_paper: int, y1_fric: int, omega_pred: int) -> None:
         c = self.c
+        tdc = self.is_tdc(s)
+        y1 = y1_fric if tdc else y1_paper
         self.probe.see("y1", y1)
         if s.k < c["HORIZON_STEPS"] and omega_pred >= c["STALL_GUARD"]:
-            gamma_c_ref, y1_ref = Twin.interp_traj(self, s.cell, s.k)
-            k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])
+            if tdc:
+                gamma_c_ref, y1_ref = Twin.interp_traj(self, s.cell, (s.k + c["LAG_STEPS"]) & 0xFFFF, s.k)
+                k_corr = sat(Twin.k_corr_of(self, c["FRIC_ONE"], self.fric_f(s)), c["KCORR_MIN"], c["KCORR_MAX"])
+            else:
+                gamma_c_ref, y1_ref = Twin.interp_traj(self, s.cell, s.k)
+                k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])
             self.probe.see("k_corr_times_gamma_c_ref", k_corr * gamma_c_ref)
             self.probe.see("cmd", shr_rnd(k_corr * gamma_c_ref, 14) + Twin.stab(self, y1, y1_ref))
-        super()._optimal(s, pedal, y1, omega_pred)
+        super()._optimal(s, pedal, y1_paper, y1_fric, omega_pred)
 

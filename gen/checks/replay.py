@@ -17,7 +17,7 @@ from pathlib import Path
 from gen.checks.ranges import ProbedTwin, RangeProbe
 from gen.codegen import layout
 from gen.codegen.spectypes import Spec
-from gen.codegen.toolchain import run
+from gen.codegen.toolchain import array_lengths, run
 from gen.twins.twin import Cell, Ctrl, Delay, Observer, Twin, flatten, unflatten
 
 
@@ -51,7 +51,7 @@ def replay_trace(lines: Iterator[str], tw: Twin, *, max_steps: int | None = None
     replays only the beginning of each fuzz input (the rest of it is skipped).
     """
     res = ReplayResult()
-    n_line = tw.delay_steps if tw.delay_steps else 1
+    lengths = array_lengths(tw.spec)
     ins = [s["name"] for s in tw.spec["inputs"]]
     outs = [s["name"] for s in tw.spec["outputs"]]
     s: Ctrl | None = None
@@ -88,12 +88,12 @@ def replay_trace(lines: Iterator[str], tw: Twin, *, max_steps: int | None = None
                 bad(where, f"step {x}: the state after it differs between C and twin (twin {s})")
         elif tag == "P":
             res.state_checks += 1
-            c = unflatten(Ctrl, list(map(int, rest.split())), n_line)
+            c = unflatten(Ctrl, list(map(int, rest.split())), lengths)
             if s != c:
                 bad(where, f"state after an operation: C {c} != twin {s}")
                 s = c
         elif tag == "S":
-            s = unflatten(Ctrl, list(map(int, rest.split())), n_line)
+            s = unflatten(Ctrl, list(map(int, rest.split())), lengths)
         elif tag == "I":
             s = tw.ctrl_init()
         elif tag == "A":
@@ -121,7 +121,7 @@ def _block(tw: Twin, tag: str, a: list[int]) -> list[int]:
         return flatten(tw.interp_cell(a[0], a[1]))
     if tag == "BT":
         n = len(layout.CELL.fields)
-        cell = unflatten(Cell, a[:n], 0)
+        cell = unflatten(Cell, a[:n], {})
         return [tw.interp_y10(cell), *tw.interp_traj(cell, a[n])]
     if tag == "BO":
         o = Observer(a[0], a[1])

@@ -20,6 +20,7 @@ from collections.abc import Callable
 
 from gen.codegen import layout
 from gen.codegen.fixedpoint import CTYPES
+from gen.codegen.friction_spec import STRATEGIES
 from gen.codegen.spectypes import CalEntry, Const, LaunchTables, Signal
 from gen.offline.design import ControllerDesign
 
@@ -42,6 +43,7 @@ def _factors(d: ControllerDesign, consts: dict[str, Const], fs: int, ft: int) ->
         "weight": 2.0**-15, "speed": 2.0**-fs, "torque": 2.0**-ft, "torque_step": 2.0**-ft / d.period,
         "kcorr": 2.0**-14, "ratio": 2.0 ** -consts["FALLBACK_RATIO_SHIFT"]["value"],
         "stab_gain": 2.0 ** -(ft - fs + consts["STAB_KP_SHIFT"]["value"]), "periods": d.period,
+        "choice": 1.0,
     }
 
 
@@ -52,6 +54,7 @@ def _formats(consts: dict[str, Const], fs: int, ft: int) -> dict[str, str]:
         "kcorr": "Q14", "ratio": f"Q{consts['FALLBACK_RATIO_SHIFT']['value']}",
         "stab_gain": f"gain from speed Q{fs} to torque Q{ft} with shift STAB_KP_SHIFT = "
                      f"{consts['STAB_KP_SHIFT']['value']}", "periods": "controller periods",
+        "choice": ", ".join(f"{i} {name}" for i, name in enumerate(STRATEGIES)),
     }
 
 
@@ -67,6 +70,7 @@ def _limits(d: ControllerDesign, pedal: Signal, can_period: float) -> dict[str, 
         "speed_max": lambda f: d.speed_max, "step_weight": lambda f: f, "step_min": lambda f: f,
         "step_max": lambda f: d.clamp_torque / d.period, "kcorr_top": lambda f: KCORR_TOP * f,
         "kp_max": lambda f: kp_max(d), "one_period": lambda f: f, "timeout_max": lambda f: TIMEOUT_TOP * f,
+        "strategy_max": lambda f: float(len(STRATEGIES) - 1),
     }
 
 

@@ -15,20 +15,23 @@ G e / b, is a bounded long division (no division instruction, Cortex-M0).
 
 Formats: speeds and the S increments (rad/s per unit f) are the internal speed format
 Q fs, torques Q ft, f Q14 in [1 / k_corr_max, 1 / k_corr_min], the gains K_w and G Q15.
-No supervisor calls the block yet: :func:`gen.codegen.render.render_friction` renders it on
-its own and the tests verify it there (bit for bit against
-:class:`gen.twins.twin.FrictionTwin`, and Eva).
+The supervisor runs it when its strategy is the TDC one (``controller.strategy``); its
+constants and ranges join the spec's, and its gain tables are ``spec["friction"]``.
+:func:`tdc_consts` adds the supervisor's own constants of that strategy: the table lead, the
+gentle close's lock ramp and its bounds.
 """
 
 from __future__ import annotations
 
-from typing import TypedDict
+from typing import TYPE_CHECKING
 
 from gen.codegen.fixedpoint import q
-from gen.codegen.spec import Builder
-from gen.codegen.spectypes import Const, Range, Spec
+from gen.codegen.spectypes import FrictionSpec
 from gen.offline.design import ControllerDesign
-from gen.offline.friction import A_MIN, M_LAST
+from gen.offline.friction import A_MIN, GENTLE_MAX, LOCK_RATE, M_LAST
+
+if TYPE_CHECKING:
+    from gen.codegen.spec import Builder
 
 #: Fraction bits of f (as k_corr's Q14).
 FRICTION_FRAC = 14
@@ -40,30 +43,16 @@ STEP_BITS = 17
 N_MAX = 31
 
 
-class FrictionSpec(TypedDict):
-    """The block's constants, ranges and gain tables (Q15), and its window length ``n`` [periods]."""
-
-    consts: dict[str, Const]
-    ranges: list[Range]
-    k_w: list[int]
-    g_f: list[int]
-    n: int
-    m_last: int
-    act_lag: float
-    meas_steps: int
-
-
-def friction_spec(d: ControllerDesign, spec: Spec) -> FrictionSpec:
-    """The block's description for the firmware of ``spec``; OverflowError when it does not fit."""
+def friction_consts(b: Builder, d: ControllerDesign, fs: int, ft: int, shared: tuple[str, ...]) -> FrictionSpec:
+    """The block's constants and ranges into b (speeds Q fs, torques Q ft), its tables and the names of
+    the constants clutch_friction.c defines (those not in ``shared``) returned; OverflowError when it does
+    not fit."""
     sched = d.friction
     n = sched.meas_steps
     if not 1 <= n <= N_MAX:
         raise OverflowError(f"constant FRIC_N = {n}: the window must hold 1 to {N_MAX} controller periods")
-    fs, ft = spec["fmt"]["speed"]["frac"], spec["fmt"]["torque"]["frac"]
-    c0 = spec["consts"]
-    sm, tm = c0["SPEED_STATE_MAX"]["value"], c0["TORQUE_STATE_MAX"]["value"]
-    b = Builder()
     c, r = b.consts, b.ranges
+    sm, tm = c.items["SPEED_STATE_MAX"]["value"], c.items["TORQUE_STATE_MAX"]["value"]
     T, J_e = d.period, d.J_e
     lag = sched.act_lag * (1.0 - sched.act_decay)  # int of the lag's transient over a period [s]
     c.add("FRIC_M_LAST", M_LAST, "uint32_t", "last entry of the gain schedule")
@@ -76,7 +65,8 @@ def friction_spec(d: ControllerDesign, spec: Spec) -> FrictionSpec:
     c.add("FRIC_ONE", q(1.0, FRICTION_FRAC), "int32_t", "f = 1, Q14")
     b.gain("friction", "FRIC_ACT", 1.0 - sched.act_decay, ft, ft, tm, "1",
            "1 - exp(-T / tau_a): the actuator lag's step under a held command")
-    b.gain("friction", "FRIC_T_JE", T / J_e, ft, fs, tm, "rad/s per N m", "T / J_e")
+    # Its input is a torque of the state's range, or (the TDC strategy's slip rate) a difference of two.
+    b.gain("friction", "FRIC_T_JE", T / J_e, ft, fs, 2 * tm, "rad/s per N m", "T / J_e")
     b.gain("friction", "FRIC_LAG_JE", lag / J_e, ft, fs, tm, "rad/s per N m",
            "tau_a (1 - exp(-T / tau_a)) / J_e: the lag's transient over a period")
     u_max = -(-(c.items["FRIC_T_JE"]["value"] * tm) >> c.items["FRIC_T_JE_SHIFT"]["value"]) + 1
@@ -104,8 +94,50 @@ def friction_spec(d: ControllerDesign, spec: Spec) -> FrictionSpec:
     r.add("friction", "omega_new", "int64_t", fs, "rad/s", -sm - 2 * sm - (2 * f_max * n * ds_max >> FRICTION_FRAC) - 1,
           sm + 2 * sm + (2 * f_max * n * ds_max >> FRICTION_FRAC) + 1, "omega_hat + dw - df B, before saturation")
     return {
-        "consts": b.consts.items, "ranges": [row.as_dict() for row in b.ranges.rows],
+        "consts": [name for name in c.items if name.startswith("FRIC_") and name not in shared],
         "k_w": k_w, "g_f": g_f, "n": n, "m_last": M_LAST, "act_lag": sched.act_lag,
-        "meas_steps": sched.meas_steps,
     }
 
+
+
+#: The supervisor's strategies: the value of ``clutch_cal.strategy`` and ``clutch_ctrl_t.strategy``.
+STRATEGIES = ("paper", "tdc")
+#: Largest |slip rate| the gentle close computes with, per period [rad/s]: 64 rad/s a period is 12,800
+#: rad/s^2 at 5 ms, past any driveline; beyond it the lock ramp saturates at the close rate either way.
+V_MAX = 64.0
+
+
+def tdc_consts(b: Builder, d: ControllerDesign, fs: int, ft: int) -> None:
+    """The supervisor's constants of the TDC strategy (gen/twins/friction.py): the table lead, the
+    gentle close's lock ramp r = J_s (a_lock^2 - v^2) / (2 y) per period, and its bounds."""
+    c, r = b.consts, b.ranges
+    T = d.period
+    for i, name in enumerate(STRATEGIES):
+        c.add(f"STRATEGY_{name.upper()}", i, "uint32_t", f"clutch_cal.strategy of the {name!r} controller")
+    lag = round(d.friction.act_lag / T)
+    c.add("LAG_STEPS", lag, "uint32_t", "the nominal actuator lag tau_a in periods: the command's lead in phase 2")
+    c.add("GENTLE_STEPS", round(GENTLE_MAX / T), "uint32_t", f"longest gentle close ({GENTLE_MAX:g} s) in periods")
+    c.add("LOCK_STEP", q(LOCK_RATE * T, fs), "int32_t",
+          f"the lock slip rate a_lock = {LOCK_RATE:g} rad/s^2 times T: per period, Q{fs}")
+    c.add("GENTLE_SLIP", q(d.J_s * LOCK_RATE**2 / (2.0 * d.close_rate), fs), "int32_t",
+          f"slip J_s a_lock^2 / (2 close_rate) under which the gentle close hands over to phase 3's, Q{fs}")
+    c.add("GENTLE_K", q(d.J_s / (2.0 * T), ft), "int32_t", f"J_s / (2 T) [N m per rad/s], Q{ft}")
+    c.add("GENTLE_V_MAX", q(V_MAX, fs), "int32_t", f"bound of the slip rate per period, Q{fs}")
+    close = c.items["CLOSE_STEP"]["value"]
+    bits = close.bit_length()
+    c.add("GENTLE_BITS", bits, "uint32_t", "quotient bits of the lock ramp's long division: CLOSE_STEP fits")
+    c.add("GENTLE_STEP_MAX", close, "int32_t", f"bound of the lock ramp's step: the close rate {d.close_rate:g} N m/s "
+          f"of the vehicle file, per period, Q{ft}")
+    c.shift("GENTLE_SHIFT", fs, f"a square of two Q{fs} speeds back to Q{fs}")
+    sm_if = q(d.speed_max, fs)
+    b.gain("ctrl", "RATE_INV", 1.0 / max(1, lag), fs, fs, 2 * sm_if, "1",
+           "1 / the gearbox speed's difference span in periods")
+    vmax = c.items["GENTLE_V_MAX"]["value"]
+    v_sq = (vmax * vmax) >> fs
+    r.add("ctrl", "gentle_v", "int32_t", fs, "rad/s", -vmax, vmax, "slip rate per period, clamped")
+    r.add("ctrl", "gentle_num", "int64_t", 2 * fs, "rad/s", -vmax * vmax, vmax * vmax, "a_lock^2 - v^2, per period^2")
+    r.product("ctrl", "gentle_dividend", (0, v_sq + 1), (0, c.items["GENTLE_K"]["value"]), fs + ft, "N m",
+              "|a_lock^2 - v^2| back to Q fs, times J_s / (2 T)")
+    y_max = c.items["SPEED_STATE_MAX"]["value"] + sm_if  # the slip's bound: the estimate less the gearbox speed
+    r.product("ctrl", "gentle_part", (1, y_max), (1, 2**bits), fs + ft, "N m",
+              "the slip times the quotient bit tried")

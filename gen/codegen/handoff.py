@@ -22,7 +22,14 @@ from typing import Any
 from gen.codegen.layout import CAL_GLOBAL, CAL_STRUCT
 from gen.codegen.render import context, environment
 from gen.codegen.spectypes import Design, Spec, Table
-from gen.codegen.toolchain import CPPCHECK_PLATFORM, STRICT_FLAGS, STRICT_WARNINGS, TARGETS, struct_layout
+from gen.codegen.toolchain import (
+    CPPCHECK_PLATFORM,
+    STRICT_FLAGS,
+    STRICT_WARNINGS,
+    TARGETS,
+    array_lengths,
+    struct_layout,
+)
 
 #: The documents this module renders, in the order of the README's file list.
 HANDOFF_FILES = ("README.md", "clutch.a2l", "DEVIATIONS.md")
@@ -179,7 +186,7 @@ def handoff_context(spec: Spec, file_names: list[str]) -> dict[str, Any]:
                         "t": float(axes["t"]["dt"])}
     ctx["datatype"] = A2L_DATATYPE
     ctx["phase_docs"] = phase_docs(spec["design"])
-    ctx["memory"] = struct_layout(int(spec["design"]["delay_steps"]), len(spec["launch"]["pedal"]))
+    ctx["memory"] = struct_layout(array_lengths(spec))
     cal_offsets = ctx["memory"][CAL_STRUCT]["offsets"]
     axes_of = {e["axis"] for e in spec["cal"]}
     ctx["cal_view"] = [{**e, "offset": cal_offsets[e["name"]], "datatype": A2L_DATATYPE[e["ctype"]],

@@ -123,8 +123,6 @@ DELAY = Struct("clutch_delay_t", "clutch_predictor.h", (
 ), width=35)
 
 #: The C macro of the friction observer's window length (``clutch_friction.h``).
-#: The friction observer (issue 9's candidate) is a block of its own, rendered and verified on its own
-#: (:func:`gen.codegen.render.render_friction`); no supervisor calls it yet, so it is not in :data:`STRUCTS`.
 FRIC_LENGTH = "CLUTCH_FRIC_N"
 
 FRICTION = Struct("clutch_friction_t", "clutch_friction.h", (
@@ -143,6 +141,10 @@ FRICTION = Struct("clutch_friction_t", "clutch_friction.h", (
     Field("b_valid", "uint8_t", "1: b_acc starts at the last sample's instant"),
 ), width=34)
 
+#: The C macro of the gearbox speed history's length (``clutch_ctrl.h``): the span of the slip rate
+#: the gentle close differentiates, plus one.
+RATE_LENGTH = "CLUTCH_RATE_N"
+
 CTRL = Struct("clutch_ctrl_t", "clutch_ctrl.h", (
     Field("obs", OBSERVER.name, "Theorem 1 observer, at t - tau_0"),
     Field("delay", DELAY.name, "engine torque estimates awaiting alignment"),
@@ -159,10 +161,19 @@ CTRL = Struct("clutch_ctrl_t", "clutch_ctrl.h", (
     Field("can_torque", "int16_t", "engine_torque_can of the last fresh frame, raw interface format"),
     Field("can_age", "uint16_t", "periods since the last fresh frame, saturating at 65535"),
     Field("can_lost", "uint16_t", "frames lost (alive counter skips) since init, saturating at 65535"),
+    Field("fric", "clutch_friction_t", "TDC friction observer, at t (strategy tdc)"),
+    Field("gearbox", "int16_t", "gearbox speeds of the last LAG_STEPS + 1 periods, raw interface format",
+          length=RATE_LENGTH),
+    Field("fric_value", "int16_t", "engine_speed_can of the friction observer's last sample or reset, raw"),
+    Field("gentle_k", "uint16_t", "periods spent in the gentle close"),
+    Field("strategy", "uint8_t", "STRATEGY_* of this launch, taken from clutch_cal.strategy while idle and open"),
+    Field("gentle", "uint8_t", "1: the gentle close may run (set at the switch to phase 2)"),
+    Field("gearbox_head", "uint8_t", "next gearbox slot to overwrite"),
+    Field("gearbox_n", "uint8_t", "gearbox speeds held, saturating at CLUTCH_RATE_N"),
 ), width=25)
 
 #: The state structs, every one after the structs it contains (the order of a C declaration).
-STRUCTS: tuple[Struct, ...] = (CELL, OBSERVER, DELAY, CTRL)
+STRUCTS: tuple[Struct, ...] = (CELL, OBSERVER, DELAY, FRICTION, CTRL)
 BY_NAME = {s.name: s for s in STRUCTS}
 
 
@@ -310,6 +321,9 @@ CAL_MEMBERS: tuple[CalMember, ...] = (
               "time without a fresh engine frame (alive counter unmoved) that is a CAN timeout"),
     CalMember("abort_step", "int32_t", "torque_step", "N m/s", "ABORT_STEP", "step_min", "step_max",
               "clutch torque rate of an aborted launch (phase 5), opening the clutch"),
+    CalMember("strategy", "uint8_t", "choice", "1", "STRATEGY", "0", "strategy_max",
+              "the controller a launch runs: 0 the paper's, 1 the TDC friction observer's; taken at the start of "
+              "each launch"),
 )
 #: The calibration struct and its global.
 CAL_STRUCT, CAL_GLOBAL = "clutch_cal_t", "clutch_cal"

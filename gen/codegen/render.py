@@ -22,8 +22,8 @@ import jinja2
 
 from gen.codegen.cformat import column_limit, format_c
 from gen.codegen.fixedpoint import CTYPES
-from gen.codegen.friction_spec import FRICTION_FRAC, STEP_BITS, FrictionSpec
-from gen.codegen.layout import BY_NAME, FRICTION, LAUNCH_LENGTH
+from gen.codegen.friction_spec import STEP_BITS
+from gen.codegen.layout import BY_NAME, LAUNCH_LENGTH
 from gen.codegen.spectypes import Const, Range, Spec
 
 #: The templates: package data ``gen.templates`` (the repository's top-level ``templates/``).
@@ -33,7 +33,7 @@ C_TEMPLATES = (
     "clutch_fixed.h", "clutch_consts.h", "clutch_cal.h", "clutch_cal.c",
     "clutch_tables.h", "clutch_tables.c", "clutch_interp.h", "clutch_interp.c",
     "clutch_observer.h", "clutch_observer.c", "clutch_predictor.h", "clutch_predictor.c",
-    "clutch_stab.h", "clutch_stab.c", "clutch_ctrl.h", "clutch_ctrl.c",
+    "clutch_stab.h", "clutch_stab.c", "clutch_friction.h", "clutch_friction.c", "clutch_ctrl.h", "clutch_ctrl.c",
 )
 
 
@@ -102,12 +102,13 @@ def context(spec: Spec) -> dict[str, Any]:
     ctx["gen"] = spec["generator"]
     f = spec["fmt"]
     ctx["fmt"] = {"speed": _Fmt(f["speed"]), "torque": _Fmt(f["torque"]), "weight": _Fmt(f["weight"]),
-                  "kcorr": _Fmt(f["kcorr"])}
+                  "kcorr": _Fmt(f["kcorr"]), "friction": _Fmt(f["friction"])}
     ctx["cdef"] = _cdef(spec["consts"])
     ctx["c_init"] = c_init
     ctx["t_step_cells"] = spec["design"]["t_step_cells"]
     ctx["structs"] = BY_NAME
     ctx["cal_length"] = LAUNCH_LENGTH
+    ctx["friction_step_bits"] = STEP_BITS
     return ctx
 
 
@@ -117,28 +118,6 @@ def render_c(spec: Spec) -> dict[str, bytes]:
     ctx = context(spec)
     out: dict[str, bytes] = {}
     for name in C_TEMPLATES:
-        template = f"c/{name}.j2"
-        out[name] = format_c(name, env.get_template(template).render(ctx, template=template)).encode()
-    return out
-
-
-#: The friction observer block (issue 9's candidate), rendered on its own: no supervisor calls it yet.
-FRICTION_TEMPLATES = ("clutch_friction.h", "clutch_friction.c")
-
-
-def render_friction(spec: Spec, friction: FrictionSpec) -> dict[str, bytes]:
-    """The friction observer's header and source, for the firmware of ``spec`` (they include its
-    clutch_fixed.h and clutch_consts.h)."""
-    env = environment()
-    ctx = context(spec)
-    ctx["consts"] = {**spec["consts"], **friction["consts"]}
-    ctx["cdef"] = _cdef(ctx["consts"])
-    ctx["fmt"]["friction"] = _Fmt({"ctype": "int32_t", "frac": FRICTION_FRAC, "unit": "1"})
-    ctx["structs"] = {**BY_NAME, FRICTION.name: FRICTION}
-    ctx["friction"] = friction
-    ctx["friction_step_bits"] = STEP_BITS
-    out: dict[str, bytes] = {}
-    for name in FRICTION_TEMPLATES:
         template = f"c/{name}.j2"
         out[name] = format_c(name, env.get_template(template).render(ctx, template=template)).encode()
     return out
@@ -158,6 +137,7 @@ RANGE_BLOCKS = {
     "observer": "clutch_observer.c: clutch_observer_step",
     "predictor": "clutch_predictor.c: clutch_predict",
     "stab": "clutch_stab.c: clutch_stab",
+    "friction": "clutch_friction.c: clutch_friction_propagate, clutch_friction_sample",
     "ctrl": "clutch_ctrl.c: clutch_ctrl_step and its phases",
 }
 

@@ -31,6 +31,7 @@ import numpy as np
 from gen.codegen import layout
 from gen.codegen.calibration import KCORR_TOP, cal_entries, kp_max
 from gen.codegen.fixedpoint import CTYPES, Fmt, RangeTable, frac_bits, q
+from gen.codegen.friction_spec import FRICTION_FRAC, STRATEGIES, friction_consts, tdc_consts
 from gen.codegen.layout import INPUTS, OUTPUTS, Phase, phases
 from gen.codegen.quantise import QuantisedTables
 from gen.codegen.spectypes import Const, LaunchTables, Signal, Spec, Table
@@ -334,12 +335,15 @@ def _can_consts(b: Builder, veh: Vehicle, d: ControllerDesign, ft: int) -> None:
 #: Constants that more than one C source uses: defined once, in clutch_consts.h.
 SHARED_CONSTS = (
     "CF_RATIO", "CF_RATIO_SHIFT", "HORIZON_STEPS",
-    "SPEED_STATE_MIN", "SPEED_STATE_MAX", "TORQUE_STATE_MIN", "TORQUE_STATE_MAX",
+    "SPEED_STATE_MIN", "SPEED_STATE_MAX", "TORQUE_STATE_MIN", "TORQUE_STATE_MAX", "FRIC_ONE",
+    "FRIC_F_MIN", "FRIC_F_MAX", "FRIC_T_JE", "FRIC_T_JE_SHIFT",
 )
 #: Constants private to clutch_ctrl.c.
 CTRL_CONSTS = (
     "IN_SPEED_SCALE", "IN_TORQUE_SCALE", "OUT_TORQUE_SHIFT", "OUT_SPEED_SHIFT",
     "ENGINE_CMD_MAX", "ACT_DG_MIN", "KCORR_ONE", "FALLBACK_RATIO_SHIFT", "CAN_COUNTER_MASK", "CAN_COUNTER_NONE",
+    "STRATEGY_PAPER", "STRATEGY_TDC", "LAG_STEPS", "GENTLE_STEPS", "LOCK_STEP", "GENTLE_SLIP", "GENTLE_K",
+    "GENTLE_V_MAX", "GENTLE_BITS", "GENTLE_STEP_MAX", "GENTLE_SHIFT", "RATE_INV", "RATE_INV_SHIFT",
 )
 
 
@@ -353,7 +357,9 @@ KEY_OF = (
     ("CAN_TIMEOUT", "can.timeout"), ("FALLBACK_RATIO", "controller.fallback_ratio"),
     ("STALL", "controller.stall_guard"), ("LAUNCH", "launch"), ("KCORR", "stabiliser.k_corr_max"),
     ("CLAMP", "controller.clamp_torque"), ("LOCK_SLIP", "controller.lock_slip"), ("PEDAL_ON", "controller.pedal_on"),
-    ("OPEN_LOOP", "controller.open_loop_timeout"),
+    ("OPEN_LOOP", "controller.open_loop_timeout"), ("FRIC_", "plant.actuator_lag"),
+    ("GENTLE", "controller.close_rate"), ("LAG_STEPS", "plant.actuator_lag"), ("RATE_INV", "plant.actuator_lag"),
+    ("LOCK_STEP", "controller.period"), ("STRATEGY", "controller.strategy"), ("friction.", "controller.speed_max"),
     ("CAN_TIMEOUT", "can.timeout"),
     ("interp.", "controller.speed_max"), ("observer.", "controller.speed_max"), ("predictor.", "controller.speed_max"),
     ("stab.", "controller.speed_max"), ("ctrl.", "controller.torque_max"),
@@ -390,6 +396,10 @@ def _build_spec(veh: Vehicle, d: ControllerDesign, qt: QuantisedTables, version:
     _stab_consts(b, d, fs, ft)
     launch = _ctrl_consts(b, veh, d, inputs, outputs, fs, ft)
     _can_consts(b, veh, d, ft)
+    friction = friction_consts(b, d, fs, ft, SHARED_CONSTS)
+    tdc_consts(b, d, fs, ft)
+    b.consts.add("STRATEGY", STRATEGIES.index(d.strategy), "uint32_t",
+                 f"the controller a launch runs, {d.strategy!r} (controller.strategy)")
     ge, dg = veh.grid.gamma_e0, veh.grid.dgamma_c
     ob = d.observer
     return {
@@ -416,6 +426,7 @@ def _build_spec(veh: Vehicle, d: ControllerDesign, qt: QuantisedTables, version:
             "torque": {"ctype": "int32_t", "frac": ft, "unit": "N m"},
             "weight": {"ctype": "int32_t", "frac": WEIGHT_FRAC, "unit": "1"},
             "kcorr": {"ctype": "int32_t", "frac": KCORR_FRAC, "unit": "1"},
+            "friction": {"ctype": "int32_t", "frac": FRICTION_FRAC, "unit": "1"},
         },
         "consts": b.consts.items,
         "shared_consts": list(SHARED_CONSTS),
@@ -437,7 +448,9 @@ def _build_spec(veh: Vehicle, d: ControllerDesign, qt: QuantisedTables, version:
             "stall_margin": d.stall_margin, "fallback_rate": d.fallback_rate,
             "abort_rate": d.abort_rate, "can_timeout": d.can_timeout, "can_period": veh.can.period,
             "can_timeout_steps": round(d.can_timeout / d.period),
+            "strategy": d.strategy, "lag_steps": round(d.friction.act_lag / d.period),
         },
+        "friction": friction,
     }
 
 

@@ -105,12 +105,14 @@ class Format(TypedDict):
 
 
 class Formats(TypedDict):
-    """The internal formats: speeds [rad/s], torques [N m], Q15 weights and the Q14 correction [1]."""
+    """The internal formats: speeds [rad/s], torques [N m], Q15 weights, the Q14 correction and the Q14
+    friction factor [1]."""
 
     speed: Format
     torque: Format
     weight: Format
     kcorr: Format
+    friction: Format
 
 
 class Const(TypedDict):
@@ -207,6 +209,20 @@ class Design(TypedDict):
     can_timeout: float
     can_period: float
     can_timeout_steps: int
+    strategy: str
+    lag_steps: int
+
+
+class FrictionSpec(TypedDict):
+    """The block's gain tables (Q15), its window length ``n`` [periods], the schedule's last entry and the
+    nominal actuator lag ``act_lag`` [s] (see :mod:`gen.codegen.friction_spec`)."""
+
+    consts: list[str]
+    k_w: list[int]
+    g_f: list[int]
+    n: int
+    m_last: int
+    act_lag: float
 
 
 class Spec(TypedDict):
@@ -238,3 +254,4 @@ class Spec(TypedDict):
     cal: list[CalEntry]
     ranges: list[Range]
     design: Design
+    friction: FrictionSpec

@@ -22,6 +22,7 @@ from typing import Any
 
 from gen.codegen import layout
 from gen.codegen.render import render_harness
+from gen.codegen.spectypes import Spec
 from gen.errors import ToolError
 
 #: The C standard and the warning set of every build of the firmware; warnings are errors.
@@ -127,37 +128,44 @@ def compile_firmware(fw_dir: Path, obj_dir: Path, extra: Sequence[str] = (), cc:
 # --------------------------------------------------------------------------- the cffi declarations
 
 
-def cdef(delay_steps: int | None = None, launch_n: int | None = None) -> str:
+def array_lengths(spec: Spec) -> dict[str, int]:
+    """{C macro: length} of every array of the state and calibration structs of spec's firmware."""
+    return {layout.DELAY_LENGTH: max(int(spec["design"]["delay_steps"]), 1),
+            layout.LAUNCH_LENGTH: len(spec["launch"]["pedal"]),
+            layout.FRIC_LENGTH: int(spec["friction"]["n"]),
+            layout.RATE_LENGTH: max(1, int(spec["design"]["lag_steps"])) + 1}
+
+
+def cdef(lengths: dict[str, int] | None = None) -> str:
     """The cffi declarations of the generated API, from :mod:`gen.codegen.layout`.
 
-    The arrays' lengths are delay_steps (the delay line) and launch_n (the launch tables of
-    the calibration): ABI mode needs the numbers; without them '...', for an API-mode
-    build, where the C compiler completes them from the headers.
+    The arrays' lengths (:func:`array_lengths`): ABI mode needs the numbers; without them '...',
+    for an API-mode build, where the C compiler completes them from the headers.
     """
-    lengths = {layout.DELAY_LENGTH: "..." if delay_steps is None else str(max(delay_steps, 1)),
-               layout.LAUNCH_LENGTH: "..." if launch_n is None else str(launch_n)}
+    macros = (layout.DELAY_LENGTH, layout.LAUNCH_LENGTH, layout.FRIC_LENGTH, layout.RATE_LENGTH)
+    text = {m: "..." if lengths is None else str(lengths[m]) for m in macros}
     return render_harness("cffi.cdef.j2", structs=(*layout.STRUCTS, layout.CAL), inputs=layout.INPUTS,
                           outputs=layout.OUTPUTS, in_struct=layout.IN_STRUCT, out_struct=layout.OUT_STRUCT,
-                          lengths=lengths, cal_global=layout.CAL_GLOBAL)
+                          lengths=text, cal_global=layout.CAL_GLOBAL)
 
 
 #: The structs whose size, alignment and offsets :func:`struct_layout` reports.
 LAYOUT_STRUCTS = (layout.CTRL.name, layout.IN_STRUCT, layout.OUT_STRUCT, layout.CAL.name)
 
 
-def struct_layout(delay_steps: int, launch_n: int) -> dict[str, Any]:
+def struct_layout(lengths: dict[str, int]) -> dict[str, Any]:
     """Sizes and field offsets of the API structs, from the cffi declarations of :func:`cdef`.
 
     cffi lays the declared structs out by the C rules of the host ABI, which
-    for these members (int16/int32/uint8/uint16 only) are those of AAPCS too; launch_n is the
-    length of the calibration's launch tables;
+    for these members (int16/int32/uint8/uint16/uint32 only) are those of AAPCS too; lengths are
+    the arrays' (:func:`array_lengths`);
     the tests compare the result with the cross-compiled objects, and the cffi
     API-mode build checks the declarations against the generated headers.
     """
     import cffi
 
     ffi = cffi.FFI()
-    ffi.cdef(cdef(delay_steps, launch_n))
+    ffi.cdef(cdef(lengths))
     out: dict[str, Any] = {}
     for ctype in LAYOUT_STRUCTS:
         fields = ffi.typeof(ctype).fields

@@ -90,6 +90,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                           "released over 0.32 s, longer than the locked shuffle period", "pos"),
         "speed_max": Key("float", 800.0, "rad/s", "largest engine or gearbox speed the interface carries", "pos"),
         "torque_max": Key("float", 250.0, "N m", "largest engine or clutch torque the interface carries", "pos"),
+        "strategy": Key("choice", "paper", "", "the controller a launch runs: 'paper' as the paper prints it, or "
+                        "'tdc' with the TDC friction observer and the gentle close (issue 9; calibratable: "
+                        "clutch_cal.strategy)", choices=("paper", "tdc")),
     },
     "launch": {
         "pedal": Key("floats", [0.1, 0.3, 0.5, 0.7, 1.0], "1", "pedal breakpoints of the open-loop launch tables",

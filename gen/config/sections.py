@@ -130,6 +130,7 @@ class Controller:
     abort_rate: float
     speed_max: float
     torque_max: float
+    strategy: Literal["paper", "tdc"]
 
 
 @dataclass(frozen=True)

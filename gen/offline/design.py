@@ -99,6 +99,7 @@ class ControllerDesign:
     speed_max: float  # [rad/s]
     torque_max: float  # [N m]
     friction: FrictionSchedule  # the TDC friction observer's gains and constants (issue 9)
+    strategy: str  # the controller a launch runs: 'paper' or 'tdc'
 
 
 def observer_bound(J_e: float, lam: float, a: float, b: float) -> float:
@@ -163,4 +164,5 @@ def design(veh: Vehicle) -> ControllerDesign:
         speed_max=c.speed_max,
         torque_max=c.torque_max,
         friction=friction_schedule(veh),
+        strategy=c.strategy,
     )

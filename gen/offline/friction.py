@@ -57,6 +57,12 @@ FRICTION_PRIOR_SD = 0.25
 SPEED_PRIOR_SD = 0.5
 #: Resolution of the CAN engine speed [rad/s] (the interface's lsb is finer: a bound).
 SPEED_LSB = 0.1
+#: Slip rate the gentle close locks at [rad/s^2]: the no-lurch bound of issue 9.
+LOCK_RATE = 20.0
+#: Longest gentle close [s]: after it the clutch closes at close_rate whatever the estimate. From a
+#: slip y at rest the gentle ramp takes 2 y / LOCK_RATE, so 1 s covers a residual slip of 10 rad/s
+#: at t_s (the nominal launches leave at most 5.5); longer would only add heat.
+GENTLE_MAX = 1.0
 #: Integration step of the nominal launch [s].
 NOMINAL_STEP = 1e-4
 #: Longest nominal launch [s]: every breakpoint's ramp and switch lie well within it.

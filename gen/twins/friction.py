@@ -1,8 +1,9 @@
 """The float form of issue 9's candidate controller: the TDC friction observer and the gentle close.
 
-Not yet in the generated C nor in the integer twin; the simulator runs it as the
-``python-tdc`` controller so that it can be measured beside the paper's. It is the
-float reference controller of :mod:`gen.twins.reference` with three changes:
+The generated C runs it as the ``tdc`` strategy (``controller.strategy``, clutch_cal.strategy;
+integer twin in :mod:`gen.twins.twin`); the simulator runs this float form as the
+``python-tdc`` controller. It is the float reference controller of
+:mod:`gen.twins.reference` with three changes:
 
 * In phases 1 and 2 the slip is the friction observer's current engine speed
   estimate (the schedule and its model are in :mod:`gen.offline.friction`) minus the
@@ -22,8 +23,8 @@ float reference controller of :mod:`gen.twins.reference` with three changes:
   In the slow model J_s y1'' = -r, so from a slip y with rate v the slip rate falls
   linearly to -a_lock over t = 2 y / (a_lock - v), which takes r = J_s (a_lock^2 - v^2) / (2 y)
   (:func:`lock_ramp`). r is negative (the clutch opens) when the slip already falls faster
-  than a_lock, but never below cf Gamma_e_bar / f_hat, the torque a locked driveline
-  carries, and is bounded by +-r_close. v is
+  than a_lock, but never below cf Gamma_e_bar k_corr (k_corr = 1 / f_hat of the last optimal
+  period), the torque a locked driveline carries, and is bounded by +-r_close. v is
   the observer's engine acceleration (Gamma_e_bar - f_hat a) / J_e minus the gearbox speed's
   change over the last tau_a (centred tau_a / 2 back: the two halves of v are not of quite
   the same instant). At most GENTLE_MAX, then the paper's close.
@@ -34,16 +35,9 @@ from __future__ import annotations
 from gen.codegen.layout import Phase
 from gen.config import Vehicle
 from gen.offline.design import ControllerDesign
-from gen.offline.friction import A_MIN, M_LAST, FrictionSchedule, friction_schedule
+from gen.offline.friction import A_MIN, GENTLE_MAX, LOCK_RATE, M_LAST, FrictionSchedule, friction_schedule
 from gen.offline.tables import Tables
 from gen.twins.reference import COUNTER_MODULO, ReferenceController, stab, toward
-
-#: Slip rate the gentle close locks at [rad/s^2]: the no-lurch bound of issue 9.
-LOCK_RATE = 20.0
-#: Longest gentle close [s]: after it the clutch closes at close_rate whatever the estimate. From a
-#: slip y at rest the gentle ramp takes 2 y / LOCK_RATE, so 1 s covers a residual slip of 10 rad/s
-#: at t_s (the nominal launches leave at most 5.5); longer would only add heat.
-GENTLE_MAX = 1.0
 
 
 def lock_ramp(slip: float, slip_rate: float, J_s: float, lock_rate: float = LOCK_RATE) -> float:
@@ -197,9 +191,9 @@ class FrictionController(ReferenceController):
             slip_rate = (s.can_torque - o.f * o.a) / d.J_e - gearbox_rate  # [rad/s^2]
             rate = min(max(lock_ramp(self.y1_now, slip_rate, d.J_s), -d.close_rate), d.close_rate)
             # Opening stops at the torque a locked driveline carries, Gamma_cf = cf Gamma_e_bar through
-            # f_hat: the estimate runs on the model alone here, and should the clutch already be stuck,
-            # a capacity above that keeps it stuck.
-            floor = min(s.clutch_cmd, d.cf_ratio * s.can_torque / o.f)
+            # k_corr = 1 / f_hat of the last optimal period: the estimate runs on the model alone here,
+            # and should the clutch already be stuck, a capacity above that keeps it stuck.
+            floor = min(s.clutch_cmd, d.cf_ratio * s.can_torque * s.k_corr)
             self.gentle_time += d.period
             s.phase = Phase.LOCKED
             s.clutch_cmd = min(max(s.clutch_cmd + rate * d.period, floor, 0.0), d.clamp_torque)

@@ -9,13 +9,13 @@ reference (:mod:`gen.twins.reference`) within bounds derived from the formats.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 from gen.codegen import layout
 from gen.codegen.fixedpoint import sat, shr_rnd
-from gen.codegen.friction_spec import STEP_BITS, FrictionSpec
+from gen.codegen.friction_spec import STEP_BITS
 from gen.codegen.layout import Phase
 from gen.codegen.spectypes import Spec
 
@@ -62,6 +62,24 @@ class Delay:
 
 
 @dataclass
+class Friction:
+    """Twin of clutch_friction_t (:data:`gen.codegen.layout.FRICTION`)."""
+
+    omega_hat: int = 0
+    f_hat: int = 0
+    a_hat: int = 0
+    win_u: list[int] = field(default_factory=list)
+    win_s: list[int] = field(default_factory=list)
+    sum_u: int = 0
+    sum_s: int = 0
+    b_acc: int = 0
+    a_mask: int = 0
+    head: int = 0
+    m: int = 0
+    b_valid: int = 0
+
+
+@dataclass
 class Ctrl:
     """Twin of clutch_ctrl_t."""
 
@@ -80,11 +98,19 @@ class Ctrl:
     can_torque: int = 0
     can_age: int = 0
     can_lost: int = 0
+    fric: Friction = field(default_factory=Friction)
+    gearbox: list[int] = field(default_factory=list)
+    fric_value: int = 0
+    gentle_k: int = 0
+    strategy: int = 0
+    gentle: int = 0
+    gearbox_head: int = 0
+    gearbox_n: int = 0
 
 
 #: The twin dataclass of each struct of :mod:`gen.codegen.layout` (their fields are the layout's, in order).
 TWIN_OF: dict[str, type[Any]] = {layout.CELL.name: Cell, layout.OBSERVER.name: Observer,
-                                 layout.DELAY.name: Delay, layout.CTRL.name: Ctrl}
+                                 layout.DELAY.name: Delay, layout.FRICTION.name: Friction, layout.CTRL.name: Ctrl}
 _LAYOUT_OF = {cls: layout.BY_NAME[name] for name, cls in TWIN_OF.items()}
 T = TypeVar("T")
 
@@ -103,20 +129,22 @@ def flatten(obj: Any) -> list[int]:
     return out
 
 
-def unflatten(cls: type[T], values: Sequence[int], line_length: int) -> T:
-    """The twin struct of class cls from :func:`flatten`'s list; every array holds line_length values."""
-    obj, rest = _take(cls, list(values), line_length)
+def unflatten(cls: type[T], values: Sequence[int], lengths: Mapping[str, int]) -> T:
+    """The twin struct of class cls from :func:`flatten`'s list; each array holds lengths[its length macro]
+    values (:func:`gen.codegen.toolchain.array_lengths`)."""
+    obj, rest = _take(cls, list(values), lengths)
     if rest:
         raise ValueError(f"{len(rest)} values left over after a {cls.__name__}")
     return obj  # type: ignore[no-any-return]
 
 
-def _take(cls: type[Any], vals: list[int], n: int) -> tuple[Any, list[int]]:
+def _take(cls: type[Any], vals: list[int], lengths: Mapping[str, int]) -> tuple[Any, list[int]]:
     kw: dict[str, Any] = {}
     for f in _LAYOUT_OF[cls].fields:
         if f.ctype in TWIN_OF:
-            kw[f.name], vals = _take(TWIN_OF[f.ctype], vals, n)
+            kw[f.name], vals = _take(TWIN_OF[f.ctype], vals, lengths)
         elif f.length is not None:
+            n = lengths[f.length]
             kw[f.name], vals = list(vals[:n]), vals[n:]
         else:
             if not vals:
@@ -155,6 +183,8 @@ class Twin:
         self.nt = spec["axes"]["t"]["samples"]
         self.delay_steps = spec["design"]["delay_steps"]
         self.sig = {s["name"]: s for s in spec["inputs"] + spec["outputs"]}
+        self.fr = FrictionTwin(spec)
+        self.rate_n = max(1, spec["design"]["lag_steps"]) + 1
 
     # ------------------------------------------------------------------ interp
     @staticmethod
@@ -213,21 +243,22 @@ class Twin:
         c11 = cf_lerp(s(ie + 1, ic + 1, it), s(ie + 1, ic + 1, it + 1), wt)
         return cf_lerp(cf_lerp(c00, c01, wc), cf_lerp(c10, c11, wc), we)
 
-    def interp_traj(self, cell: Cell, k: int) -> tuple[int, int]:
-        """Twin of clutch_interp_traj: (Gamma_c*, y1*)."""
+    def interp_traj(self, cell: Cell, k: int, k_y: int | None = None) -> tuple[int, int]:
+        """Twin of clutch_interp_traj (k_y None) and clutch_interp_traj_at: (Gamma_c* at k, y1* at k_y)."""
         c = self.c
-        it, wt = self._time_pos(k)
+        itc, wtc = self._time_pos(k)
+        ity, wty = self._time_pos(k if k_y is None else k_y)
         gcf = sat(cell.gcf, c["GCF_MIN"], c["GCF_MAX"])
         if self.layout == "separable":
             dg = sat(cell.dg, c["DG_MIN"], c["DG_MAX"])
             sc, sy = self.tables["s_c"]["raw"], self.tables["s_y1"]["raw"]
-            up = it + 1 < self.nt  # past t_{N-1}, both shapes end at 0 at t_s
-            s_c = cf_lerp(sc[it], sc[it + 1] if up else 0, wt)
-            s_y1 = cf_lerp(sy[it], sy[it + 1] if up else 0, wt)
+            # past t_{N-1}, both shapes end at 0 at t_s
+            s_c = cf_lerp(sc[itc], sc[itc + 1] if itc + 1 < self.nt else 0, wtc)
+            s_y1 = cf_lerp(sy[ity], sy[ity + 1] if ity + 1 < self.nt else 0, wty)
             return gcf + shr_rnd(s_c * dg, c["S_C_SHIFT"]), shr_rnd(s_y1 * dg, c["S_Y1_SHIFT"])
         ie, ic, we, wc = self._safe_cell(cell)
-        return (self._tri("gamma_c_opt", ie, ic, we, wc, it, wt, gcf),
-                self._tri("y1_opt", ie, ic, we, wc, it, wt, 0))
+        return (self._tri("gamma_c_opt", ie, ic, we, wc, itc, wtc, gcf),
+                self._tri("y1_opt", ie, ic, we, wc, ity, wty, 0))
 
     # ---------------------------------------------------------------- observer
     def observer_step(self, o: Observer, omega_bar: int, gamma_e_bar: int) -> None:
@@ -279,8 +310,13 @@ class Twin:
     # -------------------------------------------------------------- supervisor
     def ctrl_init(self) -> Ctrl:
         """Twin of clutch_ctrl_init."""
-        return Ctrl(obs=Observer(), delay=self.delay_init(), cell=Cell(), k_corr=self.c["KCORR_ONE"],
-                    phase=Phase.IDLE, can_counter=self.c["CAN_COUNTER_NONE"])
+        c = self.c
+        fric = Friction()
+        self.fr.reset(fric, 0)
+        tdc = c["STRATEGY_TDC"]
+        return Ctrl(obs=Observer(), delay=self.delay_init(), cell=Cell(), k_corr=c["KCORR_ONE"],
+                    phase=Phase.IDLE, can_counter=c["CAN_COUNTER_NONE"], fric=fric, gearbox=[0] * self.rate_n,
+                    strategy=tdc if c["STRATEGY"] == tdc else c["STRATEGY_PAPER"])
 
     @staticmethod
     def ctrl_abort(s: Ctrl) -> None:
@@ -337,8 +373,86 @@ class Twin:
                 k |= 0x8000 >> bit
         return sat(k, c["KCORR_MIN"], c["KCORR_MAX"])
 
-    def _locked(self, s: Ctrl, pedal: int) -> None:
+    # ------------------------------------------------------------ TDC strategy
+    def is_tdc(self, s: Ctrl) -> bool:
+        """Twin of is_tdc."""
+        return s.strategy == self.c["STRATEGY_TDC"]
+
+    def fric_f(self, s: Ctrl) -> int:
+        """Twin of fric_f."""
+        return sat(s.fric.f_hat, self.c["FRIC_F_MIN"], self.c["FRIC_F_MAX"])
+
+    def fric_torque(self, s: Ctrl) -> int:
+        """Twin of fric_torque: f_hat a_hat."""
         c = self.c
+        a = sat(s.fric.a_hat, 0, c["TORQUE_STATE_MAX"])
+        return sat(shr_rnd(self.fric_f(s) * a, 14), c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
+
+    def can_torque(self, s: Ctrl) -> int:
+        """Twin of can_torque."""
+        return self._input("engine_torque_can", s.can_torque) * self.c["IN_TORQUE_SCALE"]
+
+    def lock_step(self, s: Ctrl, y: int) -> int:
+        """Twin of lock_step: the gentle close's torque step of one period."""
+        c = self.c
+        oldest = s.gearbox_head if s.gearbox_head < self.rate_n else 0
+        newest = self.rate_n - 1 if oldest == 0 else oldest - 1
+        dg = (self._input("gearbox_speed", s.gearbox[newest])
+              - self._input("gearbox_speed", s.gearbox[oldest])) * c["IN_SPEED_SCALE"]
+        v_model = cf_gain(self.can_torque(s) - self.fric_torque(s), c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"])
+        v = sat(v_model - cf_gain(dg, c["RATE_INV"], c["RATE_INV_SHIFT"]), -c["GENTLE_V_MAX"], c["GENTLE_V_MAX"])
+        num = c["LOCK_STEP"] * c["LOCK_STEP"] - v * v
+        rem = shr_rnd(abs(num), c["GENTLE_SHIFT"]) * c["GENTLE_K"]
+        bits, top = c["GENTLE_BITS"], c["GENTLE_STEP_MAX"]
+        q = top if rem >= y << bits else min(rem // y, (1 << bits) - 1)
+        step = min(q, top)
+        return step if num >= 0 or v > 0 else -step
+
+    def gentle_close(self, s: Ctrl, pedal: int, y1_fric: int) -> bool:
+        """Twin of gentle_close: True when it ran."""
+        c = self.c
+        if not (self.is_tdc(s) and s.gentle != 0 and s.phase in (Phase.OPTIMAL, Phase.LOCKED)
+                and y1_fric > c["GENTLE_SLIP"] and s.gentle_k < c["GENTLE_STEPS"] and s.gearbox_n >= self.rate_n):
+            return False
+        k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])
+        gcf = cf_gain(self.can_torque(s), c["CF_RATIO"], c["CF_RATIO_SHIFT"])
+        hold = sat(shr_rnd(gcf * k_corr, 14), 0, s.clutch_cmd)
+        request = self.launch_lookup(pedal, "engine") if pedal >= c["PEDAL_ON"] else 0
+        s.gentle_k = (s.gentle_k + 1) & 0xFFFF
+        s.phase = Phase.LOCKED
+        s.clutch_cmd = sat(s.clutch_cmd + self.lock_step(s, y1_fric), hold, c["CLAMP_TORQUE"])
+        s.engine_cmd = self.toward(s.engine_cmd, request, c["CLUTCH_STEP"])
+        return True
+
+    def tdc_period(self, s: Ctrl, inp: dict[str, int], open_idle: bool) -> None:
+        """Twin of tdc_period."""
+        c = self.c
+        mask = c["CAN_COUNTER_MASK"]
+        counter = (inp["engine_frame_counter"] & 0xFF) & mask
+        moved = (counter + mask + 1 - (s.can_counter & mask)) & mask
+        known = s.can_counter <= mask
+        value = self._input("engine_speed_can", inp["engine_speed_can"])
+        h = s.gearbox_head if s.gearbox_head < self.rate_n else 0
+        s.gearbox[h] = self._input("gearbox_speed", inp["gearbox_speed"])
+        s.gearbox_head = h + 1 if h + 1 < self.rate_n else 0
+        s.gearbox_n = min(s.gearbox_n + 1, self.rate_n)
+        self.fr.propagate(s.fric, s.clutch_cmd, self.can_torque(s))
+        if open_idle:
+            self.fr.reset(s.fric, value * c["IN_SPEED_SCALE"])
+            s.fric_value = value
+        elif known and moved > 1:
+            self.fr.skip(s.fric)
+            s.fric_value = value
+        elif known and moved == 1 and value != s.fric_value and s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
+            self.fr.sample(s.fric, value * c["IN_SPEED_SCALE"])
+            s.fric_value = value
+
+    # -------------------------------------------------------------- phases
+    def _locked(self, s: Ctrl, pedal: int, y1_fric: int = 0) -> None:
+        c = self.c
+        if self.gentle_close(s, pedal, y1_fric):
+            return
+        s.gentle = 0
         s.phase = Phase.LOCKED
         s.clutch_cmd = self.toward(s.clutch_cmd, c["CLAMP_TORQUE"], c["CLOSE_STEP"])
         request = self.launch_lookup(pedal, "engine") if pedal >= c["PEDAL_ON"] else 0
@@ -351,25 +465,28 @@ class Twin:
         s.phase = Phase.FALLBACK
         s.engine_cmd = gamma_e
         if y1 <= c["LOCK_SLIP"] and not timed_out:
-            self._locked(s, pedal)
+            self._locked(s, pedal, y1)
         elif timed_out or omega_pred < c["STALL_GUARD"]:
             target = cf_gain(gamma_e, c["FALLBACK_RATIO"], c["FALLBACK_RATIO_SHIFT"])
             s.clutch_cmd = self.toward(s.clutch_cmd, target, c["CLUTCH_STEP"])
         elif omega_pred > c["STALL_GUARD"] + c["STALL_MARGIN"]:
             s.clutch_cmd = self.toward(s.clutch_cmd, c["CLAMP_TORQUE"], c["FALLBACK_STEP"])
 
-    def _open_loop(self, s: Ctrl, pedal: int, y1: int, omega_pred: int) -> None:
+    def _open_loop(self, s: Ctrl, pedal: int, y1_paper: int, y1_fric: int, omega_pred: int) -> None:
         c = self.c
         gamma_e = self.launch_lookup(pedal, "engine")
         target = self.launch_lookup(pedal, "clutch")
-        gamma_c_hat = sat(s.obs.gamma_c_hat, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
+        tdc = self.is_tdc(s)
+        y1 = y1_fric if tdc else y1_paper
+        gamma_c_hat = self.fric_torque(s) if tdc else sat(s.obs.gamma_c_hat, c["TORQUE_STATE_MIN"],
+                                                           c["TORQUE_STATE_MAX"])
         dg = gamma_c_hat - cf_gain(gamma_e, c["CF_RATIO"], c["CF_RATIO_SHIFT"])
         s.phase = Phase.OPEN_LOOP
         s.engine_cmd = gamma_e
         s.clutch_cmd = self.toward(s.clutch_cmd, target, c["CLUTCH_STEP"])
         s.k = min(s.k + 1, 0xFFFF)
         if y1 <= c["LOCK_SLIP"]:
-            self._locked(s, pedal)
+            self._locked(s, pedal, y1_fric)
         elif omega_pred < c["STALL_GUARD"] or s.k > c["OPEN_LOOP_TIMEOUT"]:
             self._fallback(s, pedal, y1, omega_pred)
         elif dg >= c["ACT_DG_MIN"]:
@@ -380,16 +497,24 @@ class Twin:
                 s.k_corr = self.k_corr_of(s.clutch_cmd, gamma_c_hat)
                 s.k = 0
                 s.phase = Phase.OPTIMAL
+                s.gentle = 1 if tdc else 0
+                s.gentle_k = 0
 
-    def _optimal(self, s: Ctrl, pedal: int, y1: int, omega_pred: int) -> None:
+    def _optimal(self, s: Ctrl, pedal: int, y1_paper: int, y1_fric: int, omega_pred: int) -> None:
         c = self.c
+        tdc = self.is_tdc(s)
+        y1 = y1_fric if tdc else y1_paper
         if s.k >= c["HORIZON_STEPS"]:
-            self._locked(s, pedal)
+            self._locked(s, pedal, y1_fric)
             return
         if omega_pred < c["STALL_GUARD"]:
             self._fallback(s, pedal, y1, omega_pred)
             return
-        gamma_c_ref, y1_ref = self.interp_traj(s.cell, s.k)
+        if tdc:
+            gamma_c_ref, y1_ref = self.interp_traj(s.cell, (s.k + c["LAG_STEPS"]) & 0xFFFF, s.k)
+            s.k_corr = self.k_corr_of(c["FRIC_ONE"], self.fric_f(s))
+        else:
+            gamma_c_ref, y1_ref = self.interp_traj(s.cell, s.k)
         k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])
         cmd = shr_rnd(k_corr * gamma_c_ref, 14) + self.stab(y1, y1_ref)
         s.clutch_cmd = sat(cmd, 0, c["CLAMP_TORQUE"])
@@ -397,11 +522,14 @@ class Twin:
         s.slip_ref = y1_ref
         s.k = (s.k + 1) & 0xFFFF
 
-    def _idle(self, s: Ctrl, pedal: int, y1: int, omega_pred: int) -> None:
+    def _idle(self, s: Ctrl, pedal: int, y1: int, y1_fric: int, omega_pred: int) -> None:
         c = self.c
         if pedal >= c["PEDAL_ON"]:
             s.k = 0
-            (self._fallback if self.can_timed_out(s) else self._open_loop)(s, pedal, y1, omega_pred)
+            if self.can_timed_out(s):
+                self._fallback(s, pedal, y1, omega_pred)
+            else:
+                self._open_loop(s, pedal, y1, y1_fric, omega_pred)
         else:
             s.phase = Phase.IDLE
             s.engine_cmd = 0
@@ -431,35 +559,51 @@ class Twin:
         c = self.c
         pedal = self._input("pedal", inp["pedal"])
         omega_g = self._input("gearbox_speed", inp["gearbox_speed"]) * c["IN_SPEED_SCALE"]
+        open_idle = s.phase == Phase.IDLE and s.clutch_cmd == 0
+        if open_idle:
+            s.strategy = c["STRATEGY_TDC"] if c["STRATEGY"] == c["STRATEGY_TDC"] else c["STRATEGY_PAPER"]
+        if self.is_tdc(s):
+            self.tdc_period(s, inp, open_idle)
         self.can_receive(s, inp["engine_frame_counter"], inp["engine_speed_can"], inp["engine_torque_can"])
         omega_bar = self._input("engine_speed_can", s.can_speed) * c["IN_SPEED_SCALE"]
         gamma_e_raw = self._input("engine_torque_can", s.can_torque)
         gamma_e_bar = self.delay_push(s.delay, gamma_e_raw) * c["IN_TORQUE_SCALE"]
-        if s.phase == Phase.IDLE and s.clutch_cmd == 0:
+        if open_idle:
             s.obs.omega_hat, s.obs.gamma_c_hat = omega_bar, 0
         self.observer_step(s.obs, omega_bar, gamma_e_bar)
         omega_pred = self.predict(s.obs, gamma_e_bar)
         y1 = omega_pred - omega_g
+        y1_fric = sat(s.fric.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) - omega_g
         s.clutch_cmd = sat(s.clutch_cmd, 0, c["CLAMP_TORQUE"])
         s.engine_cmd = sat(s.engine_cmd, 0, c["ENGINE_CMD_MAX"])
         s.slip_ref = 0
         released = pedal < c["PEDAL_ON"]
         timed_out = self.can_timed_out(s)
         if s.phase == Phase.OPEN_LOOP:
-            (self._idle if released else self._fallback if timed_out else self._open_loop)(s, pedal, y1, omega_pred)
+            if released:
+                self._idle(s, pedal, y1, y1_fric, omega_pred)
+            elif timed_out:
+                self._fallback(s, pedal, y1, omega_pred)
+            else:
+                self._open_loop(s, pedal, y1, y1_fric, omega_pred)
         elif s.phase == Phase.OPTIMAL:
-            (self._fallback if timed_out else self._optimal)(s, pedal, y1, omega_pred)
+            if timed_out:
+                self._fallback(s, pedal, y1, omega_pred)
+            else:
+                self._optimal(s, pedal, y1, y1_fric, omega_pred)
         elif s.phase == Phase.LOCKED:
-            self._locked(s, pedal)
+            self._locked(s, pedal, y1_fric)
         elif s.phase == Phase.FALLBACK:
             if released:
-                self._idle(s, pedal, y1, omega_pred)
+                self._idle(s, pedal, y1, y1_fric, omega_pred)
             else:
                 self._fallback(s, pedal, y1, omega_pred)
         elif s.phase == Phase.ABORTED:
             self._aborted(s)
         else:
-            self._idle(s, pedal, y1, omega_pred)
+            self._idle(s, pedal, y1, y1_fric, omega_pred)
+        if self.is_tdc(s) and s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
+            omega_pred = sat(s.fric.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
         ts, ss = c["OUT_TORQUE_SHIFT"], c["OUT_SPEED_SHIFT"]
         return {
             "clutch_torque_cmd": self._output("clutch_torque_cmd", s.clutch_cmd, ts),
@@ -476,30 +620,12 @@ class Twin:
 # ------------------------------------------------------------------ the friction observer block
 
 
-@dataclass
-class Friction:
-    """Twin of clutch_friction_t (:data:`gen.codegen.layout.FRICTION`)."""
-
-    omega_hat: int = 0
-    f_hat: int = 0
-    a_hat: int = 0
-    win_u: list[int] = field(default_factory=list)
-    win_s: list[int] = field(default_factory=list)
-    sum_u: int = 0
-    sum_s: int = 0
-    b_acc: int = 0
-    a_mask: int = 0
-    head: int = 0
-    m: int = 0
-    b_valid: int = 0
-
-
 class FrictionTwin:
     """The friction observer block (``clutch_friction.c``) as integer Python, operation for operation."""
 
-    def __init__(self, spec: Spec, friction: FrictionSpec) -> None:
-        self.c = {**{name: item["value"] for name, item in spec["consts"].items()},
-                  **{name: item["value"] for name, item in friction["consts"].items()}}
+    def __init__(self, spec: Spec) -> None:
+        self.c = {name: item["value"] for name, item in spec["consts"].items()}
+        friction = spec["friction"]
         self.n = friction["n"]
         self.speed_frac, self.torque_frac = spec["fmt"]["speed"]["frac"], spec["fmt"]["torque"]["frac"]
         self.k_w, self.g_f = friction["k_w"], friction["g_f"]

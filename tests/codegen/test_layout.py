@@ -20,7 +20,7 @@ from helpers.fwfixtures import Built
 
 from gen.codegen import layout
 from gen.codegen.layout import Phase
-from gen.codegen.toolchain import cdef, struct_layout
+from gen.codegen.toolchain import array_lengths, cdef, struct_layout
 from gen.twins.twin import TWIN_OF, Ctrl, flatten, from_c, unflatten
 
 REPO = Path(__file__).resolve().parents[2]
@@ -93,17 +93,16 @@ def test_flatten_is_the_memory_order_of_the_compiled_struct(fw_default: Built) -
                 expect.append(int.from_bytes(chunk, "little", signed=t.cname.startswith("int")))
         s = from_c(layout.CTRL, c[0])
         assert flatten(s) == expect
-        n_line = ffi.typeof("clutch_delay_t").fields[0][1].type.length
-        assert unflatten(Ctrl, expect, n_line) == s
+        assert unflatten(Ctrl, expect, array_lengths(fw_default.spec)) == s
 
 
 def test_cdef_sizes_agree_with_the_compiled_structs(fw_default: Built) -> None:
     """The ABI-mode layout (the delay length given) and the API-mode build (left to the compiler) agree."""
-    mem = struct_layout(fw_default.spec["design"]["delay_steps"], len(fw_default.spec["launch"]["pedal"]))
+    lengths = array_lengths(fw_default.spec)
+    mem = struct_layout(lengths)
     for name, v in mem.items():
         assert v["sizeof"] == fw_default.ffi.sizeof(name)
-    assert "[...]" in cdef() and f"[{max(fw_default.spec['design']['delay_steps'], 1)}]" in cdef(
-        fw_default.spec["design"]["delay_steps"])
+    assert "[...]" in cdef() and f"[{max(fw_default.spec['design']['delay_steps'], 1)}]" in cdef(lengths)
 
 
 def test_phases_are_the_papers_order_then_the_fallback_and_the_abort(fw_default: Built) -> None:

@@ -11,11 +11,10 @@ those bounds of the float observer fed the same sequence.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any
 
 import pytest
-from helpers.friction_block import Block, build_block
+from helpers.friction_block import Block, block_of
 from helpers.fwfixtures import Built
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -33,9 +32,9 @@ I32 = st.integers(-(2**31), 2**31 - 1)
 
 
 @pytest.fixture(scope="module")
-def block(fw_root: Path, fw_default: Built) -> Block:
-    """The reference firmware's friction block, compiled."""
-    return build_block(fw_root, fw_default)
+def block(fw_default: Built) -> Block:
+    """The reference firmware's friction block."""
+    return block_of(fw_default)
 
 
 def _state(b: Block, draw: Any) -> tuple[Any, Friction]:
@@ -82,14 +81,14 @@ def test_the_block_is_bit_exact_from_any_state(block: Block, data: st.DataObject
         assert _same(c, t), op
 
 
-def _launch(block: Block, f_true: float) -> tuple[Any, FrictionObserver, float, tuple[float, float]]:
+def _launch(block: Block, f_true: float) -> tuple[Any, float, tuple[float, float]]:
     """The engine that is exactly the model (ZOH of the lag, J_e omega' = Gamma_e - f a from 84 rad/s),
     sampled every 15 periods (a revolution near idle) with the true speed of the instant the window's
     length back; the C block and the float observer, both starting 1 rad/s off, fed the same values.
-    Returns the C state, the float observer, the true speed now [rad/s] and the largest differences
+    Returns the C state, the true speed now [rad/s] and the largest differences
     between the C's and the float's f [1] and speed [rad/s] over the launch."""
     veh = load_vehicle()
-    n_win = block.spec["meas_steps"]
+    n_win = block.spec["n"]
     T, J_e, tau = veh.controller.period, veh.driveline.J_e, veh.plant.actuator_lag
     decay = math.exp(-T / tau)
     q_speed, q_torque = 2 ** block.twin.speed_frac, 2 ** block.twin.torque_frac
@@ -111,7 +110,7 @@ def _launch(block: Block, f_true: float) -> tuple[Any, FrictionObserver, float, 
             obs.sample(true_speed[-1 - n_win])
         worst_f = max(worst_f, abs(c.f_hat / 2**14 - obs.f))
         worst_w = max(worst_w, abs(c.omega_hat / q_speed - obs.omega))
-    return c, obs, omega, (worst_f, worst_w)
+    return c, omega, (worst_f, worst_w)
 
 
 def _bounds(block: Block) -> tuple[float, float]:
@@ -130,7 +129,7 @@ def _bounds(block: Block) -> tuple[float, float]:
 
 @pytest.mark.parametrize("f_true", [0.8, 1.15])
 def test_the_block_recovers_a_model_exact_engine_as_the_float_observer_does(block: Block, f_true: float) -> None:
-    c, obs, omega, (worst_f, worst_w) = _launch(block, f_true)
+    c, omega, (worst_f, worst_w) = _launch(block, f_true)
     f_c, w_c = c.f_hat / 2**14, c.omega_hat / 2**block.twin.speed_frac
     f_bound, w_bound = _bounds(block)
     assert c.m == block.spec["m_last"]  # the schedule ran to its end
