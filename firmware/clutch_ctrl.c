@@ -333,17 +333,18 @@ static int32_t lock_step(const clutch_ctrl_t *c, int32_t y)
     int64_t num = cf_mul(LOCK_STEP, LOCK_STEP) - cf_mul(v, v);
     uint64_t mag = (uint64_t)((num >= 0) ? num : -num);
     /* |A^2 - V^2| back to Q19, times J_s / (2 T) Q21: the dividend, Q40; over y Q19, Q21. */
-    uint64_t rem = (uint64_t)cf_shr_rnd((int64_t)mag, GENTLE_SHIFT) * (uint64_t)GENTLE_K;
+    int64_t rem =
+        cf_shr_rnd((int64_t)mag, GENTLE_SHIFT) * GENTLE_K; /* < 2^57, signed as in k_corr_of */
     /* y 2^(GENTLE_BITS - 1): the first quotient bit tried, halved each bit by a constant shift. */
     uint64_t part = (uint64_t)y << (GENTLE_BITS - 1U);
     int32_t step;
-    if (rem >= (part << 1U)) {
+    if (rem >= (int64_t)(part << 1U)) {
         q = (uint32_t)GENTLE_STEP_MAX; /* the quotient has more bits than the bound: saturated */
     } else {
         for (k = 0U; k < GENTLE_BITS; k++) {
             q = q << 1U;
-            if (rem >= part) {
-                rem -= part;
+            if (rem >= (int64_t)part) {
+                rem -= (int64_t)part;
                 q |= 1U;
             }
             part >>= 1U;

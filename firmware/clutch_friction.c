@@ -112,7 +112,7 @@ void clutch_friction_propagate(clutch_friction_t *fr, int32_t command, int32_t g
     }
     fr->b_acc = cf_sat32(b, -FRIC_B_CAP, FRIC_B_CAP);
     /* Bit 0 is this period; bit CLUTCH_FRIC_N the instant of the sample that arrives now. */
-    fr->a_mask = ((fr->a_mask << 1U) | ((a >= FRIC_A_MIN) ? 1U : 0U)) & FRIC_MASK;
+    fr->a_mask = (((fr->a_mask & (FRIC_MASK >> 1U)) << 1U) | ((a >= FRIC_A_MIN) ? 1U : 0U));
     fr->a_hat = a;
 }
 
@@ -124,19 +124,20 @@ static int32_t friction_step(int32_t e, int32_t g, int32_t b)
     uint32_t k;
     uint32_t q = 0U;
     int64_t num = cf_mul(g, e);
-    uint64_t rem = (uint64_t)((num >= 0) ? num : -num);
+    int64_t rem =
+        (num >= 0) ? num : -num; /* |g e| < 2^47: signed, so that rem - part provably stays >= 0 */
     /* 2 b 2^(17 - 1) < 2^49 (b > 0), halved each bit by a constant shift (a variable
      * 64-bit shift is a library call on the M0), exactly, as its low bits start at zero. */
     uint64_t part = (uint64_t)b << 17U;
     int32_t r;
-    if (rem >= (part << 1U)) {
+    if (rem >= (int64_t)(part << 1U)) {
         q = ((uint32_t)1U << 17U) - 1U;
     } else {
         for (k = 0U; k < 17U; k++) {
             /* One quotient bit: 2 b 2^(bits - 1 - k) fits the remainder or not. */
             q = q << 1U;
-            if (rem >= part) {
-                rem -= part;
+            if (rem >= (int64_t)part) {
+                rem -= (int64_t)part;
                 q |= 1U;
             }
             part >>= 1U;

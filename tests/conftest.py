@@ -9,6 +9,8 @@ from helpers.fwfixtures import Built, build_firmware
 from helpers.schedule import costliest_modules_first
 from helpers.summary import pytest_unconfigure
 
+from gen.config import load_vehicle, with_overrides
+
 
 @pytest.fixture(scope="session")
 def fw_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
@@ -20,6 +22,12 @@ def fw_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def fw_default(fw_root: Path) -> Built:
     """The reference vehicle's firmware (full tables, 16-bit)."""
     return build_firmware(fw_root)
+
+
+@pytest.fixture(scope="session")
+def fw_tdc(fw_root: Path) -> Built:
+    """The reference vehicle's firmware with the TDC strategy as its calibration (controller.strategy)."""
+    return build_firmware(fw_root, with_overrides(load_vehicle(), "controller", strategy="tdc"))
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

@@ -15,15 +15,22 @@ LLVM_PROFDATA = ("llvm-profdata", "llvm-profdata-14")
 LLVM_COV = ("llvm-cov", "llvm-cov-14")
 
 
-def source_coverage(exe: Path, paths: Sequence[Path], out: Path, fw_dir: Path) -> dict[str, dict[str, float]]:
-    """Line/function/region coverage of the generated .c files by the coverage build over paths."""
+def source_coverage(exe: Path, paths: Sequence[Path], out: Path, fw_dir: Path,
+                    more: Sequence[tuple[Path, Sequence[Path]]] = ()) -> dict[str, dict[str, float]]:
+    """Line/function/region coverage of the generated .c files by the coverage build over paths.
+
+    ``more`` adds (coverage build, paths) runs of other builds of the same sources (another calibration,
+    clutch_cal.c differing in its data only): their profiles merge with exe's, function by function.
+    """
     profdata_tool = need(*LLVM_PROFDATA)
     cov_tool = need(*LLVM_COV)
-    raw = out / "cov.profraw"
-    env = dict(os.environ, LLVM_PROFILE_FILE=str(raw))
-    run([exe, *paths], env=env)
+    raws = []
+    for i, (x, p) in enumerate([(exe, paths), *more]):
+        raw = out / f"cov{i}.profraw"
+        run([x, *p], env=dict(os.environ, LLVM_PROFILE_FILE=str(raw)))
+        raws.append(str(raw))
     prof = out / "cov.profdata"
-    checked([profdata_tool, "merge", "-sparse", str(raw), "-o", str(prof)])
+    checked([profdata_tool, "merge", "-sparse", *raws, "-o", str(prof)])
     res = checked([cov_tool, "export", "-summary-only", f"-instr-profile={prof}", str(exe),
                 *map(str, c_files(fw_dir))])
     doc = json.loads(res.stdout)

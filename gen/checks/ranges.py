@@ -91,6 +91,7 @@ class ProbedTwin(Twin):
         c = self.c
         self.gains = {(c[n], c[f"{n}_SHIFT"]): n.lower() for n in c if f"{n}_SHIFT" in c}
         self._table = ""
+        self.fr.see = probe.see  # the friction observer's and the gentle close's named intermediates
 
     @contextlib.contextmanager
     def probing(self) -> Iterator[ProbedTwin]:

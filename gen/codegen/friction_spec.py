@@ -81,18 +81,19 @@ def friction_consts(b: Builder, d: ControllerDesign, fs: int, ft: int, shared: t
     if not all(0 <= g <= 2**GAIN_FRAC for g in k_w + g_f):
         raise OverflowError("constant FRIC_K_W: the gains must lie in [0, 1]")
     sums = n * u_max + (f_max * n * ds_max >> FRICTION_FRAC) + 1
-    r.add("friction", "f_times_ds", "int64_t", fs + FRICTION_FRAC, "rad/s", -f_max * ds_max, f_max * ds_max,
+    r.add("friction", "fric_f_times_ds", "int64_t", fs + FRICTION_FRAC, "rad/s", -f_max * ds_max, f_max * ds_max,
           "f dS, before the shift by 14")
-    r.add("friction", "omega_j", "int64_t", fs, "rad/s", -sm - sums, sm + sums,
+    r.add("friction", "fric_omega_j", "int64_t", fs, "rad/s", -sm - sums, sm + sums,
           "omega_hat - U + f B, the estimate at the sample's instant, before saturation")
-    r.add("friction", "e", "int32_t", fs, "rad/s", -2 * sm, 2 * sm, "innovation omega_meas - omega_hat(t_j)")
-    r.add("friction", "b", "int32_t", fs, "rad/s", -sm - n * ds_max, sm + n * ds_max, "b = b_acc - B")
-    r.product("friction", "g_times_e", (0, 2**GAIN_FRAC), (-2 * sm, 2 * sm), GAIN_FRAC + fs, "rad/s",
+    r.add("friction", "fric_e", "int32_t", fs, "rad/s", -2 * sm, 2 * sm, "innovation omega_meas - omega_hat(t_j)")
+    r.add("friction", "fric_b", "int32_t", fs, "rad/s", -sm - n * ds_max, sm + n * ds_max, "b = b_acc - B")
+    r.product("friction", "fric_g_times_e", (0, 2**GAIN_FRAC), (-2 * sm, 2 * sm), GAIN_FRAC + fs, "rad/s",
               "G e, the long division's dividend")
-    r.product("friction", "step_part", (1, 2 * (sm + n * ds_max)), (1, 2**STEP_BITS), GAIN_FRAC + fs, "rad/s",
+    r.product("friction", "fric_step_part", (1, 2 * (sm + n * ds_max)), (1, 2**STEP_BITS), GAIN_FRAC + fs, "rad/s",
               "2 b times the quotient bit tried, 2^17 (the saturation test) .. 1")
-    r.add("friction", "omega_new", "int64_t", fs, "rad/s", -sm - 2 * sm - (2 * f_max * n * ds_max >> FRICTION_FRAC) - 1,
-          sm + 2 * sm + (2 * f_max * n * ds_max >> FRICTION_FRAC) + 1, "omega_hat + dw - df B, before saturation")
+    carried = 3 * sm + (2 * f_max * n * ds_max >> FRICTION_FRAC) + 1  # |w| + |dw| <= 3 sm, |df B| below
+    r.add("friction", "fric_omega_new", "int64_t", fs, "rad/s", -carried, carried,
+          "omega_hat + dw - df B, before saturation")
     return {
         "consts": [name for name in c.items if name.startswith("FRIC_") and name not in shared],
         "k_w": k_w, "g_f": g_f, "n": n, "m_last": M_LAST, "act_lag": sched.act_lag,

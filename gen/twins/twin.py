@@ -9,7 +9,7 @@ reference (:mod:`gen.twins.reference`) within bounds derived from the formats.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
@@ -403,8 +403,18 @@ class Twin:
         v = sat(v_model - cf_gain(dg, c["RATE_INV"], c["RATE_INV_SHIFT"]), -c["GENTLE_V_MAX"], c["GENTLE_V_MAX"])
         num = c["LOCK_STEP"] * c["LOCK_STEP"] - v * v
         rem = shr_rnd(abs(num), c["GENTLE_SHIFT"]) * c["GENTLE_K"]
+        see = self.fr.see
+        see("gentle_v", v)
+        see("gentle_num", num)
+        see("gentle_dividend", rem)
         bits, top = c["GENTLE_BITS"], c["GENTLE_STEP_MAX"]
-        q = top if rem >= y << bits else min(rem // y, (1 << bits) - 1)
+        see("gentle_part", y << bits)
+        if rem >= y << bits:
+            q = top
+        else:
+            q = min(rem // y, (1 << bits) - 1)
+            for k in range(bits):  # the parts the C's long division tries
+                see("gentle_part", y << (bits - 1 - k))
         step = min(q, top)
         return step if num >= 0 or v > 0 else -step
 
@@ -620,6 +630,10 @@ class Twin:
 # ------------------------------------------------------------------ the friction observer block
 
 
+def _unseen(name: str, value: int) -> None:
+    """No range probe: the intermediate is not recorded."""
+
+
 class FrictionTwin:
     """The friction observer block (``clutch_friction.c``) as integer Python, operation for operation."""
 
@@ -629,6 +643,7 @@ class FrictionTwin:
         self.n = friction["n"]
         self.speed_frac, self.torque_frac = spec["fmt"]["speed"]["frac"], spec["fmt"]["torque"]["frac"]
         self.k_w, self.g_f = friction["k_w"], friction["g_f"]
+        self.see: Callable[[str, int], None] = _unseen  # the range probe's hook (gen.checks.ranges)
 
     def reset(self, fr: Friction, omega_meas: int) -> None:
         """Twin of clutch_friction_reset."""
@@ -651,6 +666,7 @@ class FrictionTwin:
         ds = sat(cf_gain(cmd, c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"])
                  + cf_gain(a0 - cmd, c["FRIC_LAG_JE"], c["FRIC_LAG_JE_SHIFT"]), -c["FRIC_S_MAX"], c["FRIC_S_MAX"])
         du = sat(cf_gain(ge, c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"]), -c["FRIC_U_MAX"], c["FRIC_U_MAX"])
+        self.see("fric_f_times_ds", f * ds)
         w = sat(fr.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) + du - shr_rnd(f * ds, 14)
         su = (sat(fr.sum_u, -c["FRIC_SUM_U_MAX"], c["FRIC_SUM_U_MAX"]) + du
               - sat(fr.win_u[h], -c["FRIC_U_MAX"], c["FRIC_U_MAX"]))
@@ -665,15 +681,21 @@ class FrictionTwin:
         if b >= c["FRIC_B_CAP"] or b <= -c["FRIC_B_CAP"]:
             fr.b_valid = 0
         fr.b_acc = sat(b, -c["FRIC_B_CAP"], c["FRIC_B_CAP"])
-        fr.a_mask = (((fr.a_mask << 1) & 0xFFFFFFFF) | int(a >= c["FRIC_A_MIN"])) & c["FRIC_MASK"]
+        fr.a_mask = ((fr.a_mask & (c["FRIC_MASK"] >> 1)) << 1) | int(a >= c["FRIC_A_MIN"])
         fr.a_hat = a
 
-    @staticmethod
-    def step(e: int, g: int, b: int) -> int:
+    def step(self, e: int, g: int, b: int) -> int:
         """Twin of friction_step: trunc(|g e| / (2 b)) with the sign of e, saturating at 2^STEP_BITS - 1."""
         num = abs(g * e)
+        self.see("fric_g_times_e", g * e)
+        self.see("fric_step_part", (2 * b) << STEP_BITS)
         top = (1 << STEP_BITS) - 1
-        q = top if num >= (2 * b) << STEP_BITS else num // (2 * b)
+        if num >= (2 * b) << STEP_BITS:
+            q = top
+        else:
+            q = num // (2 * b)
+            for k in range(STEP_BITS):  # the parts the C's long division tries
+                self.see("fric_step_part", (2 * b) << (STEP_BITS - 1 - k))
         return q if e >= 0 else -q
 
     def sample(self, fr: Friction, omega_meas: int) -> None:
@@ -683,9 +705,12 @@ class FrictionTwin:
         su = sat(fr.sum_u, -c["FRIC_SUM_U_MAX"], c["FRIC_SUM_U_MAX"])
         ss = sat(fr.sum_s, -c["FRIC_SUM_S_MAX"], c["FRIC_SUM_S_MAX"])
         w = sat(fr.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        self.see("fric_omega_j", w - su + shr_rnd(f * ss, 14))
         w_j = sat(w - su + shr_rnd(f * ss, 14), c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
         e = sat(omega_meas, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) - w_j
         b = sat(fr.b_acc, -c["FRIC_B_CAP"], c["FRIC_B_CAP"]) - ss
+        self.see("fric_e", e)
+        self.see("fric_b", b)
         dw, df = e, 0
         if fr.a_mask & c["FRIC_BIT_J"] and fr.b_valid != 0 and b > 0:
             m = min(fr.m, c["FRIC_M_LAST"])
@@ -693,6 +718,7 @@ class FrictionTwin:
             dw = shr_rnd(self.k_w[m] * e, 15)
             fr.m = min(m + 1, c["FRIC_M_LAST"])
         fr.f_hat = f + df
+        self.see("fric_omega_new", w + dw - shr_rnd(df * ss, 14))
         fr.omega_hat = sat(w + dw - shr_rnd(df * ss, 14), c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
         fr.b_acc = ss
         fr.b_valid = 1

@@ -13,11 +13,13 @@
  * precondition is false, on a path that must be dead):
  *   - every output is written and lies within interface.json's raw min/max;
  *   - the state after the step holds a known phase and an in-range delay head;
- *   - clutch_interp_cell always returns a cell inside the grid.
+ *   - clutch_interp_cell always returns a cell inside the grid;
+ *   - the friction observer's window head stays inside its window.
  */
 #include "__fc_builtin.h"
 
 #include "clutch_ctrl.h"
+#include "clutch_friction.h"
 #include "clutch_interp.h"
 #include "clutch_observer.h"
 #include "clutch_predictor.h"
@@ -50,6 +52,8 @@ int main(void)
     clutch_observer_t obs;
     clutch_delay_t dl;
     uint16_t k;
+    uint16_t k2;
+    clutch_friction_t fr;
     int16_t x;
     int32_t g;
     int32_t y;
@@ -86,6 +90,20 @@ int main(void)
     clutch_interp_traj(&cell, k, &g, &y);
     sink = g;
     sink = y;
+    arbitrary(&k2, sizeof k2);
+    clutch_interp_traj_at(&cell, k, k2, &g, &y);
+    sink = g;
+    sink = y;
+    arbitrary(&fr, sizeof fr);
+    clutch_friction_propagate(&fr, any32(), any32());
+    if (fr.head >= CLUTCH_FRIC_N) {
+        prove_fail();
+    }
+    arbitrary(&fr, sizeof fr);
+    clutch_friction_sample(&fr, any32());
+    arbitrary(&fr, sizeof fr);
+    clutch_friction_skip(&fr);
+    clutch_friction_reset(&fr, any32());
     arbitrary(&obs, sizeof obs);
     clutch_observer_step(&obs, any32(), any32());
     sink = clutch_predict(&obs, any32());

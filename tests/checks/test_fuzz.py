@@ -35,10 +35,14 @@ pytestmark = [pytest.mark.slow, pytest.mark.cost(140)]  # libFuzzer, sanitizer a
 
 REPO = Path(__file__).resolve().parents[2]
 CI = os.environ.get("CI") == "true"
-#: Inputs of the short pass: a few million controller steps (at least the 10^6 asserted).
-FUZZ_RUNS = 4000
-#: Controller steps of the corpus replayed through the (Python) twin, and per input.
-REPLAY_STEPS, REPLAY_PER_INPUT = 200_000, 3000
+#: Inputs of the short pass, for each strategy's firmware: a few million controller steps in all
+#: (at least the 10^6 asserted).
+FUZZ_RUNS = 2000
+#: Controller steps of the corpus replayed through the (Python) twin, per firmware, and per input.
+REPLAY_STEPS, REPLAY_PER_INPUT = 100_000, 3000
+#: The firmwares fuzzed: the calibration of each strategy (the code is the same; the closed-loop
+#: launches of the harness start from clutch_ctrl_init, so each runs its calibration's strategy).
+STRATEGIES = ("paper", "tdc")
 
 
 def _missing(what: str) -> None:
@@ -59,59 +63,72 @@ def _build(fw: Path, out: Path, kind: str, interface: dict[str, Any] | None = No
     raise AssertionError("unreachable")
 
 
+#: One strategy's fuzz pass: its firmware, corpus, seeds and result.
+Fuzzed = dict[str, tuple[Built, Path, Path, FuzzResult]]
+
+
 @pytest.fixture(scope="module")
-def fuzzed(fw_default: Built, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, FuzzResult]:
-    """The short libFuzzer pass over the default firmware: (corpus, seeds, result)."""
-    out = tmp_path_factory.mktemp("fuzz")
-    exe = _build(fw_default.path, out, "fuzz")
-    seeds = write_seeds(out / "seeds")
-    res = run_fuzzer(exe, out / "corpus", seeds, runs=FUZZ_RUNS, max_time=120, seed=1)
-    print(f"\nfuzz: {res.summary()}")
-    return out / "corpus", seeds, res
+def fuzzed(fw_default: Built, fw_tdc: Built, tmp_path_factory: pytest.TempPathFactory) -> Fuzzed:
+    """The short libFuzzer pass over each strategy's firmware: {strategy: (firmware, corpus, seeds, result)}."""
+    out: Fuzzed = {}
+    for strategy, fw in zip(STRATEGIES, (fw_default, fw_tdc), strict=True):
+        assert fw.spec["design"]["strategy"] == strategy
+        where = tmp_path_factory.mktemp(f"fuzz_{strategy}")
+        exe = _build(fw.path, where, "fuzz")
+        seeds = write_seeds(where / "seeds")
+        res = run_fuzzer(exe, where / "corpus", seeds, runs=FUZZ_RUNS, max_time=60, seed=1)
+        print(f"\nfuzz ({strategy}): {res.summary()}")
+        out[strategy] = (fw, where / "corpus", seeds, res)
+    return out
 
 
-def test_fuzzing_under_asan_and_ubsan_finds_nothing(fuzzed: tuple[Path, Path, FuzzResult]) -> None:
+def test_fuzzing_under_asan_and_ubsan_finds_nothing(fuzzed: Fuzzed) -> None:
     """Full-range raw inputs, jumps, stale CAN, pedal re-presses, arbitrary and corrupted states,
-    closed-loop launches with faults, every block alone: no sanitizer finding, every output within
-    interface.json's raw min/max (checked in C after every step)."""
-    _, _, res = fuzzed
-    assert res.clean, f"{res.findings[:10]} {res.artifacts}\n{res.log[-5000:]}"
-    assert res.executions >= FUZZ_RUNS * 0.99 or res.seconds >= 110
-    assert res.steps >= 1_000_000, res.summary()
-    assert res.block_calls > 100 and res.rearm_checks > 100, res.summary()
+    closed-loop launches with faults, every block alone, for each strategy: no sanitizer finding, every
+    output within interface.json's raw min/max (checked in C after every step)."""
+    for strategy, (_, _, _, res) in fuzzed.items():
+        assert res.clean, f"{strategy}: {res.findings[:10]} {res.artifacts}\n{res.log[-5000:]}"
+        assert res.executions >= FUZZ_RUNS * 0.99 or res.seconds >= 55, strategy
+        assert res.block_calls > 100 and res.rearm_checks > 100, res.summary()
+    assert sum(r.steps for *_, r in fuzzed.values()) >= 1_000_000
 
 
 def test_fuzz_corpus_is_bit_exact_with_the_twin_and_stays_in_the_declared_ranges(
-        fw_default: Built, fuzzed: tuple[Path, Path, FuzzResult], tmp_path: Path) -> None:
-    """The corpus replayed by the traced harness, then through the probed twin: C == twin for every
+        fuzzed: Fuzzed, tmp_path: Path) -> None:
+    """Each corpus replayed by the traced harness, then through the probed twin: C == twin for every
     step and block call from whatever state the fuzzer made, and no intermediate named in
-    spec["ranges"] (clutch_ranges.md) ever leaves its declared range; every row is reached."""
-    corpus, seeds, _ = fuzzed
-    exe = _build(fw_default.path, tmp_path, "trace")
-    trace = tmp_path / "trace.txt"
-    res = trace_corpus(exe, [seeds, corpus], trace)
-    assert res.returncode == 0 and not FINDING.search(res.stderr), res.stderr[-4000:]
-    rep, probe = observe_ranges(fw_default.spec, trace, max_steps=REPLAY_STEPS,
-                                max_steps_per_input=REPLAY_PER_INPUT)
-    print(f"\nreplay: {rep.steps} steps, {rep.block_calls} block calls, {rep.state_checks} state checks, "
-          f"{rep.inputs} inputs\n{probe.table()}")
-    assert not rep.mismatches, "\n".join(rep.mismatches)
-    assert rep.steps >= 100_000 and rep.block_calls > 0 and rep.state_checks > 1000
-    assert not probe.violations(), "\n".join(probe.violations())
-    assert not probe.unobserved(), f"declared rows no fuzzed value reached: {probe.unobserved()}"
-    assert not {u for u in probe.unknown if u.startswith("gain")}, \
-        f"products of the C with no row in the range table: {probe.unknown}"
+    spec["ranges"] (clutch_ranges.md) ever leaves its declared range; every row is reached by one of
+    the two (the strategies share their code and their rows)."""
+    unobserved: set[str] | None = None
+    for strategy, (fw, corpus, seeds, _) in fuzzed.items():
+        exe = _build(fw.path, tmp_path / strategy, "trace")
+        trace = tmp_path / f"trace_{strategy}.txt"
+        res = trace_corpus(exe, [seeds, corpus], trace)
+        assert res.returncode == 0 and not FINDING.search(res.stderr), res.stderr[-4000:]
+        rep, probe = observe_ranges(fw.spec, trace, max_steps=REPLAY_STEPS,
+                                    max_steps_per_input=REPLAY_PER_INPUT)
+        print(f"\nreplay ({strategy}): {rep.steps} steps, {rep.block_calls} block calls, "
+              f"{rep.state_checks} state checks, {rep.inputs} inputs\n{probe.table()}")
+        assert not rep.mismatches, "\n".join(rep.mismatches)
+        assert rep.steps >= 50_000 and rep.block_calls > 0 and rep.state_checks > 500
+        assert not probe.violations(), "\n".join(probe.violations())
+        assert not {u for u in probe.unknown if u.startswith("gain")}, \
+            f"products of the C with no row in the range table: {probe.unknown}"
+        here = set(probe.unobserved())
+        unobserved = here if unobserved is None else unobserved & here
+    assert not unobserved, f"declared rows no fuzzed value reached: {sorted(unobserved)}"
 
 
-def test_fuzz_corpus_covers_the_generated_c(fw_default: Built, fuzzed: tuple[Path, Path, FuzzResult],
-                                            tmp_path: Path) -> None:
-    """Source coverage of the corpus: every function of every generated file, nearly every line
-    (the one line left is launch_lookup's last breakpoint, pedal 1.0, which an int16 Q15 pedal
-    cannot reach)."""
-    corpus, seeds, _ = fuzzed
-    exe = _build(fw_default.path, tmp_path, "coverage")
+def test_fuzz_corpus_covers_the_generated_c(fuzzed: Fuzzed, tmp_path: Path) -> None:
+    """Source coverage of the two corpora, each on its firmware's coverage build, the profiles merged:
+    every function of every generated file, nearly every line (the one line left is launch_lookup's last
+    breakpoint, pedal 1.0, which an int16 Q15 pedal cannot reach)."""
+    runs = []
+    for strategy, (fw, corpus, seeds, _) in fuzzed.items():
+        runs.append((_build(fw.path, tmp_path / strategy, "coverage"), [seeds, corpus]))
+    fw_default = fuzzed["paper"][0]
     try:
-        cov = source_coverage(exe, [seeds, corpus], tmp_path, fw_default.path)
+        cov = source_coverage(runs[0][0], runs[0][1], tmp_path, fw_default.path, more=runs[1:])
     except ToolMissingError as exc:
         _missing(f"{exc} (package llvm-14)")
     print("\ncoverage:", json.dumps(cov, indent=1))
@@ -121,14 +138,12 @@ def test_fuzz_corpus_covers_the_generated_c(fw_default: Built, fuzzed: tuple[Pat
             assert c["lines"] >= 97, (name, c)
 
 
-def test_corpus_under_valgrind_reads_nothing_uninitialised(fw_default: Built,
-                                                          fuzzed: tuple[Path, Path, FuzzResult],
-                                                          tmp_path: Path) -> None:
-    """The seeds and a slice of the corpus, built with gcc without sanitizers, under memcheck."""
+def test_corpus_under_valgrind_reads_nothing_uninitialised(fuzzed: Fuzzed, tmp_path: Path) -> None:
+    """The seeds and a slice of the TDC corpus, built with gcc without sanitizers, under memcheck."""
     if shutil.which("valgrind") is None:
         _missing("valgrind")
-    corpus, seeds, _ = fuzzed
-    exe = _build(fw_default.path, tmp_path, "plain")
+    fw, corpus, seeds, _ = fuzzed["tdc"]
+    exe = _build(fw.path, tmp_path, "plain")
     some = sorted(corpus.iterdir())[:40]
     res = subprocess.run(["valgrind", "--error-exitcode=99", "--track-origins=yes", "--quiet", str(exe),
                           str(seeds), *map(str, some)], capture_output=True, text=True, check=False)
