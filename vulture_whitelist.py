@@ -12,12 +12,12 @@ from gen.codegen import fixedpoint, layout, quantise, render, spectypes
 from gen.config import sections
 from gen.interop import fmu, mdf
 from gen.offline import design, friction, model
-from gen.twins import twin
+from gen.twins import state
 from gen.sim import can, hil, metrics, plant, simulate
 
 bench._default_compiled_once  # registered by the @section decorator, run by bench.run_all
 bench._default_rebuilt  # registered by @section
-bench._friction_candidate  # registered by @section
+bench._tdc_strategy  # registered by @section
 bench._default_1ms  # registered by @section
 bench._firmware  # registered by @section
 bench._step_instructions  # registered by @section
@@ -61,7 +61,7 @@ plant.StepInfo.stalled_now  # idem
 plant.EnergyBudget.residual  # the energy balance's residual: tests/sim/test_plant.py
 simulate.SimResult.energy  # a result field: tests/sim/test_plant.py, gen/sim/montecarlo.py
 simulate.SimResult.final  # the plant state at the end: tests/sim/test_sim_cli.py
-twin.from_c  # the twin of a cffi struct: tests/helpers/lockstep.py, tests/checks/cffi_sanitized.py
+state.from_c  # the twin of a cffi struct: tests/helpers/lockstep.py, tests/checks/cffi_sanitized.py
 fmu.zipfile.ZipInfo.compress_type  # set for zipfile, which writes it into the FMU's entry headers
 fmu.zipfile.ZipInfo.external_attr  # idem (the entries' modes)
 fmu.zipfile.ZipInfo.create_system  # idem (Unix, so that the modes are read)

@@ -337,8 +337,9 @@ static int32_t lock_step(const clutch_ctrl_t *c, int32_t y)
         cf_shr_rnd((int64_t)mag, GENTLE_SHIFT) * GENTLE_K; /* < 2^57, signed as in k_corr_of */
     /* y 2^(GENTLE_BITS - 1): the first quotient bit tried, halved each bit by a constant shift. */
     uint64_t part = (uint64_t)y << (GENTLE_BITS - 1U);
+    uint64_t twice = part << 1U;
     int32_t step;
-    if (rem >= (int64_t)(part << 1U)) {
+    if (rem >= (int64_t)twice) {
         q = (uint32_t)GENTLE_STEP_MAX; /* the quotient has more bits than the bound: saturated */
     } else {
         for (k = 0U; k < GENTLE_BITS; k++) {
@@ -587,6 +588,12 @@ static int16_t output(int32_t x, int16_t lo, int16_t hi, uint32_t shift)
     return (int16_t)cf_sat32((int64_t)cf_shr_rnd32(x, shift), (int32_t)lo, (int32_t)hi);
 }
 
+/* 1 while idle with the clutch open: the clutch torque is known to be zero. */
+static int32_t open_and_idle(const clutch_ctrl_t *c)
+{
+    return ((c->phase == CLUTCH_PHASE_IDLE) && (c->clutch_cmd == 0)) ? 1 : 0;
+}
+
 /* The TDC strategy's period, before the frame is taken (it compares the alive counter with the last
  * fresh frame's): the gearbox speed joins its history; the friction observer propagates under the
  * last period's command and CAN torque, then restarts while idle and open, starts a new interval
@@ -599,25 +606,27 @@ static void tdc_period(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, int32_t ope
     uint32_t moved =
         ((counter + CAN_COUNTER_MASK + 1U) - ((uint32_t)c->can_counter & CAN_COUNTER_MASK)) &
         CAN_COUNTER_MASK;
-    uint32_t known = ((uint32_t)c->can_counter <= CAN_COUNTER_MASK) ? 1U : 0U;
     int16_t value =
         (int16_t)cf_sat32((int64_t)in->engine_speed_can, CLUTCH_ENGINE_SPEED_CAN_RAW_MIN,
                           CLUTCH_ENGINE_SPEED_CAN_RAW_MAX);
     uint32_t h = ((uint32_t)c->gearbox_head < CLUTCH_RATE_N) ? (uint32_t)c->gearbox_head : 0U;
+    uint32_t up = h + 1U;
+    uint32_t next = (up < CLUTCH_RATE_N) ? up : 0U;
+    uint32_t held =
+        ((uint32_t)c->gearbox_n < CLUTCH_RATE_N) ? ((uint32_t)c->gearbox_n + 1U) : CLUTCH_RATE_N;
     c->gearbox[h] = (int16_t)cf_sat32((int64_t)in->gearbox_speed, CLUTCH_GEARBOX_SPEED_RAW_MIN,
                                       CLUTCH_GEARBOX_SPEED_RAW_MAX);
-    c->gearbox_head = (uint8_t)(((h + 1U) < CLUTCH_RATE_N) ? (h + 1U) : 0U);
-    c->gearbox_n =
-        (uint8_t)(((uint32_t)c->gearbox_n < CLUTCH_RATE_N) ? ((uint32_t)c->gearbox_n + 1U)
-                                                           : CLUTCH_RATE_N);
+    c->gearbox_head = (uint8_t)next;
+    c->gearbox_n = (uint8_t)held;
     clutch_friction_propagate(&c->fric, c->clutch_cmd, can_torque(c));
     if (open_idle != 0) {
         clutch_friction_reset(&c->fric, (int32_t)value * IN_SPEED_SCALE);
         c->fric_value = value;
-    } else if ((known != 0U) && (moved > 1U)) {
+    } else if (((uint32_t)c->can_counter <= CAN_COUNTER_MASK) && (moved > 1U)) {
         clutch_friction_skip(&c->fric);
         c->fric_value = value;
-    } else if ((known != 0U) && (moved == 1U) && (value != c->fric_value) &&
+    } else if (((uint32_t)c->can_counter <= CAN_COUNTER_MASK) && (moved == 1U) &&
+               (value != c->fric_value) &&
                ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (c->phase == CLUTCH_PHASE_OPTIMAL))) {
         clutch_friction_sample(&c->fric, (int32_t)value * IN_SPEED_SCALE);
         c->fric_value = value;
@@ -641,7 +650,7 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
     /* Idle with the clutch open: the clutch torque is known to be zero and the engine speed is the
      * measurement, so the observers start every launch from them; the launch takes its strategy
      * here. */
-    int32_t open_idle = ((c->phase == CLUTCH_PHASE_IDLE) && (c->clutch_cmd == 0)) ? 1 : 0;
+    int32_t open_idle = open_and_idle(c);
     if (open_idle != 0) {
         c->strategy = (clutch_cal.strategy == (uint8_t)STRATEGY_TDC) ? (uint8_t)STRATEGY_TDC
                                                                      : (uint8_t)STRATEGY_PAPER;
@@ -667,8 +676,12 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
     omega_pred = clutch_predict(&c->obs, gamma_e_bar);
     /* Slip from the delay-free engine speed and the measured gearbox speed. */
     y1 = omega_pred - omega_g;
-    /* The TDC strategy's slip: the friction observer's current speed less the gearbox speed. */
-    y1_fric = cf_sat32((int64_t)c->fric.omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX) - omega_g;
+    /* The TDC strategy's slip: the friction observer's current speed less the gearbox speed (unused
+     * by the paper's strategy, which reads y1). */
+    y1_fric = y1;
+    if (is_tdc(c) != 0) {
+        y1_fric = cf_sat32((int64_t)c->fric.omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX) - omega_g;
+    }
     c->clutch_cmd = cf_sat32((int64_t)c->clutch_cmd, 0, clutch_cal.clamp_torque);
     c->engine_cmd = cf_sat32((int64_t)c->engine_cmd, 0, ENGINE_CMD_MAX);
     c->slip_ref = 0; /* y1*(t), written only by the optimal phase */

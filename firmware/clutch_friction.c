@@ -22,6 +22,8 @@
 
 /** last entry of the gain schedule */
 #define FRIC_M_LAST (13U)
+/** entries of the gain schedule */
+#define FRIC_GAINS (14U)
 /** a_mask bits 0 .. CLUTCH_FRIC_N */
 #define FRIC_MASK (1023U)
 /** a_mask bit of the sample's instant, CLUTCH_FRIC_N periods ago */
@@ -47,15 +49,6 @@
 #define FRIC_SUM_S_MAX ((int32_t)104221746)
 /** b_acc's saturation, the speed state bound, Q19: past it b is unknown */
 #define FRIC_B_CAP ((int32_t)629145600)
-
-/** K_w[m]: the speed gain of the m-th update since the reset, Q15. */
-static const int32_t fric_k_w[FRIC_M_LAST + 1U] = {
-    32388, 29262, 27171, 22828, 20983, 19813, 17693, 17104, 15641, 14177, 12906, 11840, 10973, 10265
-};
-
-/** G[m] = -K_f[m] b: the friction gain of the m-th update, Q15 (f moves by G e / b). */
-static const int32_t fric_g_f[FRIC_M_LAST + 1U] = { 31217, 23900, 16936, 12387, 10959, 7297, 5066,
-                                                    5368,  4002,  3074,  2451,  2015,  1715, 1498 };
 
 void clutch_friction_reset(clutch_friction_t *fr, int32_t omega_meas)
 {
@@ -83,6 +76,8 @@ void clutch_friction_propagate(clutch_friction_t *fr, int32_t command, int32_t g
     int32_t ge = cf_sat32((int64_t)gamma_e_bar, TORQUE_STATE_MIN, TORQUE_STATE_MAX);
     int32_t f = cf_sat32((int64_t)fr->f_hat, FRIC_F_MIN, FRIC_F_MAX);
     uint32_t h = ((uint32_t)fr->head < CLUTCH_FRIC_N) ? (uint32_t)fr->head : 0U;
+    uint32_t up = h + 1U;
+    uint32_t next = (up < CLUTCH_FRIC_N) ? up : 0U;
     /* The lag under a held command: a moves by (1 - exp(-T / tau_a)) of the gap, and its
      * integral over the period is T cmd + tau_a (1 - exp(-T / tau_a)) (a0 - cmd); both
      * gains go from torque Q21 to speed Q19 through 1 / J_e. */
@@ -105,7 +100,7 @@ void clutch_friction_propagate(clutch_friction_t *fr, int32_t command, int32_t g
     fr->sum_s = cf_sat32(ss, -FRIC_SUM_S_MAX, FRIC_SUM_S_MAX);
     fr->win_u[h] = du;
     fr->win_s[h] = ds;
-    fr->head = (uint16_t)(((h + 1U) < CLUTCH_FRIC_N) ? (h + 1U) : 0U);
+    fr->head = (uint16_t)next;
     if ((b >= (int64_t)FRIC_B_CAP) || (b <= -(int64_t)FRIC_B_CAP)) {
         /* No sample for so long that b left its format: the next one starts a new interval. */
         fr->b_valid = 0U;
@@ -129,8 +124,9 @@ static int32_t friction_step(int32_t e, int32_t g, int32_t b)
     /* 2 b 2^(17 - 1) < 2^49 (b > 0), halved each bit by a constant shift (a variable
      * 64-bit shift is a library call on the M0), exactly, as its low bits start at zero. */
     uint64_t part = (uint64_t)b << 17U;
+    uint64_t twice = part << 1U;
     int32_t r;
-    if (rem >= (int64_t)(part << 1U)) {
+    if (rem >= (int64_t)twice) {
         q = ((uint32_t)1U << 17U) - 1U;
     } else {
         for (k = 0U; k < 17U; k++) {
@@ -149,6 +145,13 @@ static int32_t friction_step(int32_t e, int32_t g, int32_t b)
 
 void clutch_friction_sample(clutch_friction_t *fr, int32_t omega_meas)
 {
+    /** K_w[m]: the speed gain of the m-th update since the reset, Q15. */
+    static const int32_t fric_k_w[FRIC_GAINS] = { 32388, 29262, 27171, 22828, 20983, 19813, 17693,
+                                                  17104, 15641, 14177, 12906, 11840, 10973, 10265 };
+
+    /** G[m] = -K_f[m] b: the friction gain of the m-th update, Q15 (f moves by G e / b). */
+    static const int32_t fric_g_f[FRIC_GAINS] = { 31217, 23900, 16936, 12387, 10959, 7297, 5066,
+                                                  5368,  4002,  3074,  2451,  2015,  1715, 1498 };
     int32_t f = cf_sat32((int64_t)fr->f_hat, FRIC_F_MIN, FRIC_F_MAX);
     int32_t su = cf_sat32((int64_t)fr->sum_u, -FRIC_SUM_U_MAX, FRIC_SUM_U_MAX);
     int32_t ss = cf_sat32((int64_t)fr->sum_s, -FRIC_SUM_S_MAX, FRIC_SUM_S_MAX);
@@ -166,7 +169,7 @@ void clutch_friction_sample(clutch_friction_t *fr, int32_t omega_meas)
         df = cf_sat32((int64_t)f - friction_step(e, fric_g_f[m], b), FRIC_F_MIN, FRIC_F_MAX) - f;
         /* K_w Q15 times e: the speed's share of the innovation, back to Q19. */
         dw = (int32_t)cf_shr_rnd(cf_mul(fric_k_w[m], e), 15U);
-        fr->m = (uint8_t)((m < FRIC_M_LAST) ? (m + 1U) : FRIC_M_LAST);
+        fr->m = (uint8_t)((m < FRIC_M_LAST) ? (uint32_t)(fr->m + 1U) : FRIC_M_LAST);
     }
     fr->f_hat = f + df;
     /* The correction at t_j carried to now: df B, Q14 times Q19, back to Q19. */

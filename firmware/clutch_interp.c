@@ -155,17 +155,14 @@ static int32_t trilinear(const int32_t s[8], int32_t we, int32_t wc, int32_t wt)
     return cf_lerp(cf_lerp(c00, c01, wc), cf_lerp(c10, c11, wc), we);
 }
 
-void clutch_interp_traj_at(const clutch_cell_t *cell, uint16_t k_c, uint16_t k_y,
-                           int32_t *gamma_c_ref, int32_t *y1_ref)
+/* Gamma_c* at the time position (itc, wtc) and y1* at (ity, wty) (time_pos()) of one cell. */
+static void traj_pos(const clutch_cell_t *cell, uint16_t itc, int32_t wtc, uint16_t ity,
+                     int32_t wty, int32_t *gamma_c_ref, int32_t *y1_ref)
 {
     uint16_t ie;
     uint16_t ic;
     int32_t we;
     int32_t wc;
-    uint16_t itc;
-    int32_t wtc;
-    uint16_t ity;
-    int32_t wty;
     int32_t g[8];
     int32_t y[8];
     uint32_t de;
@@ -174,8 +171,6 @@ void clutch_interp_traj_at(const clutch_cell_t *cell, uint16_t k_c, uint16_t k_y
     /* Gamma_cf in the internal format of Gamma_c* (the torque format), clamped to the grid. */
     int32_t gcf = clamp32(cell->gcf, GCF_MIN, GCF_MAX);
     safe_cell(cell, &ie, &ic, &we, &wc);
-    time_pos(k_c, &itc, &wtc);
-    time_pos(k_y, &ity, &wty);
     for (de = 0U; de < 2U; de++) {
         for (dc = 0U; dc < 2U; dc++) {
             for (dt = 0U; dt < 2U; dt++) {
@@ -196,5 +191,20 @@ void clutch_interp_traj_at(const clutch_cell_t *cell, uint16_t k_c, uint16_t k_y
 void clutch_interp_traj(const clutch_cell_t *cell, uint16_t k, int32_t *gamma_c_ref,
                         int32_t *y1_ref)
 {
-    clutch_interp_traj_at(cell, k, k, gamma_c_ref, y1_ref);
+    uint16_t it;
+    int32_t wt;
+    time_pos(k, &it, &wt);
+    traj_pos(cell, it, wt, it, wt, gamma_c_ref, y1_ref);
+}
+
+void clutch_interp_traj_at(const clutch_cell_t *cell, uint16_t k_c, uint16_t k_y,
+                           int32_t *gamma_c_ref, int32_t *y1_ref)
+{
+    uint16_t itc;
+    int32_t wtc;
+    uint16_t ity;
+    int32_t wty;
+    time_pos(k_c, &itc, &wtc);
+    time_pos(k_y, &ity, &wty);
+    traj_pos(cell, itc, wtc, ity, wty, gamma_c_ref, y1_ref);
 }

@@ -142,20 +142,26 @@ def _firmware() -> list[str]:
 
 
 def _on_reference_firmware(tools: tuple[str, ...], measure: Callable[[Path, Path, Any, Any], list[str]]) -> list[str]:
-    """measure(firmware folder, work folder, spec, vehicle) on the reference vehicle's firmware, written to a
-    temporary folder; a skip line when one of the tools is not installed."""
+    """measure(firmware folder, work folder, spec, vehicle) on the reference vehicle's firmware, once for each
+    controller.strategy of its calibration, written to a temporary folder; a skip line when one of the
+    tools is not installed."""
     from gen.codegen.firmware import generate
-    from gen.config import load_vehicle
+    from gen.codegen.friction_spec import STRATEGIES
+    from gen.config import load_vehicle, with_overrides
     from gen.output import write_tree_atomic
 
     missing = [t for t in tools if shutil.which(t) is None]
     if missing:
         return [f"  skipped: {', '.join(missing)} not installed"]
-    veh = load_vehicle(None)
-    fw = generate(veh)
-    with tempfile.TemporaryDirectory(prefix="clutchgen-bench-") as tmp:
-        write_tree_atomic(Path(tmp) / "firmware", fw.files)
-        return measure(Path(tmp) / "firmware", Path(tmp) / "work", fw.spec, veh)
+    lines: list[str] = []
+    for strategy in STRATEGIES:
+        veh = with_overrides(load_vehicle(None), "controller", strategy=strategy)
+        fw = generate(veh)
+        with tempfile.TemporaryDirectory(prefix="clutchgen-bench-") as tmp:
+            write_tree_atomic(Path(tmp) / "firmware", fw.files)
+            lines += [f"  calibration with controller.strategy = {strategy!r}:",
+                      *measure(Path(tmp) / "firmware", Path(tmp) / "work", fw.spec, veh)]
+    return lines
 
 
 @section("clutch_ctrl_step instructions per phase on the Cortex-M4 and M0 code (unicorn, issue 11)")
@@ -242,20 +248,20 @@ def _simulator() -> list[str]:
     return lines
 
 
-@section("issue 9's candidate: the TDC friction observer, float (python-tdc, not yet in the C)")
-def _friction_candidate() -> list[str]:
-    from gen.config import load_vehicle
+@section("issue 9: the TDC strategy (controller.strategy = 'tdc') of the generated C, lock-up targets")
+def _tdc_strategy() -> list[str]:
+    from gen.config import load_vehicle, with_overrides
     from gen.sim import montecarlo
     from gen.sim.report import run_matrix
     from gen.sim.targets import lockup_checks, text_lines
 
-    veh = load_vehicle(None)
+    veh = with_overrides(load_vehicle(None), "controller", strategy="tdc")
     start = time.perf_counter()
-    run = run_matrix(veh, controller="python-tdc")
-    mc = montecarlo.run(veh, 1000, 0, strategies=("optimal",), controller="python-tdc")
+    run = run_matrix(veh, strategies=("optimal", "standard"))
+    mc = montecarlo.run(veh, 1000, 0, strategies=("optimal",))
     wall = time.perf_counter() - start
     checks = lockup_checks(run, mc)
-    return [verdict("report matrix and 1000-car Monte Carlo, float controller", wall), "", *text_lines(checks)]
+    return [verdict("report matrix and 1000-car Monte Carlo, C controller", wall), "", *text_lines(checks)]
 
 
 #: The sign-off campaign of issue 14: 20 variants x 10^5 cars x 3 strategies [launches].

@@ -14,8 +14,9 @@ from dataclasses import dataclass, field
 
 from gen.codegen.fixedpoint import sat, shr_rnd
 from gen.codegen.spectypes import Range, Spec
-from gen.twins import twin as twin_mod
-from gen.twins.twin import Ctrl, Observer, Twin
+from gen.twins import fixed
+from gen.twins.state import Ctrl, Observer
+from gen.twins.twin import Twin
 
 
 @dataclass
@@ -95,8 +96,8 @@ class ProbedTwin(Twin):
 
     @contextlib.contextmanager
     def probing(self) -> Iterator[ProbedTwin]:
-        """Route cf_gain and cf_lerp of gen.twins.twin through the probe for the duration."""
-        gain, lerp = twin_mod.cf_gain, twin_mod.cf_lerp
+        """Route cf_gain and cf_lerp of gen.twins.fixed through the probe for the duration."""
+        gain, lerp = fixed.cf_gain, fixed.cf_lerp
         see = self.probe.see
 
         def probed_gain(x: int, c: int, s: int) -> int:
@@ -113,11 +114,11 @@ class ProbedTwin(Twin):
             see(f"{self._table}_lerp_diff", b - a)
             return lerp(a, b, w)
 
-        twin_mod.cf_gain, twin_mod.cf_lerp = probed_gain, probed_lerp
+        fixed.cf_gain, fixed.cf_lerp = probed_gain, probed_lerp
         try:
             yield self
         finally:
-            twin_mod.cf_gain, twin_mod.cf_lerp = gain, lerp
+            fixed.cf_gain, fixed.cf_lerp = gain, lerp
 
     # interp
     def _axis_pos(self, pos: int, last_cell: int) -> tuple[int, int]:  # type: ignore[override]
@@ -162,9 +163,9 @@ class ProbedTwin(Twin):
 
     def _open_loop(self, s: Ctrl, pedal: int, y1_paper: int, y1_fric: int, omega_pred: int) -> None:
         c = self.c
-        tdc = self.is_tdc(s)
+        tdc = self.tdc.is_tdc(s)
         gamma_e = self.launch_lookup(pedal, "engine")
-        gamma_c_hat = self.fric_torque(s) if tdc else sat(s.obs.gamma_c_hat, c["TORQUE_STATE_MIN"],
+        gamma_c_hat = self.tdc.fric_torque(s) if tdc else sat(s.obs.gamma_c_hat, c["TORQUE_STATE_MIN"],
                                                            c["TORQUE_STATE_MAX"])
         self.probe.see("y1", y1_fric if tdc else y1_paper)
         self.probe.see("dgamma_c", gamma_c_hat - shr_rnd(gamma_e * c["CF_RATIO"], c["CF_RATIO_SHIFT"]))
@@ -183,13 +184,13 @@ class ProbedTwin(Twin):
 
     def _optimal(self, s: Ctrl, pedal: int, y1_paper: int, y1_fric: int, omega_pred: int) -> None:
         c = self.c
-        tdc = self.is_tdc(s)
+        tdc = self.tdc.is_tdc(s)
         y1 = y1_fric if tdc else y1_paper
         self.probe.see("y1", y1)
         if s.k < c["HORIZON_STEPS"] and omega_pred >= c["STALL_GUARD"]:
             if tdc:
                 gamma_c_ref, y1_ref = Twin.interp_traj(self, s.cell, (s.k + c["LAG_STEPS"]) & 0xFFFF, s.k)
-                k_corr = sat(Twin.k_corr_of(self, c["FRIC_ONE"], self.fric_f(s)), c["KCORR_MIN"], c["KCORR_MAX"])
+                k_corr = sat(Twin.k_corr_of(self, c["FRIC_ONE"], self.tdc.fric_f(s)), c["KCORR_MIN"], c["KCORR_MAX"])
             else:
                 gamma_c_ref, y1_ref = Twin.interp_traj(self, s.cell, s.k)
                 k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])

@@ -18,7 +18,8 @@ from gen.checks.ranges import ProbedTwin, RangeProbe
 from gen.codegen import layout
 from gen.codegen.spectypes import Spec
 from gen.codegen.toolchain import array_lengths, run
-from gen.twins.twin import Cell, Ctrl, Delay, Observer, Twin, flatten, unflatten
+from gen.twins.state import Cell, Ctrl, Delay, Observer, flatten, unflatten
+from gen.twins.twin import Twin
 
 
 @dataclass

@@ -137,21 +137,22 @@ def cmd_report(args: argparse.Namespace) -> int:
     targets = output_targets(args, ("out", "--out", True), ("mdf", "--mdf", True))
 
     from gen.output import with_manifest
-    from gen.sim.report import STRATEGIES, build_report, run_matrix
+    from gen.sim.report import build_report, report_strategies, run_matrix
     from gen.sim.simulate import SCENARIOS
 
     logs: dict[str, bytes] = {}
-    with progress(len(STRATEGIES) + len(SCENARIOS), "report", args.quiet, unit="step") as bar:
+    strategies = report_strategies(veh)
+    with progress(len(strategies) + len(SCENARIOS), "report", args.quiet, unit="step") as bar:
         if args.mdf is None:
-            run = run_matrix(veh, controller=args.controller, progress=updater(bar))
+            run = run_matrix(veh, strategies=strategies, controller=args.controller, progress=updater(bar))
         else:
             from gen.interop.mdf import matrix_logs
 
-            run, logs = matrix_logs(veh, controller=args.controller, progress=updater(bar))
+            run, logs = matrix_logs(veh, controller=args.controller, progress=updater(bar), strategies=strategies)
         files = with_manifest(build_report(run, progress=updater(bar)), (veh.name, veh.sha256))
     contents = {"--out": files, "--mdf": with_manifest(logs, (veh.name, veh.sha256))}
     commit_outputs(args, [(t, contents[t.option]) for t in targets])
-    say(args, f"{veh.name}: {len(SCENARIOS)} scenarios x {len(STRATEGIES)} strategies (one fleet each, "
+    say(args, f"{veh.name}: {len(SCENARIOS)} scenarios x {len(strategies)} strategies (one fleet each, "
          + ", ".join(f"{k} {v:.2f} s" for k, v in run.walls.items()) + f"); wrote {len(files)} files "
          f"to {args.out} (report.md)")
     return 0

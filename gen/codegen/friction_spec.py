@@ -56,6 +56,7 @@ def friction_consts(b: Builder, d: ControllerDesign, fs: int, ft: int, shared: t
     T, J_e = d.period, d.J_e
     lag = sched.act_lag * (1.0 - sched.act_decay)  # int of the lag's transient over a period [s]
     c.add("FRIC_M_LAST", M_LAST, "uint32_t", "last entry of the gain schedule")
+    c.add("FRIC_GAINS", M_LAST + 1, "uint32_t", "entries of the gain schedule")
     c.add("FRIC_MASK", (1 << (n + 1)) - 1, "uint32_t", "a_mask bits 0 .. CLUTCH_FRIC_N")
     c.add("FRIC_BIT_J", 1 << n, "uint32_t", "a_mask bit of the sample's instant, CLUTCH_FRIC_N periods ago")
     c.add("FRIC_A_MIN", q(A_MIN, ft), "int32_t", f"a_hat under which a sample says nothing of f ({A_MIN:g} N m), Q{ft}")
@@ -96,7 +97,7 @@ def friction_consts(b: Builder, d: ControllerDesign, fs: int, ft: int, shared: t
           "omega_hat + dw - df B, before saturation")
     return {
         "consts": [name for name in c.items if name.startswith("FRIC_") and name not in shared],
-        "k_w": k_w, "g_f": g_f, "n": n, "m_last": M_LAST, "act_lag": sched.act_lag,
+        "k_w": k_w, "g_f": g_f, "n": n, "act_lag": sched.act_lag,
     }
 
 

@@ -80,6 +80,9 @@ FILE_DOCS = {
     "clutch_predictor.c": "the delay line and the one-step predictor over the CAN delay",
     "clutch_stab.h": "the trajectory stabiliser: API and gain",
     "clutch_stab.c": "the stabiliser: proportional slip feedback, limited",
+    "clutch_friction.h": "the TDC strategy's friction observer: state struct and API",
+    "clutch_friction.c": "the friction observer: engine speed now and clutch friction factor from the TDC speed "
+                         "samples, O(1) a period",
     "interface.json": "the interface in machine-readable form (signals, scaling, ranges, phases, tables, axes)",
     "clutch_ranges.md": "the value range of every fixed-point intermediate, as proved by the generator",
     "clutch.a2l": "ASAM MCD-2 MC description of the calibration and the tables (CHARACTERISTICs) and signals "

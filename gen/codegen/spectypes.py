@@ -214,14 +214,13 @@ class Design(TypedDict):
 
 
 class FrictionSpec(TypedDict):
-    """The block's gain tables (Q15), its window length ``n`` [periods], the schedule's last entry and the
-    nominal actuator lag ``act_lag`` [s] (see :mod:`gen.codegen.friction_spec`)."""
+    """The names of the constants clutch_friction.c defines, the block's gain tables (Q15), its window length
+    ``n`` [periods] and the nominal actuator lag ``act_lag`` [s] (see :mod:`gen.codegen.friction_spec`)."""
 
     consts: list[str]
     k_w: list[int]
     g_f: list[int]
     n: int
-    m_last: int
     act_lag: float
 
 

@@ -91,8 +91,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "speed_max": Key("float", 800.0, "rad/s", "largest engine or gearbox speed the interface carries", "pos"),
         "torque_max": Key("float", 250.0, "N m", "largest engine or clutch torque the interface carries", "pos"),
         "strategy": Key("choice", "paper", "", "the controller a launch runs: 'paper' as the paper prints it, or "
-                        "'tdc' with the TDC friction observer and the gentle close (issue 9; calibratable: "
-                        "clutch_cal.strategy)", choices=("paper", "tdc")),
+                        "'tdc' with a friction observer of the engine's top-dead-centre speed samples and a "
+                        "gentle close to lock-up; also calibratable (clutch_cal.strategy)",
+                        choices=("paper", "tdc")),
     },
     "launch": {
         "pedal": Key("floats", [0.1, 0.3, 0.5, 0.7, 1.0], "1", "pedal breakpoints of the open-loop launch tables",

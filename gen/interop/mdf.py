@@ -176,11 +176,14 @@ def simulate_recorded(veh: Any, scenario: str, strategy: str, controller: str = 
     return single, launch_mdf(launch, interface, a2l)
 
 
-def matrix_logs(veh: Any, controller: str = "c", progress: Any = None) -> tuple[Any, dict[str, bytes]]:
-    """:func:`gen.sim.report.run_matrix` over every scenario and strategy, and every launch as MDF4."""
+def matrix_logs(veh: Any, controller: str = "c", progress: Any = None,
+                strategies: Any = None) -> tuple[Any, dict[str, bytes]]:
+    """:func:`gen.sim.report.run_matrix` over every scenario and strategy (those of
+    :data:`gen.sim.simulate.STRATEGIES` unless given), and every launch as MDF4."""
     from gen.interop.record import record_matrix
-    from gen.sim.simulate import SCENARIOS
+    from gen.sim.simulate import SCENARIOS, STRATEGIES
 
-    run, launches = record_matrix(veh, tuple(SCENARIOS.values()), controller=controller, progress=progress)
+    run, launches = record_matrix(veh, tuple(SCENARIOS.values()), controller=controller, progress=progress,
+                                  strategies=STRATEGIES if strategies is None else strategies)
     interface, a2l = firmware_texts(veh, run.firmware)
     return run, launch_files(launches, interface, a2l)

@@ -22,7 +22,6 @@ from gen.codegen.spectypes import Signal, Spec
 from gen.config import Vehicle
 from gen.errors import UserError
 from gen.offline.design import ControllerDesign
-from gen.offline.friction import friction_schedule
 from gen.offline.tables import Tables
 from gen.output import write_tree_atomic
 from gen.twins.build import load
@@ -142,19 +141,17 @@ class CController(_FleetHooks):
 class PythonController(_FleetHooks):
     """The float reference controller (gen.twins.reference), one instance per car."""
 
-    def __init__(self, veh: Vehicle, tables: Tables, design: ControllerDesign, friction: bool = False) -> None:
+    def __init__(self, veh: Vehicle, tables: Tables, design: ControllerDesign) -> None:
         self.veh, self.tables, self.design = veh, tables, design
         self.period = design.period
-        # The friction variant's schedule is derived once per vehicle, not per car.
-        self.schedule = friction_schedule(veh) if friction else None
         self.reset(1)
 
     def reset(self, n_cars: int) -> None:
         """Fresh float controllers for n_cars cars."""
         self.n = n_cars
-        self.cars = [ReferenceController(self.veh, self.tables, self.design) if self.schedule is None
-                     else FrictionController(self.veh, self.tables, self.design, self.schedule)
-                     for _ in range(n_cars)]
+        # The float form of the vehicle file's controller.strategy.
+        kind = FrictionController if self.design.strategy == "tdc" else ReferenceController
+        self.cars = [kind(self.veh, self.tables, self.design) for _ in range(n_cars)]
         self.steps = 0
         self.t_activation = np.full(n_cars, np.nan)
         self.y1_ref = np.full(n_cars, np.nan)
@@ -199,16 +196,17 @@ def firmware_dir(files: dict[str, bytes], cache_dir: str | Path | None = None) -
 
 def controller_for(veh: Vehicle, kind: str = "c", fw: Firmware | None = None,
                    cache_dir: str | Path | None = None) -> tuple[CController | PythonController, Firmware]:
-    """The optimal controller of a vehicle: ``"c"`` (generated, compiled, cached) or ``"python"`` (float).
+    """The optimal controller of a vehicle: ``"c"`` (generated, compiled, cached) or ``"python"`` (float),
+    each of the vehicle file's ``controller.strategy``.
 
     Generates the firmware (the QP sweep, well under a second for the reference grid) unless
     ``fw`` is given; the C is compiled once per firmware content (gen.twins.build's cache).
     """
     fw = fw if fw is not None else generate(veh)
-    if kind in ("python", "python-tdc"):
-        return PythonController(fw.vehicle, fw.tables, fw.design, friction=kind == "python-tdc"), fw
+    if kind == "python":
+        return PythonController(fw.vehicle, fw.tables, fw.design), fw
     if kind != "c":
-        raise ValueError(f"controller kind {kind!r}: expected 'c', 'python' or 'python-tdc'")
+        raise ValueError(f"controller kind {kind!r}: expected 'c' or 'python'")
     path = firmware_dir(fw.files, cache_dir)
     build = None if cache_dir is None else Path(cache_dir) / "build"
     return CController(path, fw.spec, build_dir=build), fw

@@ -59,13 +59,47 @@ def strategy_names() -> str:
     return ", ".join(STRATEGIES)
 
 
+#: The optimal strategy with a given controller.strategy, whatever the vehicle file's: 'optimal-paper'.
+OPTIMAL_WITH = "optimal-"
+
+
+def other_strategy(veh: Vehicle) -> str:
+    """The controller.strategy the vehicle file does not choose: 'paper' for 'tdc' and 'tdc' for 'paper'."""
+    return "paper" if veh.controller.strategy == "tdc" else "tdc"
+
+
+def report_strategies(veh: Vehicle) -> tuple[str, ...]:
+    """The report's strategies: the three, then the optimal one with the other controller.strategy, so that
+    the paper's controller and the TDC one stand side by side on the same scenarios."""
+    return (*STRATEGIES, OPTIMAL_WITH + other_strategy(veh))
+
+
+def strategy_label(veh: Vehicle, strategy: str) -> str:
+    """How a table names a strategy: 'optimal (tdc)', 'optimal (paper)', 'standard'."""
+    if strategy == "optimal":
+        return f"optimal ({veh.controller.strategy})"
+    if strategy.startswith(OPTIMAL_WITH):
+        return f"optimal ({strategy.removeprefix(OPTIMAL_WITH)})"
+    return strategy
+
+
 def make_controller(veh: Vehicle, strategy: str, controller: str = "c",
                     fw: Firmware | None = None) -> tuple[Controller, Firmware | None]:
-    """A controller of ``strategy`` for the vehicle, and the firmware it was generated with (optimal only)."""
-    if strategy == "optimal":
-        from gen.sim.hil import controller_for
+    """A controller of ``strategy`` for the vehicle, and the firmware of the vehicle file (optimal only).
 
+    ``optimal-paper`` / ``optimal-tdc`` is the optimal strategy of the vehicle with that
+    controller.strategy (the same tables; the firmware returned stays the vehicle file's)."""
+    from gen.sim.hil import controller_for
+
+    if strategy == "optimal":
         return controller_for(veh, controller, fw)
+    if strategy.startswith(OPTIMAL_WITH):
+        from gen.codegen.firmware import generate
+        from gen.config import with_overrides
+
+        variant = with_overrides(veh, "controller", strategy=strategy.removeprefix(OPTIMAL_WITH))
+        ctrl, _ = controller_for(variant, controller, generate(variant, tables=None if fw is None else fw.tables))
+        return ctrl, fw
     if strategy in BASELINES:
         return BASELINES[strategy](veh), fw
     raise ValueError(f"unknown strategy {strategy!r}: expected one of {strategy_names()}")
@@ -141,7 +175,7 @@ def metrics_table(run: MatrixRun, scenarios: Sequence[str] | None = None,
     for sc in names:
         for strat in run.results:
             m = run.metrics(strat, sc)
-            cells = [f"`{sc}`", strat, outcome(m), str(m["max_phase"]),
+            cells = [f"`{sc}`", strategy_label(run.vehicle, strat), outcome(m), str(m["max_phase"]),
                      *[fmt_value(m[f], k, spec) for f, _, _, k, spec in columns]]
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -205,16 +239,20 @@ def report_markdown(run: MatrixRun, figs: dict[str, list[str]]) -> str:
 
 
 def _targets_section(run: MatrixRun) -> list[str]:
-    """Issue 9's lock-up targets for the matrix's scenarios (none without the optimal and standard strategies)."""
-    from gen.sim.targets import BASELINE, STRATEGY, lockup_checks, markdown_table, summary_line
+    """Issue 9's lock-up targets for the matrix's scenarios, for each optimal strategy run (none without the
+    optimal and standard strategies)."""
+    from gen.sim.targets import BASELINE, STRATEGY, markdown_table, matrix_checks, summary_line
 
     if not {STRATEGY, BASELINE} <= set(run.results):
         return []
-    checks = lockup_checks(run)
-    return ["## Lock-up targets", "",
-            f"The targets of issue 9 for the {STRATEGY} strategy on these scenarios (the Monte Carlo's are "
-            f"printed by `make bench`); a relative bound is a multiple of the {BASELINE} strategy's figure. "
-            f"{summary_line(checks)}.", "", markdown_table(checks)]
+    lines = ["## Lock-up targets", "",
+             f"The targets of issue 9 on these scenarios (the Monte Carlo's are printed by `make bench`); a "
+             f"relative bound is a multiple of the {BASELINE} strategy's figure.", ""]
+    for strat in [s for s in run.results if s == STRATEGY or s.startswith(OPTIMAL_WITH)]:
+        checks = matrix_checks(run, strat)
+        lines += [f"### {strategy_label(run.vehicle, strat)}", "", f"{summary_line(checks)}.", "",
+                  markdown_table(checks)]
+    return lines
 
 
 #: Every metric of one run with its unit, in the order printed by ``clutchgen simulate``.

@@ -165,17 +165,14 @@ def _scenarios() -> dict[str, Scenario]:
 SCENARIOS: dict[str, Scenario] = _scenarios()
 #: Strategy names, in the order of every table (section 1 and 4 of the paper).
 STRATEGIES: tuple[str, ...] = ("optimal", "standard", "manual")
-#: Controller implementations of the optimal strategy: the generated fixed-point C, the float reference,
-#: and the float form of issue 9's candidate (the TDC friction observer, not yet in the C).
-CONTROLLERS: tuple[str, ...] = ("c", "python", "python-tdc")
+#: Controller implementations of the optimal strategy: the generated fixed-point C and the float reference,
+#: each of the vehicle file's controller.strategy ('paper' or 'tdc').
+CONTROLLERS: tuple[str, ...] = ("c", "python")
 #: What each controller is, as a report names it.
-CONTROLLER_NAMES: dict[str, str] = {
-    "c": "generated fixed-point C", "python": "float reference controller",
-    "python-tdc": "float reference controller with the TDC friction observer and the gentle close "
-                  "(a candidate not yet in the C; docs/design-notes.md)"}
+CONTROLLER_NAMES: dict[str, str] = {"c": "generated fixed-point C", "python": "float reference controller"}
 #: The command-line help of ``--controller``.
-CONTROLLER_HELP = ("c: the generated fixed point, default; python: the float reference; python-tdc: the float "
-                   "reference with the TDC friction observer and the gentle close, a candidate not yet in the C")
+CONTROLLER_HELP = ("c: the generated fixed point, default; python: the float reference; each of the vehicle "
+                   "file's controller.strategy")
 
 
 # --------------------------------------------------------------------------- fleets

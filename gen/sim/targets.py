@@ -74,11 +74,12 @@ class Check:
                 f"target {self.sign} {self.bound:.3g}   {mark}")
 
 
-def matrix_checks(run: MatrixRun) -> list[Check]:
-    """The nominal and robustness targets over the scenarios of ``run`` (needs the optimal and standard strategies)."""
+def matrix_checks(run: MatrixRun, strategy: str = STRATEGY) -> list[Check]:
+    """The nominal and robustness targets over the scenarios of ``run`` for ``strategy`` (an optimal one; the
+    standard strategy must be in the run too)."""
     checks: list[Check] = []
     for sc in run.scenarios:
-        m: dict[str, Any] = run.metrics(STRATEGY, sc.name)
+        m: dict[str, Any] = run.metrics(strategy, sc.name)
         base: dict[str, Any] = run.metrics(BASELINE, sc.name)
         rate = abs(float(m["slip_rate_at_lock"]))
         if sc.name.startswith(NOMINAL):

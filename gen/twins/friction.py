@@ -2,7 +2,7 @@
 
 The generated C runs it as the ``tdc`` strategy (``controller.strategy``, clutch_cal.strategy;
 integer twin in :mod:`gen.twins.twin`); the simulator runs this float form as the
-``python-tdc`` controller. It is the float reference controller of
+``python`` controller of a vehicle whose strategy is ``tdc``. It is the float reference controller of
 :mod:`gen.twins.reference` with three changes:
 
 * In phases 1 and 2 the slip is the friction observer's current engine speed
@@ -35,7 +35,7 @@ from __future__ import annotations
 from gen.codegen.layout import Phase
 from gen.config import Vehicle
 from gen.offline.design import ControllerDesign
-from gen.offline.friction import A_MIN, GENTLE_MAX, LOCK_RATE, M_LAST, FrictionSchedule, friction_schedule
+from gen.offline.friction import A_MIN, GENTLE_MAX, LOCK_RATE, M_LAST, FrictionSchedule
 from gen.offline.tables import Tables
 from gen.twins.reference import COUNTER_MODULO, ReferenceController, stab, toward
 
@@ -118,7 +118,7 @@ class FrictionController(ReferenceController):
     def __init__(self, veh: Vehicle, tab: Tables, design: ControllerDesign,
                  sched: FrictionSchedule | None = None) -> None:
         super().__init__(veh, tab, design)
-        self.friction = FrictionObserver(veh, sched if sched is not None else friction_schedule(veh))
+        self.friction = FrictionObserver(veh, sched if sched is not None else design.friction)
         self.last_counter: int | None = None
         self.last_value: float | None = None
         self.gentle_time = 0.0  # time spent in the gentle close [s]

@@ -9,161 +9,14 @@ reference (:mod:`gen.twins.reference`) within bounds derived from the formats.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any
 
-from gen.codegen import layout
 from gen.codegen.fixedpoint import sat, shr_rnd
-from gen.codegen.friction_spec import STEP_BITS
 from gen.codegen.layout import Phase
 from gen.codegen.spectypes import Spec
-
-INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
-W_ONE = 1 << 15
-
-
-def cf_gain(x: int, c: int, s: int) -> int:
-    """Twin of cf_gain: round(x c / 2^s)."""
-    return shr_rnd(x * c, s)
-
-
-def cf_lerp(a: int, b: int, w: int) -> int:
-    """Twin of cf_lerp: a + round((b - a) w / 2^15), saturated to int32."""
-    return sat(a + shr_rnd((b - a) * w, 15), INT32_MIN, INT32_MAX)
-
-
-@dataclass
-class Cell:
-    """Twin of clutch_cell_t."""
-
-    ie: int = 0
-    ic: int = 0
-    we: int = 0
-    wc: int = 0
-    dg: int = 0
-    gcf: int = 0
-
-
-@dataclass
-class Observer:
-    """Twin of clutch_observer_t."""
-
-    omega_hat: int = 0
-    gamma_c_hat: int = 0
-
-
-@dataclass
-class Delay:
-    """Twin of clutch_delay_t."""
-
-    line: list[int] = field(default_factory=list)
-    head: int = 0
-
-
-@dataclass
-class Friction:
-    """Twin of clutch_friction_t (:data:`gen.codegen.layout.FRICTION`)."""
-
-    omega_hat: int = 0
-    f_hat: int = 0
-    a_hat: int = 0
-    win_u: list[int] = field(default_factory=list)
-    win_s: list[int] = field(default_factory=list)
-    sum_u: int = 0
-    sum_s: int = 0
-    b_acc: int = 0
-    a_mask: int = 0
-    head: int = 0
-    m: int = 0
-    b_valid: int = 0
-
-
-@dataclass
-class Ctrl:
-    """Twin of clutch_ctrl_t."""
-
-    obs: Observer = field(default_factory=Observer)
-    delay: Delay = field(default_factory=Delay)
-    cell: Cell = field(default_factory=Cell)
-    clutch_cmd: int = 0
-    engine_cmd: int = 0
-    gamma_e0: int = 0
-    k_corr: int = 0
-    slip_ref: int = 0
-    k: int = 0
-    phase: int = Phase.IDLE
-    can_counter: int = 0
-    can_speed: int = 0
-    can_torque: int = 0
-    can_age: int = 0
-    can_lost: int = 0
-    fric: Friction = field(default_factory=Friction)
-    gearbox: list[int] = field(default_factory=list)
-    fric_value: int = 0
-    gentle_k: int = 0
-    strategy: int = 0
-    gentle: int = 0
-    gearbox_head: int = 0
-    gearbox_n: int = 0
-
-
-#: The twin dataclass of each struct of :mod:`gen.codegen.layout` (their fields are the layout's, in order).
-TWIN_OF: dict[str, type[Any]] = {layout.CELL.name: Cell, layout.OBSERVER.name: Observer,
-                                 layout.DELAY.name: Delay, layout.FRICTION.name: Friction, layout.CTRL.name: Ctrl}
-_LAYOUT_OF = {cls: layout.BY_NAME[name] for name, cls in TWIN_OF.items()}
-T = TypeVar("T")
-
-
-def flatten(obj: Any) -> list[int]:
-    """Every integer of a twin struct in the C struct's declaration order (nested structs, arrays expanded)."""
-    out: list[int] = []
-    for f in _LAYOUT_OF[type(obj)].fields:
-        v = getattr(obj, f.name)
-        if f.ctype in TWIN_OF:
-            out += flatten(v)
-        elif f.length is not None:
-            out += [int(x) for x in v]
-        else:
-            out.append(int(v))
-    return out
-
-
-def unflatten(cls: type[T], values: Sequence[int], lengths: Mapping[str, int]) -> T:
-    """The twin struct of class cls from :func:`flatten`'s list; each array holds lengths[its length macro]
-    values (:func:`gen.codegen.toolchain.array_lengths`)."""
-    obj, rest = _take(cls, list(values), lengths)
-    if rest:
-        raise ValueError(f"{len(rest)} values left over after a {cls.__name__}")
-    return obj  # type: ignore[no-any-return]
-
-
-def _take(cls: type[Any], vals: list[int], lengths: Mapping[str, int]) -> tuple[Any, list[int]]:
-    kw: dict[str, Any] = {}
-    for f in _LAYOUT_OF[cls].fields:
-        if f.ctype in TWIN_OF:
-            kw[f.name], vals = _take(TWIN_OF[f.ctype], vals, lengths)
-        elif f.length is not None:
-            n = lengths[f.length]
-            kw[f.name], vals = list(vals[:n]), vals[n:]
-        else:
-            if not vals:
-                raise ValueError(f"too few values for {cls.__name__}.{f.name}")
-            kw[f.name], vals = vals[0], vals[1:]
-    return cls(**kw), vals
-
-
-def from_c(struct: layout.Struct, c: Any) -> Any:
-    """The twin of a C struct of the layout's struct: c is any object with its members as attributes
-    (a cffi cdata), read by the layout's names."""
-    kw: dict[str, Any] = {}
-    for f in struct.fields:
-        v = getattr(c, f.name)
-        if f.ctype in layout.BY_NAME:
-            kw[f.name] = from_c(layout.BY_NAME[f.ctype], v)
-        else:
-            kw[f.name] = [int(x) for x in v] if f.length is not None else int(v)
-    return TWIN_OF[struct.name](**kw)
+from gen.twins import fixed
+from gen.twins.friction_twin import Friction, FrictionTwin, TdcTwin
+from gen.twins.state import Cell, Ctrl, Delay, Observer
 
 
 class Twin:
@@ -185,6 +38,7 @@ class Twin:
         self.sig = {s["name"]: s for s in spec["inputs"] + spec["outputs"]}
         self.fr = FrictionTwin(spec)
         self.rate_n = max(1, spec["design"]["lag_steps"]) + 1
+        self.tdc = TdcTwin(self)
 
     # ------------------------------------------------------------------ interp
     @staticmethod
@@ -192,7 +46,7 @@ class Twin:
         up = pos & 0xFFFFFFFF
         i = up >> 15
         if i > last_cell:
-            return last_cell, W_ONE
+            return last_cell, fixed.W_ONE
         return i, up & 0x7FFF
 
     def _sample(self, name: str, *idx: int) -> int:
@@ -207,19 +61,19 @@ class Twin:
         c = self.c
         ge = sat(gamma_e0, c["GE_MIN"], c["GE_MAX"])
         dg = sat(dgamma_c, c["DG_MIN"], c["DG_MAX"])
-        ie, we = self._axis_pos(cf_gain(ge - c["GE_MIN"], c["GE_INV"], c["GE_INV_SHIFT"]), self.ne - 2)
-        ic, wc = self._axis_pos(cf_gain(dg - c["DG_MIN"], c["DG_INV"], c["DG_INV_SHIFT"]), self.nc - 2)
-        return Cell(ie, ic, we, wc, dg, cf_gain(ge, c["CF_RATIO"], c["CF_RATIO_SHIFT"]))
+        ie, we = self._axis_pos(fixed.cf_gain(ge - c["GE_MIN"], c["GE_INV"], c["GE_INV_SHIFT"]), self.ne - 2)
+        ic, wc = self._axis_pos(fixed.cf_gain(dg - c["DG_MIN"], c["DG_INV"], c["DG_INV_SHIFT"]), self.nc - 2)
+        return Cell(ie, ic, we, wc, dg, fixed.cf_gain(ge, c["CF_RATIO"], c["CF_RATIO_SHIFT"]))
 
     def _safe_cell(self, cell: Cell) -> tuple[int, int, int, int]:
         return (min(cell.ie, self.ne - 2), min(cell.ic, self.nc - 2),
-                sat(cell.we, 0, W_ONE), sat(cell.wc, 0, W_ONE))
+                sat(cell.we, 0, fixed.W_ONE), sat(cell.wc, 0, fixed.W_ONE))
 
     def _time_pos(self, k: int) -> tuple[int, int]:
         c = self.c
         kk = min(k, c["HORIZON_STEPS"])
         # One cell more than the tables have steps: [t_{N-1}, t_s) ends at the terminal state.
-        return self._axis_pos(cf_gain(kk, c["T_STEP"], c["T_STEP_SHIFT"]), self.nt - 1)
+        return self._axis_pos(fixed.cf_gain(kk, c["T_STEP"], c["T_STEP_SHIFT"]), self.nt - 1)
 
     def interp_y10(self, cell: Cell) -> int:
         """Twin of clutch_interp_y10."""
@@ -228,20 +82,20 @@ class Twin:
             return shr_rnd(self.tables["s_y10"]["raw"][0] * dg, self.c["S_Y10_SHIFT"])
         ie, ic, we, wc = self._safe_cell(cell)
         s = self._sample
-        lo = cf_lerp(s("y10", ie, ic), s("y10", ie, ic + 1), wc)
-        hi = cf_lerp(s("y10", ie + 1, ic), s("y10", ie + 1, ic + 1), wc)
-        return cf_lerp(lo, hi, we)
+        lo = fixed.cf_lerp(s("y10", ie, ic), s("y10", ie, ic + 1), wc)
+        hi = fixed.cf_lerp(s("y10", ie + 1, ic), s("y10", ie + 1, ic + 1), wc)
+        return fixed.cf_lerp(lo, hi, we)
 
     def _tri(self, name: str, ie: int, ic: int, we: int, wc: int, it: int, wt: int, end: int) -> int:
         """Trilinear; ``end`` is the value at t_s that stands for the sample past t_{N-1}."""
         def s(i: int, j: int, k: int) -> int:
             return self._sample(name, i, j, k) if k < self.nt else end
 
-        c00 = cf_lerp(s(ie, ic, it), s(ie, ic, it + 1), wt)
-        c01 = cf_lerp(s(ie, ic + 1, it), s(ie, ic + 1, it + 1), wt)
-        c10 = cf_lerp(s(ie + 1, ic, it), s(ie + 1, ic, it + 1), wt)
-        c11 = cf_lerp(s(ie + 1, ic + 1, it), s(ie + 1, ic + 1, it + 1), wt)
-        return cf_lerp(cf_lerp(c00, c01, wc), cf_lerp(c10, c11, wc), we)
+        c00 = fixed.cf_lerp(s(ie, ic, it), s(ie, ic, it + 1), wt)
+        c01 = fixed.cf_lerp(s(ie, ic + 1, it), s(ie, ic + 1, it + 1), wt)
+        c10 = fixed.cf_lerp(s(ie + 1, ic, it), s(ie + 1, ic, it + 1), wt)
+        c11 = fixed.cf_lerp(s(ie + 1, ic + 1, it), s(ie + 1, ic + 1, it + 1), wt)
+        return fixed.cf_lerp(fixed.cf_lerp(c00, c01, wc), fixed.cf_lerp(c10, c11, wc), we)
 
     def interp_traj(self, cell: Cell, k: int, k_y: int | None = None) -> tuple[int, int]:
         """Twin of clutch_interp_traj (k_y None) and clutch_interp_traj_at: (Gamma_c* at k, y1* at k_y)."""
@@ -253,8 +107,8 @@ class Twin:
             dg = sat(cell.dg, c["DG_MIN"], c["DG_MAX"])
             sc, sy = self.tables["s_c"]["raw"], self.tables["s_y1"]["raw"]
             # past t_{N-1}, both shapes end at 0 at t_s
-            s_c = cf_lerp(sc[itc], sc[itc + 1] if itc + 1 < self.nt else 0, wtc)
-            s_y1 = cf_lerp(sy[ity], sy[ity + 1] if ity + 1 < self.nt else 0, wty)
+            s_c = fixed.cf_lerp(sc[itc], sc[itc + 1] if itc + 1 < self.nt else 0, wtc)
+            s_y1 = fixed.cf_lerp(sy[ity], sy[ity + 1] if ity + 1 < self.nt else 0, wty)
             return gcf + shr_rnd(s_c * dg, c["S_C_SHIFT"]), shr_rnd(s_y1 * dg, c["S_Y1_SHIFT"])
         ie, ic, we, wc = self._safe_cell(cell)
         return (self._tri("gamma_c_opt", ie, ic, we, wc, itc, wtc, gcf),
@@ -268,8 +122,9 @@ class Twin:
         g = sat(o.gamma_c_hat, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
         e_w = sat(omega_bar, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) - w
         e_g = sat(gamma_e_bar, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"]) - g
-        dw = cf_gain(e_w, c["OBS_M11"], c["OBS_M11_SHIFT"]) + cf_gain(e_g, c["OBS_M12"], c["OBS_M12_SHIFT"])
-        dgc = cf_gain(e_w, c["OBS_M21"], c["OBS_M21_SHIFT"]) + cf_gain(e_g, c["OBS_M22"], c["OBS_M22_SHIFT"])
+        gain = fixed.cf_gain
+        dw = gain(e_w, c["OBS_M11"], c["OBS_M11_SHIFT"]) + gain(e_g, c["OBS_M12"], c["OBS_M12_SHIFT"])
+        dgc = gain(e_w, c["OBS_M21"], c["OBS_M21_SHIFT"]) + gain(e_g, c["OBS_M22"], c["OBS_M22_SHIFT"])
         o.omega_hat = sat(w + dw, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
         o.gamma_c_hat = sat(g + dgc, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
 
@@ -298,14 +153,15 @@ class Twin:
         w = sat(o.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
         g = sat(o.gamma_c_hat, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
         e = sat(gamma_e_bar_delayed, c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"]) - g
-        return sat(w + cf_gain(e, c["PRED_GAIN"], c["PRED_GAIN_SHIFT"]), c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        dw = fixed.cf_gain(e, c["PRED_GAIN"], c["PRED_GAIN_SHIFT"])
+        return sat(w + dw, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
 
     # -------------------------------------------------------------- stabiliser
     def stab(self, y1: int, y1_ref: int) -> int:
         """Twin of clutch_stab."""
         c = self.c
         e = sat(y1, c["SLIP_MIN"], c["SLIP_MAX"]) - sat(y1_ref, c["SLIP_MIN"], c["SLIP_MAX"])
-        return sat(cf_gain(e, c["STAB_KP"], c["STAB_KP_SHIFT"]), -c["STAB_LIMIT"], c["STAB_LIMIT"])
+        return sat(fixed.cf_gain(e, c["STAB_KP"], c["STAB_KP_SHIFT"]), -c["STAB_LIMIT"], c["STAB_LIMIT"])
 
     # -------------------------------------------------------------- supervisor
     def ctrl_init(self) -> Ctrl:
@@ -351,7 +207,7 @@ class Twin:
         w = 0
         if j > i and pedal >= p[i]:
             w = ((pedal - p[i]) << 15) // (p[j] - p[i])  # the C's 15-step long division: the floor
-        return sat(cf_lerp(y[i], y[j], w), 0, self.c["ENGINE_CMD_MAX"])
+        return sat(fixed.cf_lerp(y[i], y[j], w), 0, self.c["ENGINE_CMD_MAX"])
 
     @staticmethod
     def toward(x: int, target: int, step: int) -> int:
@@ -373,94 +229,10 @@ class Twin:
                 k |= 0x8000 >> bit
         return sat(k, c["KCORR_MIN"], c["KCORR_MAX"])
 
-    # ------------------------------------------------------------ TDC strategy
-    def is_tdc(self, s: Ctrl) -> bool:
-        """Twin of is_tdc."""
-        return s.strategy == self.c["STRATEGY_TDC"]
-
-    def fric_f(self, s: Ctrl) -> int:
-        """Twin of fric_f."""
-        return sat(s.fric.f_hat, self.c["FRIC_F_MIN"], self.c["FRIC_F_MAX"])
-
-    def fric_torque(self, s: Ctrl) -> int:
-        """Twin of fric_torque: f_hat a_hat."""
-        c = self.c
-        a = sat(s.fric.a_hat, 0, c["TORQUE_STATE_MAX"])
-        return sat(shr_rnd(self.fric_f(s) * a, 14), c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
-
-    def can_torque(self, s: Ctrl) -> int:
-        """Twin of can_torque."""
-        return self._input("engine_torque_can", s.can_torque) * self.c["IN_TORQUE_SCALE"]
-
-    def lock_step(self, s: Ctrl, y: int) -> int:
-        """Twin of lock_step: the gentle close's torque step of one period."""
-        c = self.c
-        oldest = s.gearbox_head if s.gearbox_head < self.rate_n else 0
-        newest = self.rate_n - 1 if oldest == 0 else oldest - 1
-        dg = (self._input("gearbox_speed", s.gearbox[newest])
-              - self._input("gearbox_speed", s.gearbox[oldest])) * c["IN_SPEED_SCALE"]
-        v_model = cf_gain(self.can_torque(s) - self.fric_torque(s), c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"])
-        v = sat(v_model - cf_gain(dg, c["RATE_INV"], c["RATE_INV_SHIFT"]), -c["GENTLE_V_MAX"], c["GENTLE_V_MAX"])
-        num = c["LOCK_STEP"] * c["LOCK_STEP"] - v * v
-        rem = shr_rnd(abs(num), c["GENTLE_SHIFT"]) * c["GENTLE_K"]
-        see = self.fr.see
-        see("gentle_v", v)
-        see("gentle_num", num)
-        see("gentle_dividend", rem)
-        bits, top = c["GENTLE_BITS"], c["GENTLE_STEP_MAX"]
-        see("gentle_part", y << bits)
-        if rem >= y << bits:
-            q = top
-        else:
-            q = min(rem // y, (1 << bits) - 1)
-            for k in range(bits):  # the parts the C's long division tries
-                see("gentle_part", y << (bits - 1 - k))
-        step = min(q, top)
-        return step if num >= 0 or v > 0 else -step
-
-    def gentle_close(self, s: Ctrl, pedal: int, y1_fric: int) -> bool:
-        """Twin of gentle_close: True when it ran."""
-        c = self.c
-        if not (self.is_tdc(s) and s.gentle != 0 and s.phase in (Phase.OPTIMAL, Phase.LOCKED)
-                and y1_fric > c["GENTLE_SLIP"] and s.gentle_k < c["GENTLE_STEPS"] and s.gearbox_n >= self.rate_n):
-            return False
-        k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])
-        gcf = cf_gain(self.can_torque(s), c["CF_RATIO"], c["CF_RATIO_SHIFT"])
-        hold = sat(shr_rnd(gcf * k_corr, 14), 0, s.clutch_cmd)
-        request = self.launch_lookup(pedal, "engine") if pedal >= c["PEDAL_ON"] else 0
-        s.gentle_k = (s.gentle_k + 1) & 0xFFFF
-        s.phase = Phase.LOCKED
-        s.clutch_cmd = sat(s.clutch_cmd + self.lock_step(s, y1_fric), hold, c["CLAMP_TORQUE"])
-        s.engine_cmd = self.toward(s.engine_cmd, request, c["CLUTCH_STEP"])
-        return True
-
-    def tdc_period(self, s: Ctrl, inp: dict[str, int], open_idle: bool) -> None:
-        """Twin of tdc_period."""
-        c = self.c
-        mask = c["CAN_COUNTER_MASK"]
-        counter = (inp["engine_frame_counter"] & 0xFF) & mask
-        moved = (counter + mask + 1 - (s.can_counter & mask)) & mask
-        known = s.can_counter <= mask
-        value = self._input("engine_speed_can", inp["engine_speed_can"])
-        h = s.gearbox_head if s.gearbox_head < self.rate_n else 0
-        s.gearbox[h] = self._input("gearbox_speed", inp["gearbox_speed"])
-        s.gearbox_head = h + 1 if h + 1 < self.rate_n else 0
-        s.gearbox_n = min(s.gearbox_n + 1, self.rate_n)
-        self.fr.propagate(s.fric, s.clutch_cmd, self.can_torque(s))
-        if open_idle:
-            self.fr.reset(s.fric, value * c["IN_SPEED_SCALE"])
-            s.fric_value = value
-        elif known and moved > 1:
-            self.fr.skip(s.fric)
-            s.fric_value = value
-        elif known and moved == 1 and value != s.fric_value and s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
-            self.fr.sample(s.fric, value * c["IN_SPEED_SCALE"])
-            s.fric_value = value
-
     # -------------------------------------------------------------- phases
     def _locked(self, s: Ctrl, pedal: int, y1_fric: int = 0) -> None:
         c = self.c
-        if self.gentle_close(s, pedal, y1_fric):
+        if self.tdc.gentle_close(s, pedal, y1_fric):
             return
         s.gentle = 0
         s.phase = Phase.LOCKED
@@ -477,7 +249,7 @@ class Twin:
         if y1 <= c["LOCK_SLIP"] and not timed_out:
             self._locked(s, pedal, y1)
         elif timed_out or omega_pred < c["STALL_GUARD"]:
-            target = cf_gain(gamma_e, c["FALLBACK_RATIO"], c["FALLBACK_RATIO_SHIFT"])
+            target = fixed.cf_gain(gamma_e, c["FALLBACK_RATIO"], c["FALLBACK_RATIO_SHIFT"])
             s.clutch_cmd = self.toward(s.clutch_cmd, target, c["CLUTCH_STEP"])
         elif omega_pred > c["STALL_GUARD"] + c["STALL_MARGIN"]:
             s.clutch_cmd = self.toward(s.clutch_cmd, c["CLAMP_TORQUE"], c["FALLBACK_STEP"])
@@ -486,11 +258,11 @@ class Twin:
         c = self.c
         gamma_e = self.launch_lookup(pedal, "engine")
         target = self.launch_lookup(pedal, "clutch")
-        tdc = self.is_tdc(s)
+        tdc = self.tdc.is_tdc(s)
         y1 = y1_fric if tdc else y1_paper
-        gamma_c_hat = self.fric_torque(s) if tdc else sat(s.obs.gamma_c_hat, c["TORQUE_STATE_MIN"],
+        gamma_c_hat = self.tdc.fric_torque(s) if tdc else sat(s.obs.gamma_c_hat, c["TORQUE_STATE_MIN"],
                                                            c["TORQUE_STATE_MAX"])
-        dg = gamma_c_hat - cf_gain(gamma_e, c["CF_RATIO"], c["CF_RATIO_SHIFT"])
+        dg = gamma_c_hat - fixed.cf_gain(gamma_e, c["CF_RATIO"], c["CF_RATIO_SHIFT"])
         s.phase = Phase.OPEN_LOOP
         s.engine_cmd = gamma_e
         s.clutch_cmd = self.toward(s.clutch_cmd, target, c["CLUTCH_STEP"])
@@ -512,7 +284,7 @@ class Twin:
 
     def _optimal(self, s: Ctrl, pedal: int, y1_paper: int, y1_fric: int, omega_pred: int) -> None:
         c = self.c
-        tdc = self.is_tdc(s)
+        tdc = self.tdc.is_tdc(s)
         y1 = y1_fric if tdc else y1_paper
         if s.k >= c["HORIZON_STEPS"]:
             self._locked(s, pedal, y1_fric)
@@ -522,7 +294,7 @@ class Twin:
             return
         if tdc:
             gamma_c_ref, y1_ref = self.interp_traj(s.cell, (s.k + c["LAG_STEPS"]) & 0xFFFF, s.k)
-            s.k_corr = self.k_corr_of(c["FRIC_ONE"], self.fric_f(s))
+            s.k_corr = self.k_corr_of(c["FRIC_ONE"], self.tdc.fric_f(s))
         else:
             gamma_c_ref, y1_ref = self.interp_traj(s.cell, s.k)
         k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])
@@ -572,8 +344,8 @@ class Twin:
         open_idle = s.phase == Phase.IDLE and s.clutch_cmd == 0
         if open_idle:
             s.strategy = c["STRATEGY_TDC"] if c["STRATEGY"] == c["STRATEGY_TDC"] else c["STRATEGY_PAPER"]
-        if self.is_tdc(s):
-            self.tdc_period(s, inp, open_idle)
+        if self.tdc.is_tdc(s):
+            self.tdc.period(s, inp, open_idle)
         self.can_receive(s, inp["engine_frame_counter"], inp["engine_speed_can"], inp["engine_torque_can"])
         omega_bar = self._input("engine_speed_can", s.can_speed) * c["IN_SPEED_SCALE"]
         gamma_e_raw = self._input("engine_torque_can", s.can_torque)
@@ -583,7 +355,8 @@ class Twin:
         self.observer_step(s.obs, omega_bar, gamma_e_bar)
         omega_pred = self.predict(s.obs, gamma_e_bar)
         y1 = omega_pred - omega_g
-        y1_fric = sat(s.fric.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) - omega_g
+        y1_fric = sat(s.fric.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) - omega_g if self.tdc.is_tdc(s) \
+            else y1
         s.clutch_cmd = sat(s.clutch_cmd, 0, c["CLAMP_TORQUE"])
         s.engine_cmd = sat(s.engine_cmd, 0, c["ENGINE_CMD_MAX"])
         s.slip_ref = 0
@@ -612,7 +385,7 @@ class Twin:
             self._aborted(s)
         else:
             self._idle(s, pedal, y1, y1_fric, omega_pred)
-        if self.is_tdc(s) and s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
+        if self.tdc.is_tdc(s) and s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
             omega_pred = sat(s.fric.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
         ts, ss = c["OUT_TORQUE_SHIFT"], c["OUT_SPEED_SHIFT"]
         return {
@@ -625,105 +398,3 @@ class Twin:
             "engine_torque_request_active": self.request_active(s.phase, pedal),
             "can_frames_lost": s.can_lost,
         }
-
-
-# ------------------------------------------------------------------ the friction observer block
-
-
-def _unseen(name: str, value: int) -> None:
-    """No range probe: the intermediate is not recorded."""
-
-
-class FrictionTwin:
-    """The friction observer block (``clutch_friction.c``) as integer Python, operation for operation."""
-
-    def __init__(self, spec: Spec) -> None:
-        self.c = {name: item["value"] for name, item in spec["consts"].items()}
-        friction = spec["friction"]
-        self.n = friction["n"]
-        self.speed_frac, self.torque_frac = spec["fmt"]["speed"]["frac"], spec["fmt"]["torque"]["frac"]
-        self.k_w, self.g_f = friction["k_w"], friction["g_f"]
-        self.see: Callable[[str, int], None] = _unseen  # the range probe's hook (gen.checks.ranges)
-
-    def reset(self, fr: Friction, omega_meas: int) -> None:
-        """Twin of clutch_friction_reset."""
-        c = self.c
-        fr.omega_hat = sat(omega_meas, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
-        fr.f_hat, fr.a_hat = c["FRIC_ONE"], 0
-        fr.win_u, fr.win_s = [0] * self.n, [0] * self.n
-        fr.sum_u = fr.sum_s = fr.b_acc = fr.a_mask = fr.head = fr.m = fr.b_valid = 0
-
-    def propagate(self, fr: Friction, command: int, gamma_e_bar: int) -> None:
-        """Twin of clutch_friction_propagate."""
-        c = self.c
-        tsm = c["TORQUE_STATE_MAX"]
-        cmd = sat(command, 0, tsm)
-        a0 = sat(fr.a_hat, 0, tsm)
-        ge = sat(gamma_e_bar, c["TORQUE_STATE_MIN"], tsm)
-        f = sat(fr.f_hat, c["FRIC_F_MIN"], c["FRIC_F_MAX"])
-        h = fr.head if fr.head < self.n else 0
-        a = sat(a0 + cf_gain(cmd - a0, c["FRIC_ACT"], c["FRIC_ACT_SHIFT"]), 0, tsm)
-        ds = sat(cf_gain(cmd, c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"])
-                 + cf_gain(a0 - cmd, c["FRIC_LAG_JE"], c["FRIC_LAG_JE_SHIFT"]), -c["FRIC_S_MAX"], c["FRIC_S_MAX"])
-        du = sat(cf_gain(ge, c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"]), -c["FRIC_U_MAX"], c["FRIC_U_MAX"])
-        self.see("fric_f_times_ds", f * ds)
-        w = sat(fr.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) + du - shr_rnd(f * ds, 14)
-        su = (sat(fr.sum_u, -c["FRIC_SUM_U_MAX"], c["FRIC_SUM_U_MAX"]) + du
-              - sat(fr.win_u[h], -c["FRIC_U_MAX"], c["FRIC_U_MAX"]))
-        ss = (sat(fr.sum_s, -c["FRIC_SUM_S_MAX"], c["FRIC_SUM_S_MAX"]) + ds
-              - sat(fr.win_s[h], -c["FRIC_S_MAX"], c["FRIC_S_MAX"]))
-        b = sat(fr.b_acc, -c["FRIC_B_CAP"], c["FRIC_B_CAP"]) + ds
-        fr.omega_hat = sat(w, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
-        fr.sum_u = sat(su, -c["FRIC_SUM_U_MAX"], c["FRIC_SUM_U_MAX"])
-        fr.sum_s = sat(ss, -c["FRIC_SUM_S_MAX"], c["FRIC_SUM_S_MAX"])
-        fr.win_u[h], fr.win_s[h] = du, ds
-        fr.head = h + 1 if h + 1 < self.n else 0
-        if b >= c["FRIC_B_CAP"] or b <= -c["FRIC_B_CAP"]:
-            fr.b_valid = 0
-        fr.b_acc = sat(b, -c["FRIC_B_CAP"], c["FRIC_B_CAP"])
-        fr.a_mask = ((fr.a_mask & (c["FRIC_MASK"] >> 1)) << 1) | int(a >= c["FRIC_A_MIN"])
-        fr.a_hat = a
-
-    def step(self, e: int, g: int, b: int) -> int:
-        """Twin of friction_step: trunc(|g e| / (2 b)) with the sign of e, saturating at 2^STEP_BITS - 1."""
-        num = abs(g * e)
-        self.see("fric_g_times_e", g * e)
-        self.see("fric_step_part", (2 * b) << STEP_BITS)
-        top = (1 << STEP_BITS) - 1
-        if num >= (2 * b) << STEP_BITS:
-            q = top
-        else:
-            q = num // (2 * b)
-            for k in range(STEP_BITS):  # the parts the C's long division tries
-                self.see("fric_step_part", (2 * b) << (STEP_BITS - 1 - k))
-        return q if e >= 0 else -q
-
-    def sample(self, fr: Friction, omega_meas: int) -> None:
-        """Twin of clutch_friction_sample."""
-        c = self.c
-        f = sat(fr.f_hat, c["FRIC_F_MIN"], c["FRIC_F_MAX"])
-        su = sat(fr.sum_u, -c["FRIC_SUM_U_MAX"], c["FRIC_SUM_U_MAX"])
-        ss = sat(fr.sum_s, -c["FRIC_SUM_S_MAX"], c["FRIC_SUM_S_MAX"])
-        w = sat(fr.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
-        self.see("fric_omega_j", w - su + shr_rnd(f * ss, 14))
-        w_j = sat(w - su + shr_rnd(f * ss, 14), c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
-        e = sat(omega_meas, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) - w_j
-        b = sat(fr.b_acc, -c["FRIC_B_CAP"], c["FRIC_B_CAP"]) - ss
-        self.see("fric_e", e)
-        self.see("fric_b", b)
-        dw, df = e, 0
-        if fr.a_mask & c["FRIC_BIT_J"] and fr.b_valid != 0 and b > 0:
-            m = min(fr.m, c["FRIC_M_LAST"])
-            df = sat(f - self.step(e, self.g_f[m], b), c["FRIC_F_MIN"], c["FRIC_F_MAX"]) - f
-            dw = shr_rnd(self.k_w[m] * e, 15)
-            fr.m = min(m + 1, c["FRIC_M_LAST"])
-        fr.f_hat = f + df
-        self.see("fric_omega_new", w + dw - shr_rnd(df * ss, 14))
-        fr.omega_hat = sat(w + dw - shr_rnd(df * ss, 14), c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
-        fr.b_acc = ss
-        fr.b_valid = 1
-
-    @staticmethod
-    def skip(fr: Friction) -> None:
-        """Twin of clutch_friction_skip."""
-        fr.b_valid = 0

@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 from gen.checks.harness import SANITIZE, spec_of
 from gen.codegen import layout
 from gen.twins.build import load
-from gen.twins.twin import from_c
+from gen.twins.state import from_c
 
 I16 = st.integers(-(2**15), 2**15 - 1)
 

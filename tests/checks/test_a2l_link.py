@@ -25,7 +25,7 @@ pytestmark = pytest.mark.slow  # a Cortex-M4 link and an A2L import
 #: Bytes of each ASAM data type.
 ASAM_BYTES = {"SBYTE": 1, "UBYTE": 1, "SWORD": 2, "UWORD": 2, "SLONG": 4, "ULONG": 4}
 #: struct format letter of each ASAM data type (little endian, as the Cortex-M4 build).
-ASAM_STRUCT = {"SWORD": "h", "UWORD": "H", "SLONG": "i", "ULONG": "I"}
+ASAM_STRUCT = {"UBYTE": "B", "SWORD": "h", "UWORD": "H", "SLONG": "i", "ULONG": "I"}
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ from helpers.fwfixtures import Built
 
 from gen.codegen import layout
 
-ASAM_TYPE = {"int16_t": "SWORD", "int32_t": "SLONG", "uint16_t": "UWORD"}
+ASAM_TYPE = {"int16_t": "SWORD", "int32_t": "SLONG", "uint16_t": "UWORD", "uint8_t": "UBYTE"}
 
 
 def _vehicle_values(b: Built) -> dict[str, float | list[float]]:
@@ -34,6 +34,8 @@ def _vehicle_values(b: Built) -> dict[str, float | list[float]]:
         "fallback_ratio": c.fallback_ratio, "kcorr_min": st.k_corr_min, "kcorr_max": st.k_corr_max,
         "stab_kp": j_s / st.time_constant, "stab_limit": st.limit, "open_loop_timeout": c.open_loop_timeout,
         "can_timeout": v.can.timeout, "abort_step": c.abort_rate,
+        # The strategy as clutch_cal.h documents it: 0 the paper's controller, 1 the TDC one.
+        "strategy": {"paper": 0, "tdc": 1}[c.strategy],
     }
 
 

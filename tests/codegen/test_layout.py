@@ -21,7 +21,7 @@ from helpers.fwfixtures import Built
 from gen.codegen import layout
 from gen.codegen.layout import Phase
 from gen.codegen.toolchain import array_lengths, cdef, struct_layout
-from gen.twins.twin import TWIN_OF, Ctrl, flatten, from_c, unflatten
+from gen.twins.state import TWIN_OF, Ctrl, flatten, from_c, unflatten
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 
 from gen.codegen.fixedpoint import SHR_MAX, sat, shr_rnd
 from gen.codegen.toolchain import STRICT_FLAGS
-from gen.twins import twin
+from gen.twins import fixed as twin
 
 I32_MIN, I32_MAX = -(2**31), 2**31 - 1
 #: Q15 weight of one (the interpolators' weights run 0..2^15).

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from gen.codegen.spectypes import FrictionSpec
-from gen.twins.twin import FrictionTwin
+from gen.twins.friction_twin import FrictionTwin
 from helpers.fwfixtures import Built
 
 
@@ -18,8 +18,11 @@ class Block:
     lib: Any
     twin: FrictionTwin
     spec: FrictionSpec
+    speed_frac: int
+    torque_frac: int
 
 
 def block_of(fw: Built) -> Block:
-    """The friction block of fw."""
-    return Block(fw.ffi, fw.lib, fw.twin.fr, fw.spec["friction"])
+    """The friction block of fw, with the firmware's speed and torque formats."""
+    return Block(fw.ffi, fw.lib, fw.twin.fr, fw.spec["friction"], fw.spec["fmt"]["speed"]["frac"],
+                 fw.spec["fmt"]["torque"]["frac"])

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from gen.codegen import layout
-from gen.twins.twin import Cell, Ctrl, from_c
+from gen.twins.state import Cell, Ctrl, flatten, from_c
 from helpers.fwfixtures import Built
 
 
@@ -22,6 +22,24 @@ def py_cell(c: Any) -> Cell:
 def c_ctrl_state(c: Any) -> Ctrl:
     """The twin's state of a C clutch_ctrl_t."""
     return from_c(layout.CTRL, c)  # type: ignore[no-any-return]
+
+
+def c_ctrl_of(b: Built, s: Ctrl) -> Any:
+    """A C clutch_ctrl_t holding the twin state s, member by member (layout.leaves' order is flatten's)."""
+    c = b.ffi.new("clutch_ctrl_t *")
+    values = iter(flatten(s))
+    for leaf in layout.leaves(layout.CTRL):
+        *outer, name = leaf.path.split(".")
+        obj = c
+        for part in outer:
+            obj = getattr(obj, part)
+        if leaf.field.length is None:
+            setattr(obj, name, next(values))
+        else:
+            arr = getattr(obj, name)
+            for i in range(len(arr)):
+                arr[i] = next(values)
+    return c
 
 
 def set_inputs(inp: Any, x: dict[str, int]) -> None:

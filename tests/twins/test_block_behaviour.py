@@ -18,7 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gen.codegen.fixedpoint import q
-from gen.twins.twin import Observer
+from gen.twins.state import Observer
 
 
 def _frac(b: Built, name: str) -> int:

@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gen.twins.reference import FloatCell, FloatInterp, FloatObserver, observer_step, predict, stab
-from gen.twins.twin import Cell, Observer
+from gen.twins.state import Cell, Observer
 
 I32 = st.integers(-(2**31), 2**31 - 1)
 U16 = st.integers(0, 2**16 - 1)

@@ -24,7 +24,7 @@ from gen.codegen.fixedpoint import CTYPES
 from gen.config import load_vehicle
 from gen.offline.friction import friction_schedule
 from gen.twins.friction import FrictionObserver
-from gen.twins.twin import Friction
+from gen.twins.friction_twin import Friction
 
 pytestmark = pytest.mark.cost(20)
 
@@ -91,7 +91,7 @@ def _launch(block: Block, f_true: float) -> tuple[Any, float, tuple[float, float
     n_win = block.spec["n"]
     T, J_e, tau = veh.controller.period, veh.driveline.J_e, veh.plant.actuator_lag
     decay = math.exp(-T / tau)
-    q_speed, q_torque = 2 ** block.twin.speed_frac, 2 ** block.twin.torque_frac
+    q_speed, q_torque = 2 ** block.speed_frac, 2 ** block.torque_frac
     c = block.ffi.new("clutch_friction_t *")
     block.lib.clutch_friction_reset(c, round(85.0 * q_speed))
     obs = FrictionObserver(veh, friction_schedule(veh))
@@ -124,15 +124,15 @@ def _bounds(block: Block) -> tuple[float, float]:
     k_last = block.spec["k_w"][-1] / 2**15
     f_bound = 2.0**-14 / g_last
     interval = 15 * veh.controller.period * 100.0 / veh.driveline.J_e
-    return f_bound, f_bound * interval / k_last + 400 * 3 * 2.0**-block.twin.speed_frac
+    return f_bound, f_bound * interval / k_last + 400 * 3 * 2.0**-block.speed_frac
 
 
 @pytest.mark.parametrize("f_true", [0.8, 1.15])
 def test_the_block_recovers_a_model_exact_engine_as_the_float_observer_does(block: Block, f_true: float) -> None:
     c, omega, (worst_f, worst_w) = _launch(block, f_true)
-    f_c, w_c = c.f_hat / 2**14, c.omega_hat / 2**block.twin.speed_frac
+    f_c, w_c = c.f_hat / 2**14, c.omega_hat / 2**block.speed_frac
     f_bound, w_bound = _bounds(block)
-    assert c.m == block.spec["m_last"]  # the schedule ran to its end
+    assert c.m == block.twin.c["FRIC_M_LAST"]  # the schedule ran to its end
     assert abs(f_c - f_true) <= f_bound
     assert abs(w_c - omega) <= w_bound
     # At every period, the transient included (a correction not carried forward is seconds off here).
@@ -143,7 +143,7 @@ def test_the_block_recovers_a_model_exact_engine_as_the_float_observer_does(bloc
 def test_f_is_held_under_the_smallest_torque_and_after_a_skip(block: Block) -> None:
     """Under FRIC_A_MIN a sample says nothing of f; after lost frames the next sample only sets the speed."""
     lib, c = block.lib, block.ffi.new("clutch_friction_t *")
-    q_torque, q_speed = 2 ** block.twin.torque_frac, 2 ** block.twin.speed_frac
+    q_torque, q_speed = 2 ** block.torque_frac, 2 ** block.speed_frac
     a_min = block.twin.c["FRIC_A_MIN"] / q_torque
     lib.clutch_friction_reset(c, round(90.0 * q_speed))
     for n in range(60):

@@ -26,7 +26,7 @@ import pytest
 from helpers.independent_plant import LaunchResult, PlantParams, run_launch
 
 from gen.codegen.layout import Phase
-from gen.config import Vehicle, load_vehicle
+from gen.config import Vehicle, load_vehicle, with_overrides
 from gen.sim.hil import PythonController, controller_for
 from gen.twins.friction import FrictionController
 
@@ -41,8 +41,9 @@ def veh() -> Vehicle:
     return load_vehicle()
 
 
-def _launch(veh: Vehicle, kind: str, friction: float) -> tuple[LaunchResult, PythonController]:
-    ctl, _ = controller_for(veh, kind)
+def _launch(veh: Vehicle, strategy: str, friction: float) -> tuple[LaunchResult, PythonController]:
+    """The float controller of ``strategy`` ('paper' or 'tdc') on the independent plant."""
+    ctl, _ = controller_for(with_overrides(veh, "controller", strategy=strategy), "python")
     assert isinstance(ctl, PythonController)
     par = dataclasses.replace(PlantParams.from_vehicle(veh), friction_scale=friction)
     return run_launch(veh, ctl, PEDAL, par=par), ctl
@@ -66,7 +67,7 @@ def _phase2_speed_error(res: LaunchResult) -> tuple[float, float]:
 @pytest.mark.parametrize("friction", [0.8, 1.0, 1.2])
 def test_the_friction_estimate_is_the_plants(veh: Vehicle, friction: float) -> None:
     """The estimate at lock-up (frozen from then on) against the plant's friction factor."""
-    res, ctl = _launch(veh, "python-tdc", friction)
+    res, ctl = _launch(veh, "tdc", friction)
     assert res.t_lock is not None and not res.stalled
     car = ctl.cars[0]
     assert isinstance(car, FrictionController)
@@ -77,9 +78,9 @@ def test_the_friction_estimate_is_the_plants(veh: Vehicle, friction: float) -> N
 @pytest.mark.parametrize("friction", [0.8, 1.0])
 def test_the_speed_estimate_is_within_a_samples_timing_error(veh: Vehicle, friction: float) -> None:
     """Phase 2's engine speed estimate, RMS against the true speed, for the candidate and the paper."""
-    res, _ = _launch(veh, "python-tdc", friction)
+    res, _ = _launch(veh, "tdc", friction)
     rms, timing = _phase2_speed_error(res)
-    paper, _ = _launch(veh, "python", friction)
+    paper, _ = _launch(veh, "paper", friction)
     rms_paper, _ = _phase2_speed_error(paper)
     assert rms <= timing
     assert rms < rms_paper
@@ -89,7 +90,7 @@ def test_the_speed_estimate_is_within_a_samples_timing_error(veh: Vehicle, frict
 def test_the_clutch_transmits_the_planned_torque(veh: Vehicle, friction: float) -> None:
     """Transmitted clutch torque against Gamma_c*(t) + f Gamma_stab over phase 2 (after the switch's
     transient), in RMS, against tau_a times the RMS rate of Gamma_c*."""
-    res, ctl = _launch(veh, "python-tdc", friction)
+    res, ctl = _launch(veh, "tdc", friction)
     car = ctl.cars[0]
     assert isinstance(car, FrictionController) and car.state.cell is not None
     tk, s = res.tasks, res.samples

@@ -47,7 +47,7 @@ from helpers.fwfixtures import Built
 
 from gen.codegen.fixedpoint import q
 from gen.offline.design import design
-from gen.twins.twin import Observer
+from gen.twins.state import Observer
 
 OMEGA_0 = 150.0  # rad/s, the engine speed held during the ramp
 GAMMA_0 = 20.0  # N m, the clutch (and engine) torque at the start of the ramp

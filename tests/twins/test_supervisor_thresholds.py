@@ -14,38 +14,24 @@ from __future__ import annotations
 import copy
 from dataclasses import replace
 from fractions import Fraction
-from typing import Any
 
 import pytest
 from helpers.fwfixtures import Built
-from helpers.lockstep import c_ctrl_state
+from helpers.lockstep import c_ctrl_of, c_ctrl_state
 
 from gen.codegen import layout
 from gen.codegen.fixedpoint import q, sat
 from gen.codegen.layout import phases
-from gen.twins.twin import Ctrl, Observer, Twin, cf_gain
+from gen.twins.fixed import cf_gain
+from gen.twins.state import Ctrl, Observer
+from gen.twins.twin import Twin
 
 IN_KEYS = tuple(s.name for s in layout.INPUTS)
 
 
-def _c_state(b: Built, s: Ctrl) -> Any:
-    """A C clutch_ctrl_t holding the twin state s."""
-    c = b.ffi.new("clutch_ctrl_t *")
-    c.obs.omega_hat, c.obs.gamma_c_hat = s.obs.omega_hat, s.obs.gamma_c_hat
-    for i, v in enumerate(s.delay.line):
-        c.delay.line[i] = v
-    c.delay.head = s.delay.head
-    for f in ("ie", "ic", "we", "wc", "dg", "gcf"):
-        setattr(c.cell, f, getattr(s.cell, f))
-    for f in ("clutch_cmd", "engine_cmd", "gamma_e0", "k_corr", "slip_ref", "k", "phase",
-              "can_counter", "can_speed", "can_torque", "can_age", "can_lost"):
-        setattr(c, f, getattr(s, f))
-    return c
-
-
 def step_both(b: Built, s: Ctrl, inp: dict[str, int]) -> tuple[Ctrl, dict[str, int]]:
     """One step of C and twin from the same state; they must agree; returns the new state and outputs."""
-    c = _c_state(b, s)
+    c = c_ctrl_of(b, s)
     inp = {k: inp.get(k, 0) for k in IN_KEYS}  # a state from ctrl_init takes its first frame whatever the counter
     i = b.ffi.new("clutch_ctrl_in_t *", inp)
     o = b.ffi.new("clutch_ctrl_out_t *")

@@ -24,7 +24,8 @@ from gen.codegen.layout import Phase
 from gen.sim.hil import INPUTS, CController
 from gen.sim.simulate import SCENARIOS, fleet_of, simulate
 from gen.twins.friction import FrictionController
-from gen.twins.twin import Ctrl, Twin, from_c
+from gen.twins.state import Ctrl, from_c
+from gen.twins.twin import Twin
 
 pytestmark = [pytest.mark.slow, pytest.mark.cost(60)]
 

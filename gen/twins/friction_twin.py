@@ -1,0 +1,227 @@
+"""The integer twin of the TDC strategy: the friction observer block (``clutch_friction.c``) and the
+supervisor's TDC helpers of ``clutch_ctrl.c`` (tdc_period, lock_step, gentle_close), operation for operation.
+
+:class:`gen.twins.twin.Twin` holds one :class:`FrictionTwin` (``fr``) and one :class:`TdcTwin` (``tdc``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+from gen.codegen.fixedpoint import sat, shr_rnd
+from gen.codegen.friction_spec import STEP_BITS
+from gen.codegen.layout import Phase
+from gen.codegen.spectypes import Spec
+from gen.twins import fixed
+
+if TYPE_CHECKING:
+    from gen.twins.state import Ctrl
+    from gen.twins.twin import Twin
+
+
+@dataclass
+class Friction:
+    """Twin of clutch_friction_t (:data:`gen.codegen.layout.FRICTION`)."""
+
+    omega_hat: int = 0
+    f_hat: int = 0
+    a_hat: int = 0
+    win_u: list[int] = field(default_factory=list)
+    win_s: list[int] = field(default_factory=list)
+    sum_u: int = 0
+    sum_s: int = 0
+    b_acc: int = 0
+    a_mask: int = 0
+    head: int = 0
+    m: int = 0
+    b_valid: int = 0
+
+
+def _unseen(name: str, value: int) -> None:
+    """No range probe: the intermediate is not recorded."""
+
+
+class FrictionTwin:
+    """The friction observer block (``clutch_friction.c``) as integer Python, operation for operation."""
+
+    def __init__(self, spec: Spec) -> None:
+        self.c = {name: item["value"] for name, item in spec["consts"].items()}
+        friction = spec["friction"]
+        self.n = friction["n"]
+        self.k_w, self.g_f = friction["k_w"], friction["g_f"]
+        self.see: Callable[[str, int], None] = _unseen  # the range probe's hook (gen.checks.ranges)
+
+    def reset(self, fr: Friction, omega_meas: int) -> None:
+        """Twin of clutch_friction_reset."""
+        c = self.c
+        fr.omega_hat = sat(omega_meas, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        fr.f_hat, fr.a_hat = c["FRIC_ONE"], 0
+        fr.win_u, fr.win_s = [0] * self.n, [0] * self.n
+        fr.sum_u = fr.sum_s = fr.b_acc = fr.a_mask = fr.head = fr.m = fr.b_valid = 0
+
+    def propagate(self, fr: Friction, command: int, gamma_e_bar: int) -> None:
+        """Twin of clutch_friction_propagate."""
+        c = self.c
+        tsm = c["TORQUE_STATE_MAX"]
+        cmd = sat(command, 0, tsm)
+        a0 = sat(fr.a_hat, 0, tsm)
+        ge = sat(gamma_e_bar, c["TORQUE_STATE_MIN"], tsm)
+        f = sat(fr.f_hat, c["FRIC_F_MIN"], c["FRIC_F_MAX"])
+        h = fr.head if fr.head < self.n else 0
+        a = sat(a0 + fixed.cf_gain(cmd - a0, c["FRIC_ACT"], c["FRIC_ACT_SHIFT"]), 0, tsm)
+        ds = sat(fixed.cf_gain(cmd, c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"])
+                 + fixed.cf_gain(a0 - cmd, c["FRIC_LAG_JE"], c["FRIC_LAG_JE_SHIFT"]), -c["FRIC_S_MAX"], c["FRIC_S_MAX"])
+        du = sat(fixed.cf_gain(ge, c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"]), -c["FRIC_U_MAX"], c["FRIC_U_MAX"])
+        self.see("fric_f_times_ds", f * ds)
+        w = sat(fr.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) + du - shr_rnd(f * ds, 14)
+        su = (sat(fr.sum_u, -c["FRIC_SUM_U_MAX"], c["FRIC_SUM_U_MAX"]) + du
+              - sat(fr.win_u[h], -c["FRIC_U_MAX"], c["FRIC_U_MAX"]))
+        ss = (sat(fr.sum_s, -c["FRIC_SUM_S_MAX"], c["FRIC_SUM_S_MAX"]) + ds
+              - sat(fr.win_s[h], -c["FRIC_S_MAX"], c["FRIC_S_MAX"]))
+        b = sat(fr.b_acc, -c["FRIC_B_CAP"], c["FRIC_B_CAP"]) + ds
+        fr.omega_hat = sat(w, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        fr.sum_u = sat(su, -c["FRIC_SUM_U_MAX"], c["FRIC_SUM_U_MAX"])
+        fr.sum_s = sat(ss, -c["FRIC_SUM_S_MAX"], c["FRIC_SUM_S_MAX"])
+        fr.win_u[h], fr.win_s[h] = du, ds
+        fr.head = h + 1 if h + 1 < self.n else 0
+        if b >= c["FRIC_B_CAP"] or b <= -c["FRIC_B_CAP"]:
+            fr.b_valid = 0
+        fr.b_acc = sat(b, -c["FRIC_B_CAP"], c["FRIC_B_CAP"])
+        fr.a_mask = ((fr.a_mask & (c["FRIC_MASK"] >> 1)) << 1) | int(a >= c["FRIC_A_MIN"])
+        fr.a_hat = a
+
+    def step(self, e: int, g: int, b: int) -> int:
+        """Twin of friction_step: trunc(|g e| / (2 b)) with the sign of e, saturating at 2^STEP_BITS - 1."""
+        num = abs(g * e)
+        self.see("fric_g_times_e", g * e)
+        self.see("fric_step_part", (2 * b) << STEP_BITS)
+        top = (1 << STEP_BITS) - 1
+        if num >= (2 * b) << STEP_BITS:
+            q = top
+        else:
+            q = num // (2 * b)
+            for k in range(STEP_BITS):  # the parts the C's long division tries
+                self.see("fric_step_part", (2 * b) << (STEP_BITS - 1 - k))
+        return q if e >= 0 else -q
+
+    def sample(self, fr: Friction, omega_meas: int) -> None:
+        """Twin of clutch_friction_sample."""
+        c = self.c
+        f = sat(fr.f_hat, c["FRIC_F_MIN"], c["FRIC_F_MAX"])
+        su = sat(fr.sum_u, -c["FRIC_SUM_U_MAX"], c["FRIC_SUM_U_MAX"])
+        ss = sat(fr.sum_s, -c["FRIC_SUM_S_MAX"], c["FRIC_SUM_S_MAX"])
+        w = sat(fr.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        self.see("fric_omega_j", w - su + shr_rnd(f * ss, 14))
+        w_j = sat(w - su + shr_rnd(f * ss, 14), c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        e = sat(omega_meas, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) - w_j
+        b = sat(fr.b_acc, -c["FRIC_B_CAP"], c["FRIC_B_CAP"]) - ss
+        self.see("fric_e", e)
+        self.see("fric_b", b)
+        dw, df = e, 0
+        if fr.a_mask & c["FRIC_BIT_J"] and fr.b_valid != 0 and b > 0:
+            m = min(fr.m, c["FRIC_M_LAST"])
+            df = sat(f - self.step(e, self.g_f[m], b), c["FRIC_F_MIN"], c["FRIC_F_MAX"]) - f
+            dw = shr_rnd(self.k_w[m] * e, 15)
+            fr.m = min(m + 1, c["FRIC_M_LAST"])
+        fr.f_hat = f + df
+        self.see("fric_omega_new", w + dw - shr_rnd(df * ss, 14))
+        fr.omega_hat = sat(w + dw - shr_rnd(df * ss, 14), c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        fr.b_acc = ss
+        fr.b_valid = 1
+
+    @staticmethod
+    def skip(fr: Friction) -> None:
+        """Twin of clutch_friction_skip."""
+        fr.b_valid = 0
+
+
+class TdcTwin:
+    """The supervisor's TDC helpers, on the base twin ``t`` (its constants, inputs and launch tables)."""
+
+    def __init__(self, t: Twin) -> None:
+        self.t = t
+
+    def is_tdc(self, s: Ctrl) -> bool:
+        """Twin of is_tdc."""
+        return s.strategy == self.t.c["STRATEGY_TDC"]
+
+    def fric_f(self, s: Ctrl) -> int:
+        """Twin of fric_f."""
+        return sat(s.fric.f_hat, self.t.c["FRIC_F_MIN"], self.t.c["FRIC_F_MAX"])
+
+    def fric_torque(self, s: Ctrl) -> int:
+        """Twin of fric_torque: f_hat a_hat."""
+        c = self.t.c
+        a = sat(s.fric.a_hat, 0, c["TORQUE_STATE_MAX"])
+        return sat(shr_rnd(self.fric_f(s) * a, 14), c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
+
+    def can_torque(self, s: Ctrl) -> int:
+        """Twin of can_torque."""
+        return self.t._input("engine_torque_can", s.can_torque) * self.t.c["IN_TORQUE_SCALE"]
+
+    def lock_step(self, s: Ctrl, y: int) -> int:
+        """Twin of lock_step: the gentle close's torque step of one period."""
+        c = self.t.c
+        oldest = s.gearbox_head if s.gearbox_head < self.t.rate_n else 0
+        newest = self.t.rate_n - 1 if oldest == 0 else oldest - 1
+        dg = (self.t._input("gearbox_speed", s.gearbox[newest])
+              - self.t._input("gearbox_speed", s.gearbox[oldest])) * c["IN_SPEED_SCALE"]
+        v_model = fixed.cf_gain(self.can_torque(s) - self.fric_torque(s), c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"])
+        v = sat(v_model - fixed.cf_gain(dg, c["RATE_INV"], c["RATE_INV_SHIFT"]), -c["GENTLE_V_MAX"], c["GENTLE_V_MAX"])
+        num = c["LOCK_STEP"] * c["LOCK_STEP"] - v * v
+        rem = shr_rnd(abs(num), c["GENTLE_SHIFT"]) * c["GENTLE_K"]
+        see = self.t.fr.see
+        see("gentle_v", v)
+        see("gentle_num", num)
+        see("gentle_dividend", rem)
+        bits, top = c["GENTLE_BITS"], c["GENTLE_STEP_MAX"]
+        see("gentle_part", y << bits)
+        if rem >= y << bits:
+            q = top
+        else:
+            q = min(rem // y, (1 << bits) - 1)
+            for k in range(bits):  # the parts the C's long division tries
+                see("gentle_part", y << (bits - 1 - k))
+        step = min(q, top)
+        return step if num >= 0 or v > 0 else -step
+
+    def gentle_close(self, s: Ctrl, pedal: int, y1_fric: int) -> bool:
+        """Twin of gentle_close: True when it ran."""
+        c = self.t.c
+        if not (self.is_tdc(s) and s.gentle != 0 and s.phase in (Phase.OPTIMAL, Phase.LOCKED)
+                and y1_fric > c["GENTLE_SLIP"] and s.gentle_k < c["GENTLE_STEPS"] and s.gearbox_n >= self.t.rate_n):
+            return False
+        k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])
+        gcf = fixed.cf_gain(self.can_torque(s), c["CF_RATIO"], c["CF_RATIO_SHIFT"])
+        hold = sat(shr_rnd(gcf * k_corr, 14), 0, s.clutch_cmd)
+        request = self.t.launch_lookup(pedal, "engine") if pedal >= c["PEDAL_ON"] else 0
+        s.gentle_k = (s.gentle_k + 1) & 0xFFFF
+        s.phase = Phase.LOCKED
+        s.clutch_cmd = sat(s.clutch_cmd + self.lock_step(s, y1_fric), hold, c["CLAMP_TORQUE"])
+        s.engine_cmd = self.t.toward(s.engine_cmd, request, c["CLUTCH_STEP"])
+        return True
+
+    def period(self, s: Ctrl, inp: dict[str, int], open_idle: bool) -> None:
+        """Twin of tdc_period."""
+        c = self.t.c
+        mask = c["CAN_COUNTER_MASK"]
+        counter = (inp["engine_frame_counter"] & 0xFF) & mask
+        moved = (counter + mask + 1 - (s.can_counter & mask)) & mask
+        known = s.can_counter <= mask
+        value = self.t._input("engine_speed_can", inp["engine_speed_can"])
+        h = s.gearbox_head if s.gearbox_head < self.t.rate_n else 0
+        s.gearbox[h] = self.t._input("gearbox_speed", inp["gearbox_speed"])
+        s.gearbox_head = h + 1 if h + 1 < self.t.rate_n else 0
+        s.gearbox_n = min(s.gearbox_n + 1, self.t.rate_n)
+        self.t.fr.propagate(s.fric, s.clutch_cmd, self.can_torque(s))
+        if open_idle:
+            self.t.fr.reset(s.fric, value * c["IN_SPEED_SCALE"])
+            s.fric_value = value
+        elif known and moved > 1:
+            self.t.fr.skip(s.fric)
+            s.fric_value = value
+        elif known and moved == 1 and value != s.fric_value and s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
+            self.t.fr.sample(s.fric, value * c["IN_SPEED_SCALE"])
+            s.fric_value = value
