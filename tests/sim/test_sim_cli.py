@@ -225,7 +225,8 @@ def test_montecarlo_progress_bar_on_a_terminal_only() -> None:
 
 @pytest.mark.slow
 def test_report_writes_the_matrix_table_and_every_figure(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """One Markdown table, a row per scenario and strategy (14 x 3), and the five figures of every scenario;
+    """One Markdown table, a row per scenario and strategy (14 x 4: the optimal strategy under both
+    controller.strategy values, the standard and the manual), and the five figures of every scenario;
     no progress bar without a terminal; with --mdf, an MDF4 log of every launch (one run of the matrix for
     both: the logs' own contents are tests/interop/test_logs.py's)."""
     from asammdf import MDF
@@ -236,8 +237,9 @@ def test_report_writes_the_matrix_table_and_every_figure(tmp_path: Path, capsys:
     assert "wrote" in text
     md = (out / "report.md").read_text()
     assert " s wall" not in md  # no wall time inside: the same vehicle gives the same report
-    rows = [x for x in md.splitlines() if re.match(r"\| `\w+` \| (optimal|standard|manual) \|", x)]
-    assert len(rows) == len(SCENARIOS) * len(STRATEGIES)
+    rows = [x for x in md.splitlines()
+            if re.match(r"\| `\w+` \| (optimal \((paper|tdc)\)|standard|manual) \|", x)]
+    assert len(rows) == len(SCENARIOS) * (len(STRATEGIES) + 1)
     links = re.findall(r"!\[[^]]*\]\(([^)]+)\)", md)
     assert len(links) == 5 * len(SCENARIOS)
     for link in links:
@@ -245,18 +247,22 @@ def test_report_writes_the_matrix_table_and_every_figure(tmp_path: Path, capsys:
     # Every optimal row is locked (the physics tests in test_hil.py say why); its sync error is a number.
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")]
-        if cells[1] == "optimal":
+        if cells[1].startswith("optimal"):
             assert cells[2] == "locked" and re.fullmatch(r"[+-]\d+", cells[-1]), row
     # Issue 9's targets: 5 per nominal launch, 3 per other scenario, each row a measured figure, a bound and
     # whether it is met (tests/sim/test_targets.py checks the figures).
+    # One table for each controller.strategy.
     section = md.split("## Lock-up targets", 1)[1].split("\n## ", 1)[0]
-    trows = [x for x in section.splitlines() if re.match(r"\| \w+ \| .+ \| (<=|>=) [-+.\de]+ \S+ \| (yes|no) \|$", x)]
+    parts = section.split("\n### ")[1:]
+    assert [p.split("\n", 1)[0] for p in parts] == ["optimal (paper)", "optimal (tdc)"]
     nominal = sum(s.startswith("nominal_") for s in SCENARIOS)
-    assert len(trows) == 5 * nominal + 3 * (len(SCENARIOS) - nominal)
-    met = sum(x.endswith("| yes |") for x in trows)
-    assert f"Lock-up targets of issue 9: {met} of {len(trows)} met." in section
+    for part in parts:
+        trows = [x for x in part.splitlines() if re.match(r"\| \w+ \| .+ \| (<=|>=) [-+.\de]+ \S+ \| (yes|no) \|$", x)]
+        assert len(trows) == 5 * nominal + 3 * (len(SCENARIOS) - nominal)
+        met = sum(x.endswith("| yes |") for x in trows)
+        assert f"Lock-up targets of issue 9: {met} of {len(trows)} met." in part
     names = sorted(p.name for p in logs.iterdir() if p.name != "manifest.json")  # the folder's list, see gen.output
-    assert names == sorted(f"{sc}_{st}.mf4" for sc in SCENARIOS for st in STRATEGIES)
+    assert names == sorted(f"{sc}_{st}.mf4" for sc in SCENARIOS for st in (*STRATEGIES, "optimal-tdc"))
     with MDF(str(logs / "nominal_p40_standard.mf4")) as mdf:
         assert "nominal_p40" in mdf.header.comment and "standard" in mdf.header.comment
         assert {g.channel_group.acq_name for g in mdf.groups} == {"plant step", "controller period", "CAN frames"}
