@@ -158,14 +158,19 @@ static int32_t can_timed_out(const clutch_ctrl_t *c)
 
 /* The engine frame of this period: a new one when the alive counter moved (or
  * none was taken since init), else the last one held, one period older. */
+/* Frames since the last fresh one, modulo 16: both counters are 0..15, so adding 16
+ * first keeps the difference non-negative (no unsigned wrap). */
+static uint32_t frames_moved(const clutch_ctrl_t *c, const clutch_ctrl_in_t *in)
+{
+    uint32_t counter = (uint32_t)in->engine_frame_counter & CAN_COUNTER_MASK;
+    return ((counter + CAN_COUNTER_MASK + 1U) - ((uint32_t)c->can_counter & CAN_COUNTER_MASK)) &
+           CAN_COUNTER_MASK;
+}
+
 static void can_receive(clutch_ctrl_t *c, const clutch_ctrl_in_t *in)
 {
     uint32_t counter = (uint32_t)in->engine_frame_counter & CAN_COUNTER_MASK;
-    /* Frames since the last fresh one, modulo 16: both counters are 0..15, so adding 16
-     * first keeps the difference non-negative (no unsigned wrap). */
-    uint32_t moved =
-        ((counter + CAN_COUNTER_MASK + 1U) - ((uint32_t)c->can_counter & CAN_COUNTER_MASK)) &
-        CAN_COUNTER_MASK;
+    uint32_t moved = frames_moved(c, in);
     uint32_t lost;
     if (((uint32_t)c->can_counter > CAN_COUNTER_MASK) || (moved != 0U)) {
         /* A skip of moved > 1 lost moved - 1 frames; none before the first frame. */
@@ -300,12 +305,17 @@ static int32_t fric_torque(const clutch_ctrl_t *c)
     return cf_sat32(cf_shr_rnd(cf_mul(fric_f(c), a), 14U), TORQUE_STATE_MIN, TORQUE_STATE_MAX);
 }
 
+/* Raw interface value to the internal format: saturate, then scale up exactly. */
+static int32_t input(int16_t raw, int16_t lo, int16_t hi, int32_t scale)
+{
+    return cf_sat32((int64_t)raw, (int32_t)lo, (int32_t)hi) * scale;
+}
+
 /* The engine torque estimate of the last fresh frame, internal format. */
 static int32_t can_torque(const clutch_ctrl_t *c)
 {
-    return cf_sat32((int64_t)c->can_torque, CLUTCH_ENGINE_TORQUE_CAN_RAW_MIN,
-                    CLUTCH_ENGINE_TORQUE_CAN_RAW_MAX) *
-           IN_TORQUE_SCALE;
+    return input(c->can_torque, CLUTCH_ENGINE_TORQUE_CAN_RAW_MIN, CLUTCH_ENGINE_TORQUE_CAN_RAW_MAX,
+                 IN_TORQUE_SCALE);
 }
 
 /* The lock ramp of one period, J_s (A^2 - V^2) / (2 T y): A = a_lock T and V = v T are the lock
@@ -576,12 +586,6 @@ static uint8_t request_active(uint8_t phase, int32_t pedal)
     return r;
 }
 
-/* Raw interface value to the internal format: saturate, then scale up exactly. */
-static int32_t input(int16_t raw, int16_t lo, int16_t hi, int32_t scale)
-{
-    return cf_sat32((int64_t)raw, (int32_t)lo, (int32_t)hi) * scale;
-}
-
 /* Internal torque to the raw interface format, rounded and saturated. */
 static int16_t output(int32_t x, int16_t lo, int16_t hi, uint32_t shift)
 {
@@ -601,11 +605,7 @@ static int32_t open_and_idle(const clutch_ctrl_t *c)
  * value changed) in phases 1 and 2. */
 static void tdc_period(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, int32_t open_idle)
 {
-    uint32_t counter = (uint32_t)in->engine_frame_counter & CAN_COUNTER_MASK;
-    /* As in can_receive(): frames since the last fresh one, modulo 16, without an unsigned wrap. */
-    uint32_t moved =
-        ((counter + CAN_COUNTER_MASK + 1U) - ((uint32_t)c->can_counter & CAN_COUNTER_MASK)) &
-        CAN_COUNTER_MASK;
+    uint32_t moved = frames_moved(c, in);
     int16_t value =
         (int16_t)cf_sat32((int64_t)in->engine_speed_can, CLUTCH_ENGINE_SPEED_CAN_RAW_MIN,
                           CLUTCH_ENGINE_SPEED_CAN_RAW_MAX);

@@ -206,10 +206,8 @@ class TdcTwin:
     def period(self, s: Ctrl, inp: dict[str, int], open_idle: bool) -> None:
         """Twin of tdc_period."""
         c = self.t.c
-        mask = c["CAN_COUNTER_MASK"]
-        counter = (inp["engine_frame_counter"] & 0xFF) & mask
-        moved = (counter + mask + 1 - (s.can_counter & mask)) & mask
-        known = s.can_counter <= mask
+        moved = self.t.frames_moved(s, inp["engine_frame_counter"])
+        known = s.can_counter <= c["CAN_COUNTER_MASK"]
         value = self.t._input("engine_speed_can", inp["engine_speed_can"])
         h = s.gearbox_head if s.gearbox_head < self.t.rate_n else 0
         s.gearbox[h] = self.t._input("gearbox_speed", inp["gearbox_speed"])

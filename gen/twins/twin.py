@@ -183,11 +183,16 @@ class Twin:
         """Twin of can_timed_out."""
         return bool(s.can_age >= self.c["CAN_TIMEOUT_STEPS"])
 
+    def frames_moved(self, s: Ctrl, counter_raw: int) -> int:
+        """Twin of frames_moved: frames since the last fresh one, modulo 16."""
+        mask = self.c["CAN_COUNTER_MASK"]
+        return ((counter_raw & 0xFF & mask) + mask + 1 - (s.can_counter & mask)) & mask
+
     def can_receive(self, s: Ctrl, counter_raw: int, speed_raw: int, torque_raw: int) -> None:
         """Twin of can_receive: take the frame when the alive counter moved, else age the held one."""
         mask = self.c["CAN_COUNTER_MASK"]
         counter = (counter_raw & 0xFF) & mask
-        moved = (counter + mask + 1 - (s.can_counter & mask)) & mask
+        moved = self.frames_moved(s, counter_raw)
         first = s.can_counter > mask
         if first or moved != 0:
             lost = (0 if first else moved - 1) + s.can_lost
