@@ -9,6 +9,7 @@ with their lsb; one batched C call steps every car.
 from __future__ import annotations
 
 import hashlib
+import shutil
 import tempfile
 from pathlib import Path
 from typing import cast
@@ -190,7 +191,19 @@ def firmware_dir(files: dict[str, bytes], cache_dir: str | Path | None = None) -
     root.mkdir(parents=True, exist_ok=True)
     path = root / h.hexdigest()[:16]
     if not path.is_dir():
-        write_tree_atomic(path, files)
+        # Staged in a folder of this process's own and renamed in one step: a process sharing the
+        # cache sees no folder or a whole one. When another wrote it meanwhile, theirs is kept
+        # (the same content, by its name) and ours dropped.
+        stage = Path(tempfile.mkdtemp(prefix=f".{path.name}-", dir=root))
+        try:
+            write_tree_atomic(stage / "firmware", files)
+            try:
+                (stage / "firmware").rename(path)
+            except OSError:
+                if not path.is_dir():
+                    raise
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)
     return path
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
+import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -45,12 +47,30 @@ def load(fw_dir: str | Path, build_dir: str | Path | None = None,
     name = f"_clutch_{_digest(fw_dir, extra, declarations, shim)}"
     out = Path(build_dir) if build_dir is not None else Path(tempfile.gettempdir()) / "clutchgen-build"
     out.mkdir(parents=True, exist_ok=True)
-    existing = sorted(out.glob(f"{name}.*.so")) + sorted(out.glob(f"{name}.so"))
+    existing = _built(out, name)
     if not existing:
+        _compile(fw_dir, out, name, extra, declarations, shim)
+        existing = _built(out, name)
+    mod = _import(name, existing[0])
+    return mod.ffi, mod.lib
+
+
+def _built(out: Path, name: str) -> list[Path]:
+    return sorted(out.glob(f"{name}.*.so")) + sorted(out.glob(f"{name}.so"))
+
+
+def _compile(fw_dir: Path, out: Path, name: str, extra: list[str], declarations: str, shim: str) -> None:
+    """Build the module in a folder of this process's own, then move it into ``out`` in one rename.
+
+    Two processes sharing the cache (two test runs, two clones) may build the same module at once:
+    each sees either no module or a whole one, never a file another is still writing.
+    """
+    work = Path(tempfile.mkdtemp(prefix=f"{name}-", dir=out))
+    try:
         ffi = cffi.FFI()
         # The delay line's length is left to the C compiler ('...'): nothing is read back from the headers.
         ffi.cdef(declarations)
-        objects = compile_firmware(fw_dir, out / name, ["-fPIC", *extra])
+        objects = compile_firmware(fw_dir, work / name, ["-fPIC", *extra])
         ffi.set_source(
             name,
             shim,
@@ -59,10 +79,11 @@ def load(fw_dir: str | Path, build_dir: str | Path | None = None,
             extra_compile_args=extra,
             extra_link_args=extra,
         )
-        ffi.compile(tmpdir=str(out), verbose=False)
-        existing = sorted(out.glob(f"{name}.*.so")) + sorted(out.glob(f"{name}.so"))
-    mod = _import(name, existing[0])
-    return mod.ffi, mod.lib
+        ffi.compile(tmpdir=str(work), verbose=False)
+        for so in _built(work, name):
+            os.replace(so, out / so.name)  # atomic on one file system; a same-content module may be replaced
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
 
 def _import(name: str, path: Path) -> ModuleType:
