@@ -129,33 +129,31 @@ static int32_t y1_opt_at(uint32_t ie, uint32_t ic, uint32_t it)
     return ((int32_t)CLUTCH_Y1_OPT[ie][ic][it] * (int32_t)2048) /* Q8 to Q19: exact */;
 }
 
+/* Bilinear from the four values c[2 e + c] at the corners (ie + e, ic + c): along dGamma_c, then
+ * along Gamma_e0. */
+static int32_t bilinear(const int32_t c[4], int32_t we, int32_t wc)
+{
+    return cf_lerp(cf_lerp(c[0], c[1], wc), cf_lerp(c[2], c[3], wc), we);
+}
+
 int32_t clutch_interp_y10(const clutch_cell_t *cell)
 {
     uint16_t ie;
     uint16_t ic;
     int32_t we;
     int32_t wc;
-    int32_t lo;
-    int32_t hi;
+    int32_t y[4];
     safe_cell(cell, &ie, &ic, &we, &wc);
-    lo = cf_lerp(y10_at(ie, ic), y10_at(ie, ic + 1U), wc);
-    hi = cf_lerp(y10_at(ie + 1U, ic), y10_at(ie + 1U, ic + 1U), wc);
-    return cf_lerp(lo, hi, we);
+    y[0] = y10_at(ie, ic);
+    y[1] = y10_at(ie, ic + 1U);
+    y[2] = y10_at(ie + 1U, ic);
+    y[3] = y10_at(ie + 1U, ic + 1U);
+    return bilinear(y, we, wc);
 }
 
-/* Trilinear from the eight samples around a point, s[4 e + 2 c + t] for the corner (ie + e,
- * ic + c, it + t): along t at the four (Gamma_e0, dGamma_c) corners, then along dGamma_c, then
- * along Gamma_e0. */
-static int32_t trilinear(const int32_t s[8], int32_t we, int32_t wc, int32_t wt)
-{
-    int32_t c00 = cf_lerp(s[0], s[1], wt);
-    int32_t c01 = cf_lerp(s[2], s[3], wt);
-    int32_t c10 = cf_lerp(s[4], s[5], wt);
-    int32_t c11 = cf_lerp(s[6], s[7], wt);
-    return cf_lerp(cf_lerp(c00, c01, wc), cf_lerp(c10, c11, wc), we);
-}
-
-/* Gamma_c* at the time position (itc, wtc) and y1* at (ity, wty) (time_pos()) of one cell. */
+/* Gamma_c* at the time position (itc, wtc) and y1* at (ity, wty) (time_pos()) of one cell:
+ * trilinear, along t at each of the four (Gamma_e0, dGamma_c) corners first, then bilinear over the
+ * corners. */
 static void traj_pos(const clutch_cell_t *cell, uint16_t itc, int32_t wtc, uint16_t ity,
                      int32_t wty, int32_t *gamma_c_ref, int32_t *y1_ref)
 {
@@ -163,29 +161,29 @@ static void traj_pos(const clutch_cell_t *cell, uint16_t itc, int32_t wtc, uint1
     uint16_t ic;
     int32_t we;
     int32_t wc;
-    int32_t g[8];
-    int32_t y[8];
+    int32_t g[4];
+    int32_t y[4];
     uint32_t de;
     uint32_t dc;
-    uint32_t dt;
+    /* Past t_{N-1} the upper sample is t_s's, the equilibrium (3): Gamma_cf and zero slip. The time
+     * cells themselves are at most t_{N-1} (time_pos() clamps them). */
+    uint32_t c_up = (uint32_t)itc + 1U;
+    uint32_t y_up = (uint32_t)ity + 1U;
     /* Gamma_cf in the internal format of Gamma_c* (the torque format), clamped to the grid. */
     int32_t gcf = clamp32(cell->gcf, GCF_MIN, GCF_MAX);
     safe_cell(cell, &ie, &ic, &we, &wc);
     for (de = 0U; de < 2U; de++) {
         for (dc = 0U; dc < 2U; dc++) {
-            for (dt = 0U; dt < 2U; dt++) {
-                uint32_t n = (de * 4U) + (dc * 2U) + dt;
-                uint32_t kc = (uint32_t)itc + dt;
-                uint32_t ky = (uint32_t)ity + dt;
-                /* Past t_{N-1}: t_s, the equilibrium (3), Gamma_cf and zero slip. */
-                g[n] = (kc < CLUTCH_NT) ? gamma_c_opt_at((uint32_t)ie + de, (uint32_t)ic + dc, kc)
-                                        : gcf;
-                y[n] = (ky < CLUTCH_NT) ? y1_opt_at((uint32_t)ie + de, (uint32_t)ic + dc, ky) : 0;
-            }
+            uint32_t e = (uint32_t)ie + de;
+            uint32_t c = (uint32_t)ic + dc;
+            int32_t g_up = (c_up < CLUTCH_NT) ? gamma_c_opt_at(e, c, c_up) : gcf;
+            int32_t y1_up = (y_up < CLUTCH_NT) ? y1_opt_at(e, c, y_up) : 0;
+            g[(2U * de) + dc] = cf_lerp(gamma_c_opt_at(e, c, itc), g_up, wtc);
+            y[(2U * de) + dc] = cf_lerp(y1_opt_at(e, c, ity), y1_up, wty);
         }
     }
-    *gamma_c_ref = trilinear(g, we, wc, wtc);
-    *y1_ref = trilinear(y, we, wc, wty);
+    *gamma_c_ref = bilinear(g, we, wc);
+    *y1_ref = bilinear(y, we, wc);
 }
 
 void clutch_interp_traj(const clutch_cell_t *cell, uint16_t k, int32_t *gamma_c_ref,
