@@ -18,6 +18,7 @@ from gen.checks.ranges import ProbedTwin, RangeProbe
 from gen.codegen import layout
 from gen.codegen.spectypes import Spec
 from gen.codegen.toolchain import array_lengths, run
+from gen.twins.friction_twin import Friction
 from gen.twins.state import Cell, Ctrl, Delay, Observer, flatten, unflatten
 from gen.twins.twin import Twin
 
@@ -109,7 +110,7 @@ def replay_trace(lines: Iterator[str], tw: Twin, *, max_steps: int | None = None
             res.block_calls += 1
             a, _, b = rest.partition(" : ")
             args, want_r = list(map(int, a.split())), list(map(int, b.split()))
-            got_r = _block(tw, tag, args)
+            got_r = _block(tw, tag, args, lengths)
             if got_r != want_r:
                 bad(where, f"{tag} {args}: C {want_r} != twin {got_r}")
         elif tag:
@@ -117,7 +118,19 @@ def replay_trace(lines: Iterator[str], tw: Twin, *, max_steps: int | None = None
     return res
 
 
-def _block(tw: Twin, tag: str, a: list[int]) -> list[int]:
+def _block(tw: Twin, tag: str, a: list[int], lengths: dict[str, int]) -> list[int]:
+    if tag == "BF":
+        fr = unflatten(Friction, a[3:], lengths)
+        op, x, y = a[0], a[1], a[2]
+        if op == 0:
+            tw.fr.reset(fr, x)
+        elif op == 1:
+            tw.fr.propagate(fr, x, y)
+        elif op == 2:
+            tw.fr.sample(fr, x)
+        else:
+            tw.fr.skip(fr)
+        return flatten(fr)
     if tag == "BC":
         return flatten(tw.interp_cell(a[0], a[1]))
     if tag == "BT":

@@ -16,8 +16,8 @@
  * speed moves; pedal released and pressed again; a ramp of every input; re-arm
  * with clutch_ctrl_init() or abort with clutch_ctrl_abort(); flip one byte of the state; overwrite the whole
  * state; a closed-loop launch against a small plant model (with a CAN freeze
- * and a pedal release inside it); one call of a single block with arbitrary
- * arguments and an arbitrary block state; and the re-arm check: after
+ * and a pedal release inside it); one call of a single block (the friction
+ * observer's among them) with arbitrary arguments and an arbitrary block state; and the re-arm check: after
  * whatever came before, clutch_ctrl_init() and the reference launch must give
  * exactly the outputs of a fresh instance.
  *
@@ -34,7 +34,9 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "clutch_consts.h"
 #include "clutch_ctrl.h"
+#include "clutch_friction.h"
 #include "clutch_interp.h"
 #include "clutch_observer.h"
 #include "clutch_predictor.h"
@@ -507,9 +509,53 @@ static void rearm_check(clutch_ctrl_t *c)
 
 /* ------------------------------------------------------------- single blocks */
 
+/* The friction block's members, traced in memory order (CLUTCH_FIELDS_clutch_friction_t). */
+static void trace_friction(const clutch_friction_t *tr_p)
+{
+    unsigned i;
+    (void)tr_p;
+    CLUTCH_FIELDS_clutch_friction_t(TR_S, TR_U, TR_AS, TR_AU)
+    (void)i;
+}
+
+/* One call of the friction block (TDC strategy) on a state of arbitrary bytes: restart, one period's
+ * propagation, a sample or a skip. Every member it writes must then lie within its declared range
+ * (clutch_ranges.md, block friction): it clamps what it reads, so no stored value can carry it out.
+ * The replay compares every member with the twin's (f_hat's clamp to its range among them). */
+static void friction_call(rd_t *r)
+{
+    clutch_friction_t fr;
+    uint8_t op = (uint8_t)(rd_u8(r) % 4U);
+    int32_t a;
+    int32_t b;
+    rd_bytes(r, &fr, sizeof fr);
+    a = rd_i32(r);
+    b = rd_i32(r);
+    TRACE("BF %u %ld %ld", (unsigned)op, (long)a, (long)b);
+    trace_friction(&fr);
+    switch (op) {
+    case 0: clutch_friction_reset(&fr, a); break;
+    case 1: clutch_friction_propagate(&fr, a, b); break;
+    case 2: clutch_friction_sample(&fr, a); break;
+    default: clutch_friction_skip(&fr); break;
+    }
+    TRACE(" :");
+    trace_friction(&fr);
+    TRACE("\n");
+    if (op <= 1U && fr.head >= CLUTCH_FRIC_N) {
+        fail("friction: window head outside the window", fr.head);
+    }
+    if (op <= 2U && (fr.omega_hat < SPEED_STATE_MIN || fr.omega_hat > SPEED_STATE_MAX)) {
+        fail("friction: speed estimate outside the speed state's range", fr.omega_hat);
+    }
+    if (op <= 1U && (fr.a_hat < 0 || fr.a_hat > TORQUE_STATE_MAX)) {
+        fail("friction: actuator estimate outside 0 .. the torque state's bound", fr.a_hat);
+    }
+}
+
 static void block_call(rd_t *r)
 {
-    uint8_t which = (uint8_t)(rd_u8(r) % 7U);
+    uint8_t which = (uint8_t)(rd_u8(r) % 8U);
     clutch_cell_t cell;
     clutch_observer_t obs;
     clutch_delay_t dl;
@@ -598,6 +644,9 @@ static void block_call(rd_t *r)
         TRACE("BP %ld %ld %ld : %ld\n", (long)obs.omega_hat, (long)obs.gamma_c_hat, (long)a, (long)w);
         break;
     }
+    case 6:
+        friction_call(r);
+        break;
     default: {
         int32_t s;
         a = rd_i32(r);

@@ -112,6 +112,8 @@ def test_fuzz_corpus_is_bit_exact_with_the_twin_and_stays_in_the_declared_ranges
               f"{rep.state_checks} state checks, {rep.inputs} inputs\n{probe.table()}")
         assert not rep.mismatches, "\n".join(rep.mismatches)
         assert rep.steps >= 50_000 and rep.block_calls > 0
+        # The friction block alone, from arbitrary bytes (restart, propagation, sample, skip), among them.
+        assert trace.read_text().count("\nBF ") > 10, strategy
         state_checks += rep.state_checks
         assert not probe.violations(), "\n".join(probe.violations())
         assert not {u for u in probe.unknown if u.startswith("gain")}, \
