@@ -317,11 +317,19 @@ def launches(veh: Vehicle, firmware: StepController) -> dict[float, LaunchResult
     return {p: run_launch(veh, firmware, p) for p in PEDALS}
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("pedal", PEDALS)
-def test_closed_loop_launch(veh: Vehicle, par: PlantParams, launches: dict[float, LaunchResult],
-                            pedal: float) -> None:
-    res = launches[pedal]
+@pytest.fixture(scope="module")
+def firmware_tdc(fw_tdc: Built, fw_root: Path) -> StepController:
+    """The reference car's firmware with the TDC strategy as its calibration (controller.strategy)."""
+    return CController(fw_tdc.path, fw_tdc.spec, build_dir=fw_root / "build")
+
+
+@pytest.fixture(scope="module")
+def launches_tdc(veh: Vehicle, firmware_tdc: StepController) -> dict[float, LaunchResult]:
+    """The TDC strategy's C launched on this plant at each pedal of PEDALS."""
+    return {p: run_launch(veh, firmware_tdc, p) for p in PEDALS}
+
+
+def _clean_launch(veh: Vehicle, par: PlantParams, res: LaunchResult, pedal: float) -> None:
     detail = (f"pedal {pedal}: lock {res.t_lock}, phases {res.phases}, min w_e {res.min_engine_speed:.2f} rad/s, "
               f"stalled {res.stalled}")
     assert not res.stalled, detail
@@ -338,7 +346,39 @@ def test_closed_loop_launch(veh: Vehicle, par: PlantParams, launches: dict[float
     assert np.max(np.abs(L - L[0] - s.array("impulse"))) < 1e-6 * np.max(np.abs(L))
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("pedal", PEDALS)
+def test_closed_loop_launch(veh: Vehicle, par: PlantParams, launches: dict[float, LaunchResult],
+                            pedal: float) -> None:
+    _clean_launch(veh, par, launches[pedal], pedal)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("pedal", PEDALS)
+def test_closed_loop_launch_of_the_tdc_strategy(veh: Vehicle, par: PlantParams,
+                                                launches_tdc: dict[float, LaunchResult], pedal: float) -> None:
+    """The TDC strategy (its friction observer reads the TDC-sampled CAN speed this plant's own CAN model
+    makes) launches cleanly on a plant the project's controller was not developed on."""
+    _clean_launch(veh, par, launches_tdc[pedal], pedal)
+
+
 # --------------------------------------------------------------------------- (c) the project's plant against it
+
+
+def _plants_agree(veh: Vehicle, ours: list[LaunchResult], firmware: StepController) -> Any:
+    from gen.sim.simulate import SCENARIOS, fleet_of, simulate
+
+    assert isinstance(firmware, CController)  # the same compiled C drives the project's plant
+    theirs = simulate(firmware, veh, fleet_of(veh, [SCENARIOS[f"nominal_p{round(100 * p)}"] for p in PEDALS]),
+                      duration=3.0).metrics
+    period = veh.controller.period
+    for i, r in enumerate(ours):
+        assert r.t_lock is not None and r.t_activation is not None
+        detail = f"pedal {r.pedal}"
+        assert abs(r.t_activation - float(theirs.t_activation[i])) <= period + 1e-9, detail
+        assert abs(r.t_lock - float(theirs.t_lock[i])) <= 2 * period, detail
+        assert abs(r.min_engine_speed - float(theirs.min_engine_speed[i])) <= 0.1, detail
+    return theirs
 
 
 @pytest.mark.slow
@@ -355,20 +395,20 @@ def test_the_project_plant_agrees_with_the_independent_one_in_closed_loop(
     phase, where the controller is a table) must agree to 0.1 rad/s, the CAN speed's lsb order. The table of
     both plants in docs/simulation.md must be these runs.
     """
-    from gen.sim.simulate import SCENARIOS, fleet_of, simulate
-
     ours = [launches[p] for p in PEDALS]
-    assert isinstance(firmware, CController)  # the same compiled C drives the project's plant
-    theirs = simulate(firmware, veh, fleet_of(veh, [SCENARIOS[f"nominal_p{round(100 * p)}"] for p in PEDALS]),
-                      duration=3.0).metrics
-    period = veh.controller.period
-    for i, r in enumerate(ours):
-        assert r.t_lock is not None and r.t_activation is not None
-        detail = f"pedal {r.pedal}"
-        assert abs(r.t_activation - float(theirs.t_activation[i])) <= period + 1e-9, detail
-        assert abs(r.t_lock - float(theirs.t_lock[i])) <= 2 * period, detail
-        assert abs(r.min_engine_speed - float(theirs.min_engine_speed[i])) <= 0.1, detail
-    _the_documented_table_is(ours, theirs)
+    _the_documented_table_is(ours, _plants_agree(veh, ours, firmware))
+
+
+@pytest.mark.slow
+def test_the_plants_agree_under_the_tdc_strategy(veh: Vehicle, launches_tdc: dict[float, LaunchResult],
+                                                 firmware_tdc: StepController) -> None:
+    """The same agreement with the TDC strategy's C: its friction observer takes the TDC speeds of each
+    plant's own CAN model, which agree far below the CAN lsb."""
+    ours = [launches_tdc[p] for p in PEDALS]
+    theirs = _plants_agree(veh, ours, firmware_tdc)
+    print("\nTDC strategy, independent plant / project plant: dy1/dt at lock [rad/s^2] "
+          + ", ".join(f"{round(100 * r.pedal)} %: {r.dy1_dt_lock:.1f} / {float(theirs.slip_rate_at_lock[i]):.1f}"
+                      for i, r in enumerate(ours) if r.dy1_dt_lock is not None))
 
 
 def _the_documented_table_is(ours: list[LaunchResult], theirs: Any) -> None:
