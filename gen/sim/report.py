@@ -186,30 +186,41 @@ def vehicle_label(veh: Vehicle) -> str:
     return f"{veh.name}, SHA-256 {veh.sha256[:16]}"
 
 
-def figures_of(run: MatrixRun, scenario: str, prefix: str = "") -> dict[str, bytes]:
-    """The paper's five figures for one scenario (needs all three strategies recorded)."""
+def figures_of(run: MatrixRun, scenario: str, prefix: str = "", optimal: str = "optimal") -> dict[str, bytes]:
+    """The paper's five figures for one scenario, of the optimal strategy run ``optimal`` (``optimal`` or an
+    ``optimal-<controller.strategy>`` variant; needs the standard and manual strategies recorded too)."""
     from gen.sim.figures import paper_figures
 
-    return paper_figures(run.car("optimal", scenario), run.car("standard", scenario), run.car("manual", scenario),
-                         title=f"({scenario}; {vehicle_label(run.vehicle)})", prefix=prefix)
+    label = strategy_label(run.vehicle, optimal)
+    return paper_figures(run.car(optimal, scenario), run.car("standard", scenario), run.car("manual", scenario),
+                         title=f"\n({scenario}, {label}; {vehicle_label(run.vehicle)})", prefix=prefix)
+
+
+def optimal_runs(run: MatrixRun) -> list[str]:
+    """The optimal strategy's runs of a matrix: the vehicle's own first, then the other controller.strategy."""
+    return [s for s in run.results if s == "optimal" or s.startswith(OPTIMAL_WITH)]
 
 
 def build_report(run: MatrixRun, progress: Callable[[int], None] | None = None) -> dict[str, bytes]:
-    """``report.md`` and ``figures/<scenario>/fig*.png`` for every scenario, in memory."""
+    """``report.md`` and ``figures/<scenario>/fig*.png`` for every scenario, in memory; the other
+    controller.strategy's figures (when it ran) in ``figures/<scenario>/optimal-<strategy>/``."""
     files: dict[str, bytes] = {}
-    figs: dict[str, list[str]] = {}
+    figs: dict[str, dict[str, list[str]]] = {}
     for sc in run.scenarios:
-        made = figures_of(run, sc.name, prefix=f"figures/{sc.name}/")
-        files.update(made)
-        figs[sc.name] = sorted(made)
+        figs[sc.name] = {}
+        for opt in optimal_runs(run):
+            sub = "" if opt == "optimal" else f"{opt}/"
+            made = figures_of(run, sc.name, prefix=f"figures/{sc.name}/{sub}", optimal=opt)
+            files.update(made)
+            figs[sc.name][strategy_label(run.vehicle, opt)] = sorted(made)
         if progress is not None:
             progress(1)
     files["report.md"] = report_markdown(run, figs).encode()
     return files
 
 
-def report_markdown(run: MatrixRun, figs: dict[str, list[str]]) -> str:
-    """The Markdown text of the report, linking the figure files ``figs`` {scenario: [paths]}."""
+def report_markdown(run: MatrixRun, figs: dict[str, dict[str, list[str]]]) -> str:
+    """The Markdown text of the report, linking the figure files ``figs`` {scenario: {strategy label: [paths]}}."""
     veh = run.vehicle
     lines = [f"# Standing-start scenario matrix: {veh.name}", ""]
     lines.append(f"Vehicle file SHA-256 `{veh.sha256}`; plant step {veh.plant.step * 1e3:g} ms, controller "
@@ -233,8 +244,10 @@ def report_markdown(run: MatrixRun, figs: dict[str, list[str]]) -> str:
               metrics_table(run), *_targets_section(run), "## Figures", ""]
     for sc in run.scenarios:
         lines += [f"### `{sc.name}`: {sc.description}", ""]
-        lines += [f"![{p.rsplit('/', 1)[-1]}]({p})" for p in figs.get(sc.name, [])]
-        lines.append("")
+        for label, paths in figs.get(sc.name, {}).items():
+            lines += [f"#### {label}", ""]
+            lines += [f"![{p.rsplit('/', 1)[-1]}]({p})" for p in paths]
+            lines.append("")
     return "\n".join(lines)
 
 
@@ -248,7 +261,7 @@ def _targets_section(run: MatrixRun) -> list[str]:
     lines = ["## Lock-up targets", "",
              f"The targets of issue 9 on these scenarios (the Monte Carlo's are printed by `make bench`); a "
              f"relative bound is a multiple of the {BASELINE} strategy's figure.", ""]
-    for strat in [s for s in run.results if s == STRATEGY or s.startswith(OPTIMAL_WITH)]:
+    for strat in optimal_runs(run):
         checks = matrix_checks(run, strat)
         lines += [f"### {strategy_label(run.vehicle, strat)}", "", f"{summary_line(checks)}.", "",
                   markdown_table(checks)]

@@ -226,7 +226,8 @@ def test_montecarlo_progress_bar_on_a_terminal_only() -> None:
 @pytest.mark.slow
 def test_report_writes_the_matrix_table_and_every_figure(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """One Markdown table, a row per scenario and strategy (14 x 4: the optimal strategy under both
-    controller.strategy values, the standard and the manual), and the five figures of every scenario;
+    controller.strategy values, the standard and the manual), and the five figures of every scenario for
+    each controller.strategy;
     no progress bar without a terminal; with --mdf, an MDF4 log of every launch (one run of the matrix for
     both: the logs' own contents are tests/interop/test_logs.py's)."""
     from asammdf import MDF
@@ -241,9 +242,14 @@ def test_report_writes_the_matrix_table_and_every_figure(tmp_path: Path, capsys:
             if re.match(r"\| `\w+` \| (optimal \((paper|tdc)\)|standard|manual) \|", x)]
     assert len(rows) == len(SCENARIOS) * (len(STRATEGIES) + 1)
     links = re.findall(r"!\[[^]]*\]\(([^)]+)\)", md)
-    assert len(links) == 5 * len(SCENARIOS)
+    # The five figures of each scenario for the optimal strategy under each controller.strategy: the
+    # vehicle's (paper) in figures/<scenario>/, the other's in figures/<scenario>/optimal-tdc/.
+    assert len(links) == 2 * 5 * len(SCENARIOS)
+    assert sum("/optimal-tdc/fig4_slip_vs_optimal_trajectory.png" in x for x in links) == len(SCENARIOS)
     for link in links:
         assert (out / link).read_bytes().startswith(PNG_SIGNATURE), link
+    nominal_figs = md.split("### `nominal_p40`", 1)[1].split("\n### ", 1)[0]
+    assert "#### optimal (paper)" in nominal_figs and "#### optimal (tdc)" in nominal_figs
     # Every optimal row is locked (the physics tests in test_hil.py say why); its sync error is a number.
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")]
