@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 from gen.codegen.fixedpoint import sat, shr_rnd
 from gen.codegen.friction_spec import STEP_BITS
@@ -41,6 +41,19 @@ class Friction:
 
 def _unseen(name: str, value: int) -> None:
     """No range probe: the intermediate is not recorded."""
+
+
+class SampleInstant(NamedTuple):
+    """A sample's view of the friction state (:meth:`FrictionTwin.at_instant`), integers of the C's formats:
+    f_hat and B clamped, the speed now, the estimate at the sample's instant, b, whether f may move, and m."""
+
+    f: int
+    ss: int
+    w: int
+    w_j: int
+    b: int
+    moves: bool
+    m: int
 
 
 class FrictionTwin:
@@ -106,8 +119,9 @@ class FrictionTwin:
                 self.see("fric_step_part", (2 * b) << (STEP_BITS - 1 - k))
         return q if e >= 0 else -q
 
-    def sample(self, fr: Friction, omega_meas: int) -> None:
-        """Twin of clutch_friction_sample."""
+    def at_instant(self, fr: Friction) -> SampleInstant:
+        """What clutch_friction_sample reads of the state before its update: the estimate at the sample's
+        instant and whether f may move (the a_mask bit of that instant, a valid interval, b > 0)."""
         c = self.c
         f = sat(fr.f_hat, c["FRIC_F_MIN"], c["FRIC_F_MAX"])
         su = sat(fr.sum_u, -c["FRIC_SUM_U_MAX"], c["FRIC_SUM_U_MAX"])
@@ -115,13 +129,19 @@ class FrictionTwin:
         w = sat(fr.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
         self.see("fric_omega_j", w - su + shr_rnd(f * ss, 14))
         w_j = sat(w - su + shr_rnd(f * ss, 14), c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
-        e = sat(omega_meas, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) - w_j
         b = sat(fr.b_acc, -c["FRIC_B_CAP"], c["FRIC_B_CAP"]) - ss
+        moves = bool(fr.a_mask & c["FRIC_BIT_J"]) and fr.b_valid != 0 and b > 0
+        return SampleInstant(f, ss, w, w_j, b, moves, min(fr.m, c["FRIC_M_LAST"]))
+
+    def sample(self, fr: Friction, omega_meas: int) -> None:
+        """Twin of clutch_friction_sample."""
+        c = self.c
+        f, ss, w, w_j, b, moves, m = self.at_instant(fr)
+        e = sat(omega_meas, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) - w_j
         self.see("fric_e", e)
         self.see("fric_b", b)
         dw, df = e, 0
-        if fr.a_mask & c["FRIC_BIT_J"] and fr.b_valid != 0 and b > 0:
-            m = min(fr.m, c["FRIC_M_LAST"])
+        if moves:
             df = sat(f - self.step(e, self.g_f[m], b), c["FRIC_F_MIN"], c["FRIC_F_MAX"]) - f
             dw = shr_rnd(self.k_w[m] * e, 15)
             fr.m = min(m + 1, c["FRIC_M_LAST"])

@@ -513,9 +513,7 @@ static void rearm_check(clutch_ctrl_t *c)
 static void trace_friction(const clutch_friction_t *tr_p)
 {
     unsigned i;
-    (void)tr_p;
     CLUTCH_FIELDS_clutch_friction_t(TR_S, TR_U, TR_AS, TR_AU)
-    (void)i;
 }
 
 /* One call of the friction block (TDC strategy) on a state of arbitrary bytes: restart, one period's

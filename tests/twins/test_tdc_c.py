@@ -20,7 +20,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gen.codegen import layout
-from gen.codegen.fixedpoint import sat, shr_rnd
 from gen.codegen.layout import Phase
 from gen.sim.hil import INPUTS, CController
 from gen.sim.simulate import SCENARIOS, fleet_of, simulate
@@ -184,17 +183,11 @@ class SampleLog(FrictionTwin):
 
     def sample(self, fr: Any, omega_meas: int) -> None:
         c = self.c
-        f = sat(fr.f_hat, c["FRIC_F_MIN"], c["FRIC_F_MAX"])
-        ss = sat(fr.sum_s, -c["FRIC_SUM_S_MAX"], c["FRIC_SUM_S_MAX"])
-        w = sat(fr.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
-        w_j = sat(w - sat(fr.sum_u, -c["FRIC_SUM_U_MAX"], c["FRIC_SUM_U_MAX"]) + shr_rnd(f * ss, 14),
-                  c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
-        b = sat(fr.b_acc, -c["FRIC_B_CAP"], c["FRIC_B_CAP"]) - ss
-        gated = not (fr.a_mask & c["FRIC_BIT_J"] and fr.b_valid != 0 and b > 0)
-        m = min(fr.m, c["FRIC_M_LAST"])
+        at = self.at_instant(fr)
         super().sample(fr, omega_meas)
-        clamped = fr.f_hat in (c["FRIC_F_MIN"], c["FRIC_F_MAX"]) and not gated
-        self.samples.append((self.task, w_j, f, omega_meas, gated, self.k_w[m], self.g_f[m], b, clamped))
+        clamped = fr.f_hat in (c["FRIC_F_MIN"], c["FRIC_F_MAX"]) and at.moves
+        self.samples.append((self.task, at.w_j, at.f, omega_meas, not at.moves, self.k_w[at.m], self.g_f[at.m],
+                             at.b, clamped))
 
 
 def _friction_runs(b: Built, run: Lockstep, res: Any) -> list[dict[str, Any]]:
