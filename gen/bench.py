@@ -109,7 +109,10 @@ def _default_rebuilt() -> list[str]:
 def _default_1ms() -> list[str]:
     from gen.config import load_vehicle, with_overrides
 
-    veh = with_overrides(load_vehicle(None), "optimal", dt=0.001)
+    # This section times the sweep, not a firmware: N = 600 tables (169 KiB at 16 bits) would be refused by
+    # the default 64 KiB flash budget before any solve, so the budget is raised to the plausible range's top.
+    veh = with_overrides(load_vehicle(None), "fixedpoint", flash_budget=4096.0)
+    veh = with_overrides(veh, "optimal", dt=0.001)
     return [f"  N = {veh.optimal.N}", *_sweep_lines(veh, TARGET_SWEEP_1MS_S)]
 
 
