@@ -33,12 +33,12 @@
  *   paper  the controller above as the paper prints it.
  *   tdc    the same phases with the TDC friction observer (clutch_friction.h) in phases 1 and 2:
  * the slip is its current engine speed less the gearbox speed, the switch plans from f_hat a_hat,
- *          k_corr = 1 / f_hat at every period of phase 2, and the command reads the plan tau_a
- *          (4 periods) ahead. After the horizon a gentle close moves the clutch on
- *          the ramp that locks at the slip rate 20.0001 rad/s^2 (lock_step()), for at most
- *          1 s and while the slip is above 0.165 rad/s, then phase 3 closes as above.
- *          The paper's observer and predictor still run: they feed the stall guard, the fallback
- * and the clutch torque estimate output.
+ *          k_corr = 1 / f_hat from the switch on (refreshed in each period of phase 2 that takes no
+ *          sample, so one period after the sample that moved f_hat), and the command reads the plan
+ * tau_a (4 periods) ahead. After the horizon a gentle close moves the clutch on the ramp that locks
+ * at the slip rate 20.0001 rad/s^2 (lock_step()), for at most 1 s and while the slip is above 0.165
+ * rad/s, then phase 3 closes as above. The paper's observer and predictor still run: they feed the
+ * stall guard, the fallback and the clutch torque estimate output.
  *
  * Engine frames: a new engine_speed_can / engine_torque_can is taken only in a
  * period where the 4-bit alive counter engine_frame_counter moved; otherwise the
@@ -108,6 +108,8 @@
 #define RATE_INV ((int32_t)1073741824)
 /** binary point of RATE_INV */
 #define RATE_INV_SHIFT (32U)
+/** k_corr_inv's first remainder: 2^28 without its 16 zero low bits */
+#define KCORR_INV_REM0 ((int32_t)4096)
 
 void clutch_ctrl_init(clutch_ctrl_t *c)
 {
@@ -285,6 +287,30 @@ static int32_t k_corr_of(int32_t cmd, int32_t est)
     return r;
 }
 
+/* The TDC strategy's k_corr = 1 / f_hat in Q14 (f_hat Q14, as fric_f() reads it), limited to
+ * [kcorr_min, kcorr_max]: floor(2^28 / f), the value k_corr_of(FRIC_ONE, f) gives, by a restoring
+ * division of 16 quotient bits in 32-bit arithmetic (no division instruction, Cortex-M0). The
+ * dividend 2^28 has 16 zero low bits, so the remainder starts at its top part KCORR_INV_REM0 = 2^12
+ * < FRIC_F_MIN (the quotient fits 16 bits) and doubles each bit: below 2 f before each test, below
+ * f after it, and in [0, 2^28] whatever the tests (the difference is tested for its sign, so that
+ * it is kept only when it is not negative). */
+static int32_t k_corr_inv(int32_t f)
+{
+    uint32_t bit;
+    uint32_t k = 0U;
+    int32_t rem = KCORR_INV_REM0;
+    int32_t less;
+    for (bit = 0U; bit < 16U; bit++) {
+        rem = rem * 2; /* the next (zero) bit of the dividend */
+        less = rem - f;
+        if (less >= 0) {
+            rem = less;
+            k |= (0x8000U >> bit);
+        }
+    }
+    return cf_sat32((int64_t)k, clutch_cal.kcorr_min, clutch_cal.kcorr_max);
+}
+
 /* 1 when this launch runs the TDC strategy (clutch_cal.strategy, taken while idle and open). */
 static int32_t is_tdc(const clutch_ctrl_t *c)
 {
@@ -455,7 +481,9 @@ static void activate(clutch_ctrl_t *c, int32_t gamma_e0, const clutch_cell_t *ce
 {
     c->cell = *cell;
     c->gamma_e0 = gamma_e0;
-    c->k_corr = k_corr_of(c->clutch_cmd, gamma_c_hat);
+    /* The paper's k_corr is the command over the estimate; the TDC strategy's is 1 / f_hat from
+     * here on. */
+    c->k_corr = (is_tdc(c) != 0) ? k_corr_inv(fric_f(c)) : k_corr_of(c->clutch_cmd, gamma_c_hat);
     c->k = 0U;
     c->phase = CLUTCH_PHASE_OPTIMAL;
     c->gentle =
@@ -528,9 +556,6 @@ static void step_optimal(clutch_ctrl_t *c, int32_t pedal, int32_t y1_paper, int3
              * this period. */
             clutch_interp_traj_at(&c->cell, (uint16_t)(c->k + LAG_STEPS), c->k, &gamma_c_ref,
                                   &y1_ref);
-            /* k_corr follows f_hat, which the samples of this phase go on refining: 1 / f_hat in
-             * Q14. */
-            c->k_corr = k_corr_of(FRIC_ONE, fric_f(c));
         } else {
             clutch_interp_traj(&c->cell, c->k, &gamma_c_ref, &y1_ref);
         }
@@ -602,10 +627,16 @@ static int32_t open_and_idle(const clutch_ctrl_t *c)
  * fresh frame's): the gearbox speed joins its history; the friction observer propagates under the
  * last period's command and CAN torque, then restarts while idle and open, starts a new interval
  * after lost frames (a counter skip), or takes a new speed value (the counter moved by one and the
- * value changed) in phases 1 and 2. */
+ * value changed) in phase 1 and in phase 2 up to the horizon; there k_corr follows f_hat in the
+ * periods without a sample. */
 static void tdc_period(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, int32_t open_idle)
 {
     uint32_t moved = frames_moved(c, in);
+    uint32_t sampled = 0U;
+    /* Phase 2 before the horizon's end: the period that reaches it starts the gentle close, which
+     * reads the model alone (and carries the lock ramp's long division). */
+    uint8_t planning =
+        ((c->phase == CLUTCH_PHASE_OPTIMAL) && ((uint32_t)c->k < HORIZON_STEPS)) ? 1U : 0U;
     int16_t value =
         (int16_t)cf_sat32((int64_t)in->engine_speed_can, CLUTCH_ENGINE_SPEED_CAN_RAW_MIN,
                           CLUTCH_ENGINE_SPEED_CAN_RAW_MAX);
@@ -627,11 +658,17 @@ static void tdc_period(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, int32_t ope
         c->fric_value = value;
     } else if (((uint32_t)c->can_counter <= CAN_COUNTER_MASK) && (moved == 1U) &&
                (value != c->fric_value) &&
-               ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (c->phase == CLUTCH_PHASE_OPTIMAL))) {
+               ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (planning != 0U))) {
         clutch_friction_sample(&c->fric, (int32_t)value * IN_SPEED_SCALE);
         c->fric_value = value;
+        sampled = 1U;
     } else {
         /* No new value, or one outside phases 1 and 2: the model alone. */
+    }
+    if ((sampled == 0U) && (planning != 0U)) {
+        /* k_corr = 1 / f_hat follows the samples of phase 2 one period late (T, a fraction of the
+         * actuator lag), so that no period carries both the sample's long division and this one. */
+        c->k_corr = k_corr_inv(fric_f(c));
     }
 }
 

@@ -190,10 +190,9 @@ class ProbedTwin(Twin):
         if s.k < c["HORIZON_STEPS"] and omega_pred >= c["STALL_GUARD"]:
             if tdc:
                 gamma_c_ref, y1_ref = Twin.interp_traj(self, s.cell, (s.k + c["LAG_STEPS"]) & 0xFFFF, s.k)
-                k_corr = sat(Twin.k_corr_of(self, c["FRIC_ONE"], self.tdc.fric_f(s)), c["KCORR_MIN"], c["KCORR_MAX"])
             else:
                 gamma_c_ref, y1_ref = Twin.interp_traj(self, s.cell, s.k)
-                k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])
+            k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])
             self.probe.see("k_corr_times_gamma_c_ref", k_corr * gamma_c_ref)
             self.probe.see("cmd", shr_rnd(k_corr * gamma_c_ref, 14) + Twin.stab(self, y1, y1_ref))
         super()._optimal(s, pedal, y1_paper, y1_fric, omega_pred)

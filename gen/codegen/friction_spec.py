@@ -125,6 +125,7 @@ def tdc_consts(b: Builder, d: ControllerDesign, fs: int, ft: int) -> None:
           f"slip J_s a_lock^2 / (2 close_rate) under which the gentle close hands over to phase 3's, Q{fs}")
     c.add("GENTLE_K", q(d.J_s / (2.0 * T), ft), "int32_t", f"J_s / (2 T) [N m per rad/s], Q{ft}")
     c.add("GENTLE_V_MAX", q(V_MAX, fs), "int32_t", f"bound of the slip rate per period, Q{fs}")
+    _k_corr_inv(b)
     close = c.items["CLOSE_STEP"]["value"]
     bits = close.bit_length()
     c.add("GENTLE_BITS", bits, "uint32_t", "quotient bits of the lock ramp's long division: CLOSE_STEP fits")
@@ -143,3 +144,16 @@ def tdc_consts(b: Builder, d: ControllerDesign, fs: int, ft: int) -> None:
     y_max = c.items["SPEED_STATE_MAX"]["value"] + sm_if  # the slip's bound: the estimate less the gearbox speed
     r.product("ctrl", "gentle_part", (1, y_max), (1, 2**bits), fs + ft, "N m",
               "the slip times the quotient bit tried")
+
+
+def _k_corr_inv(b: Builder) -> None:
+    """k_corr_inv's start and remainder: floor(2^28 / f) by 16 quotient bits over f in [FRIC_F_MIN, FRIC_F_MAX]."""
+    c = b.consts
+    dividend = c.items["FRIC_ONE"]["value"] * c.items["KCORR_ONE"]["value"]  # 1 in Q14 over f Q14, to Q14
+    rem0, low = divmod(dividend, 2**16)
+    f_min, f_max = c.items["FRIC_F_MIN"]["value"], c.items["FRIC_F_MAX"]["value"]
+    if low != 0 or not rem0 < f_min:
+        raise OverflowError(f"k_corr_inv: 2^28 / f for f >= {f_min} does not fit 16 quotient bits")
+    c.add("KCORR_INV_REM0", rem0, "int32_t", "k_corr_inv's first remainder: 2^28 without its 16 zero low bits")
+    b.ranges.add("ctrl", "k_corr_inv_remainder", "int32_t", FRICTION_FRAC, "1", 0, 2 * f_max - 1,
+                 "k_corr_inv: the remainder after the doubling, below 2 f (below f after each test)")

@@ -12,8 +12,9 @@ integer twin in :mod:`gen.twins.twin`); the simulator runs this float form as th
   stall guard, the fallback, the paper's close after the gentle one and the clutch torque
   estimate output. The gentle close reads the friction observer (without its samples).
 * At the switch the cell's dGamma_c is f_hat a - Gamma_cf with a the command through the
-  nominal actuator lag (one time base, now). In phase 2 k_corr = 1 / f_hat at every
-  period, since the samples of phase 2 go on refining f_hat; and the command leads the
+  nominal actuator lag (one time base, now). From the switch on k_corr = 1 / f_hat, since the
+  samples of phase 2 go on refining f_hat; it is refreshed in each period of phase 2 that takes no
+  sample (the C's periods then carry one long division at most); and the command leads the
   planned torque by the actuator lag tau_a (a first-order lag delays a ramp by tau_a),
   while the slip is compared with y1* of the present period.
 * After the horizon, while the estimated slip is above y_g = J_s a_lock^2 / (2 r_close)
@@ -139,20 +140,31 @@ class FrictionController(ReferenceController):
         counter = int(engine_frame_counter) % COUNTER_MODULO
         moved = None if self.last_counter is None else (counter - self.last_counter) % COUNTER_MODULO
         self.last_counter = counter
+        sampled = False
+        # Phase 2 up to the horizon: the period that reaches it starts the gentle close, on the model alone.
+        planning = s.phase == Phase.OPTIMAL and s.k < self.d.horizon_steps
         if (s.phase == Phase.IDLE and s.clutch_cmd == 0.0) or self.last_value is None:
             o.reset(engine_speed_can)
             self.last_value = engine_speed_can
         elif moved is not None and moved > 1:
             o.skip()
             self.last_value = engine_speed_can
-        elif moved == 1 and engine_speed_can != self.last_value and s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
+        elif moved == 1 and engine_speed_can != self.last_value and (s.phase == Phase.OPEN_LOOP or planning):
             o.sample(engine_speed_can)
             self.last_value = engine_speed_can
+            sampled = True
+        if planning and not sampled:
+            self.follow_friction()  # one period after the sample that moved f_hat
         self.y1_now = o.omega - gearbox_speed
         out = super().step(pedal, engine_speed_can, engine_torque_can, gearbox_speed, engine_frame_counter)
         if s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
             out["engine_speed_pred"] = o.omega  # the estimate the slip of these phases is made of
         return out
+
+    def follow_friction(self) -> None:
+        """k_corr = 1 / f_hat, within the calibration's bounds."""
+        d = self.d
+        self.state.k_corr = min(max(1.0 / self.friction.f, d.k_corr_min), d.k_corr_max)
 
     def switch_torque(self) -> float:
         """The cell is planned from f_hat a [N m], the clutch torque now (one time base)."""
@@ -162,7 +174,8 @@ class FrictionController(ReferenceController):
         was = self.state.phase
         super()._open_loop(pedal, self.y1_now)
         if self.state.phase == Phase.OPTIMAL and was != Phase.OPTIMAL:
-            self.gentle, self.gentle_time = True, 0.0  # k_corr is set at every period of phase 2
+            self.gentle, self.gentle_time = True, 0.0
+            self.follow_friction()  # 1 / f_hat from the switch on, not the command over the estimate
 
     def _optimal(self, pedal: float, y1: float) -> None:
         s, d = self.state, self.d
@@ -173,8 +186,6 @@ class FrictionController(ReferenceController):
         # the command leads the planned torque by that lag, the slip is compared with y1* now.
         gamma_c_ref, _ = self.interp.traj(s.cell, s.k + self.lag_steps)
         _, y1_ref = self.interp.traj(s.cell, s.k)
-        # k_corr follows the friction estimate, which phase 2's samples go on refining.
-        s.k_corr = min(max(1.0 / self.friction.f, d.k_corr_min), d.k_corr_max)
         cmd = s.k_corr * gamma_c_ref + stab(d, self.y1_now, y1_ref)
         s.clutch_cmd = min(max(cmd, 0.0), d.clamp_torque)
         s.engine_cmd = s.gamma_e0

@@ -171,6 +171,18 @@ class TdcTwin:
         """Twin of fric_f."""
         return sat(s.fric.f_hat, self.t.c["FRIC_F_MIN"], self.t.c["FRIC_F_MAX"])
 
+    def k_corr_inv(self, f: int) -> int:
+        """Twin of k_corr_inv: floor(2^28 / f) by 16 doublings of the remainder, limited to the calibration's."""
+        c = self.t.c
+        rem, k = c["KCORR_INV_REM0"], 0
+        for bit in range(15, -1, -1):
+            rem *= 2
+            self.t.fr.see("k_corr_inv_remainder", rem)
+            if rem >= f:
+                rem -= f
+                k |= 1 << bit
+        return sat(k, c["KCORR_MIN"], c["KCORR_MAX"])
+
     def fric_torque(self, s: Ctrl) -> int:
         """Twin of fric_torque: f_hat a_hat."""
         c = self.t.c
@@ -227,6 +239,7 @@ class TdcTwin:
         """Twin of tdc_period."""
         c = self.t.c
         moved = self.t.frames_moved(s, inp["engine_frame_counter"])
+        planning = s.phase == Phase.OPTIMAL and s.k < c["HORIZON_STEPS"]
         known = s.can_counter <= c["CAN_COUNTER_MASK"]
         value = self.t._input("engine_speed_can", inp["engine_speed_can"])
         h = s.gearbox_head if s.gearbox_head < self.t.rate_n else 0
@@ -240,6 +253,9 @@ class TdcTwin:
         elif known and moved > 1:
             self.t.fr.skip(s.fric)
             s.fric_value = value
-        elif known and moved == 1 and value != s.fric_value and s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
+        elif known and moved == 1 and value != s.fric_value and (s.phase == Phase.OPEN_LOOP or planning):
             self.t.fr.sample(s.fric, value * c["IN_SPEED_SCALE"])
             s.fric_value = value
+            return
+        if planning:
+            s.k_corr = self.k_corr_inv(self.fric_f(s))  # follows the samples one period late

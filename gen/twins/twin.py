@@ -281,7 +281,7 @@ class Twin:
             if y1 <= self.interp_y10(cell):
                 s.cell = cell
                 s.gamma_e0 = gamma_e
-                s.k_corr = self.k_corr_of(s.clutch_cmd, gamma_c_hat)
+                s.k_corr = self.tdc.k_corr_inv(self.tdc.fric_f(s)) if tdc else self.k_corr_of(s.clutch_cmd, gamma_c_hat)
                 s.k = 0
                 s.phase = Phase.OPTIMAL
                 s.gentle = 1 if tdc else 0
@@ -299,7 +299,6 @@ class Twin:
             return
         if tdc:
             gamma_c_ref, y1_ref = self.interp_traj(s.cell, (s.k + c["LAG_STEPS"]) & 0xFFFF, s.k)
-            s.k_corr = self.k_corr_of(c["FRIC_ONE"], self.tdc.fric_f(s))
         else:
             gamma_c_ref, y1_ref = self.interp_traj(s.cell, s.k)
         k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])

@@ -207,3 +207,61 @@ def test_open_loop_gives_up_after_its_timeout(fw_default: Built, before: int, fa
     s.k = periods + before
     _, out = step_both(b, s, inp)
     assert out["phase"] == _phase(b, "fallback" if fallback else "open_loop")
+
+
+def _planning_state(b: Built, f_hat: int, k: int) -> tuple[Ctrl, dict[str, int]]:
+    """A TDC launch k periods into phase 2 with the friction estimate f_hat (Q14), k_corr at a marker value,
+    and an input whose engine frame is the one already taken (no sample)."""
+    tw = b.twin
+    ft = b.spec["fmt"]["torque"]["frac"]
+    s, inp = _launch_state(b, q(0.6, 15), clutch=80.0, gamma_c_hat=80.0, w=180.0)
+    s.strategy = _c(b, "STRATEGY_TDC")
+    s.phase = _phase(b, "optimal")
+    s.k = k
+    s.gamma_e0 = s.engine_cmd
+    s.cell = tw.interp_cell(s.engine_cmd, q(20.0, ft))
+    s.fric.f_hat = f_hat
+    s.fric.omega_hat = s.obs.omega_hat
+    s.can_counter = 3
+    s.can_speed = s.fric_value = inp["engine_speed_can"]
+    s.k_corr = 12345
+    inp["engine_frame_counter"] = 3
+    return s, inp
+
+
+def _one_over(b: Built, f: int) -> int:
+    """floor(2^28 / f): 1 / f in Q14 for f in Q14, within 16 bits and the vehicle file's k_corr bounds."""
+    veh = b.fw.vehicle
+    exact = min(int(Fraction(2**28, f)), 2**16 - 1)
+    return min(max(exact, q(veh.stabiliser.k_corr_min, 14)), q(veh.stabiliser.k_corr_max, 14))
+
+
+def test_tdc_k_corr_is_one_over_f_hat_in_a_period_without_a_sample(fw_tdc: Built) -> None:
+    """Phase 2 of the TDC strategy: k_corr = 1 / f_hat, rounded down in Q14 and limited, at every f_hat of
+    its range (both ends and every 97th value)."""
+    b = fw_tdc
+    lo, hi = _c(b, "FRIC_F_MIN"), _c(b, "FRIC_F_MAX")
+    for f in sorted({lo, lo + 1, hi - 1, hi, *range(lo, hi, 97)}):
+        s, inp = _planning_state(b, f, 10)
+        s2, _ = step_both(b, s, inp)
+        assert s2.fric.f_hat == f  # no sample: f_hat as it was
+        assert s2.k_corr == _one_over(b, f), f
+
+
+def test_tdc_k_corr_follows_a_sample_one_period_later_and_not_after_the_horizon(fw_tdc: Built) -> None:
+    """A period that takes a sample keeps k_corr (its long division is the sample's); the next one takes
+    1 / f_hat of the new estimate. The period that reaches the horizon takes no sample."""
+    b = fw_tdc
+    f0 = q(0.8, 14)
+    s, inp = _planning_state(b, f0, 10)
+    s.fric.b_valid, s.fric.a_mask, s.fric.b_acc = 1, (1 << (b.twin.fr.n + 1)) - 1, q(2.0, 20)
+    inp = {**inp, "engine_frame_counter": 4, "engine_speed_can": inp["engine_speed_can"] - 40}
+    s2, _ = step_both(b, s, inp)
+    assert s2.fric_value == inp["engine_speed_can"] and s2.fric.f_hat != f0  # sampled, and f_hat moved
+    assert s2.k_corr == 12345
+    s3, _ = step_both(b, s2, inp)  # the same frame again: no sample
+    assert s3.k_corr == _one_over(b, s3.fric.f_hat)
+    s, inp = _planning_state(b, f0, _c(b, "HORIZON_STEPS"))
+    inp = {**inp, "engine_frame_counter": 4, "engine_speed_can": inp["engine_speed_can"] - 40}
+    s2, _ = step_both(b, s, inp)
+    assert s2.fric_value == s.fric_value and s2.fric.f_hat == f0 and s2.k_corr == 12345
