@@ -31,14 +31,19 @@
  *
  * Strategy (paper in this calibration; clutch_cal.strategy, taken at the start of each launch):
  *   paper  the controller above as the paper prints it.
- *   tdc    the same phases with the TDC friction observer (clutch_friction.h) in phases 1 and 2:
- * the slip is its current engine speed less the gearbox speed, the switch plans from f_hat a_hat,
- *          k_corr = 1 / f_hat from the switch on (refreshed in each period of phase 2 that takes no
- *          sample, so one period after the sample that moved f_hat), and the command reads the plan
- * tau_a (4 periods) ahead. After the horizon a gentle close moves the clutch on the ramp that locks
- * at the slip rate 20.0001 rad/s^2 (lock_step()), for at most 1 s and while the slip is above 0.165
- * rad/s, then phase 3 closes as above. The paper's observer and predictor still run: they feed the
- * stall guard, the fallback and the clutch torque estimate output.
+ *   tdc    the same phases with the TDC friction observer (clutch_friction.h) in
+ *          phases 1 and 2: the slip is its current engine speed less the gearbox
+ *          speed, the switch plans from f_hat a_hat, k_corr = 1 / f_hat from the
+ *          switch on (refreshed in each period of phase 2 that takes no sample, so
+ *          one period after the sample that moved f_hat), and the command reads the
+ *          plan tau_a (4 periods) ahead. After the horizon a gentle close moves
+ *          the clutch on the ramp that locks at the slip rate
+ *          20.0001 rad/s^2 (lock_step()), for at most 1 s and while
+ *          the slip is above 0.165 rad/s, then phase 3 closes as above.
+ *          In phases 1 and 2 the friction observer's speed also feeds the stall
+ *          guard, and the paper's observer and predictor rest (held at the delayed
+ *          engine speed and f_hat a_hat); in the other phases they run: they feed
+ *          the fallback and the clutch torque estimate output.
  *
  * Engine frames: a new engine_speed_can / engine_torque_can is taken only in a
  * period where the 4-bit alive counter engine_frame_counter moved; otherwise the
@@ -315,6 +320,16 @@ static int32_t k_corr_inv(int32_t f)
 static int32_t is_tdc(const clutch_ctrl_t *c)
 {
     return (c->strategy == (uint8_t)STRATEGY_TDC) ? 1 : 0;
+}
+
+/* 1 in the phases where the TDC strategy's slip is the friction observer's: open loop and optimal.
+ */
+static int32_t fric_phase(const clutch_ctrl_t *c)
+{
+    return ((is_tdc(c) != 0) &&
+            ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (c->phase == CLUTCH_PHASE_OPTIMAL)))
+               ? 1
+               : 0;
 }
 
 /* The friction observer's f_hat read back from the state, clamped to its range, Q14. */
@@ -709,8 +724,19 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
         c->obs.omega_hat = omega_bar;
         c->obs.gamma_c_hat = 0;
     }
-    clutch_observer_step(&c->obs, omega_bar, gamma_e_bar);
-    omega_pred = clutch_predict(&c->obs, gamma_e_bar);
+    if (fric_phase(c) != 0) {
+        /* The TDC strategy's phases 1 and 2 read the friction observer's speed, which its samples
+         * keep on the engine (the stall guard included). The paper's observer rests, held where it
+         * would start from: the delayed engine speed and the clutch torque f_hat a_hat, so that a
+         * phase after these takes it up from there, as every launch takes it up from the
+         * measurement and zero. */
+        c->obs.omega_hat = omega_bar;
+        c->obs.gamma_c_hat = fric_torque(c);
+        omega_pred = cf_sat32((int64_t)c->fric.omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX);
+    } else {
+        clutch_observer_step(&c->obs, omega_bar, gamma_e_bar);
+        omega_pred = clutch_predict(&c->obs, gamma_e_bar);
+    }
     /* Slip from the delay-free engine speed and the measured gearbox speed. */
     y1 = omega_pred - omega_g;
     /* The TDC strategy's slip: the friction observer's current speed less the gearbox speed (unused
@@ -765,8 +791,7 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
                                     CLUTCH_CLUTCH_TORQUE_CMD_RAW_MAX, OUT_TORQUE_SHIFT);
     out->engine_torque_cmd = output(c->engine_cmd, CLUTCH_ENGINE_TORQUE_CMD_RAW_MIN,
                                     CLUTCH_ENGINE_TORQUE_CMD_RAW_MAX, OUT_TORQUE_SHIFT);
-    if ((is_tdc(c) != 0) &&
-        ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (c->phase == CLUTCH_PHASE_OPTIMAL))) {
+    if (fric_phase(c) != 0) {
         /* The estimate the slip of these phases is made of. */
         omega_pred = cf_sat32((int64_t)c->fric.omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX);
     }

@@ -8,9 +8,10 @@ integer twin in :mod:`gen.twins.twin`); the simulator runs this float form as th
 * In phases 1 and 2 the slip is the friction observer's current engine speed
   estimate (the schedule and its model are in :mod:`gen.offline.friction`) minus the
   gearbox speed, instead of the paper's tau_0 predictor; the engine speed output of these
-  phases is that estimate. The paper's observer and predictor still run: they feed the
-  stall guard, the fallback, the paper's close after the gentle one and the clutch torque
-  estimate output. The gentle close reads the friction observer (without its samples).
+  phases and the stall guard's speed are that estimate, and the paper's observer rests, held
+  at the held CAN speed and f_hat a (its clutch torque estimate output). In the other phases
+  the paper's observer and predictor run from there: they feed the fallback and the clutch
+  torque estimate output. The gentle close reads the friction observer (without its samples).
 * At the switch the cell's dGamma_c is f_hat a - Gamma_cf with a the command through the
   nominal actuator lag (one time base, now). From the switch on k_corr = 1 / f_hat, since the
   samples of phase 2 go on refining f_hat; it is refreshed in each period of phase 2 that takes no
@@ -160,6 +161,15 @@ class FrictionController(ReferenceController):
         if s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
             out["engine_speed_pred"] = o.omega  # the estimate the slip of these phases is made of
         return out
+
+    def engine_speed_now(self, engine_speed_can: float, gamma_e_bar: float) -> float:
+        """In phases 1 and 2 the friction observer's speed [rad/s] (the stall guard's too), the paper's observer
+        resting at the held CAN speed and f_hat a [N m]; in the others the paper's observer and predictor."""
+        s, o = self.state, self.friction
+        if s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
+            s.obs.omega_hat, s.obs.gamma_c_hat = engine_speed_can, o.f * o.a
+            return o.omega
+        return super().engine_speed_now(engine_speed_can, gamma_e_bar)
 
     def follow_friction(self) -> None:
         """k_corr = 1 / f_hat, within the calibration's bounds."""

@@ -167,6 +167,10 @@ class TdcTwin:
         """Twin of is_tdc."""
         return s.strategy == self.t.c["STRATEGY_TDC"]
 
+    def fric_phase(self, s: Ctrl) -> bool:
+        """Twin of fric_phase: the TDC strategy's open loop and optimal phase."""
+        return self.is_tdc(s) and s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL)
+
     def fric_f(self, s: Ctrl) -> int:
         """Twin of fric_f."""
         return sat(s.fric.f_hat, self.t.c["FRIC_F_MIN"], self.t.c["FRIC_F_MAX"])

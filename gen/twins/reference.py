@@ -197,8 +197,7 @@ class ReferenceController:
         if s.phase == Phase.IDLE and s.clutch_cmd == 0.0:
             # Clutch open: Gamma_c = 0 and the delayed engine speed is the measurement.
             s.obs.omega_hat, s.obs.gamma_c_hat = engine_speed_can, 0.0
-        observer_step(d, s.obs, engine_speed_can, gamma_e_bar)
-        omega_pred = predict(d, s.obs, gamma_e_bar)
+        omega_pred = self.engine_speed_now(engine_speed_can, gamma_e_bar)
         y1 = omega_pred - gearbox_speed
         s.slip_ref = 0.0
         self.omega_pred = omega_pred
@@ -218,6 +217,12 @@ class ReferenceController:
             "slip_ref": s.slip_ref, "phase": s.phase, "engine_torque_request_active": int(active),
             "can_frames_lost": s.can_lost,
         }
+
+    def engine_speed_now(self, engine_speed_can: float, gamma_e_bar: float) -> float:
+        """The observer's period on the held CAN speed [rad/s] and Gamma_e_bar(t - tau_0) [N m], then the
+        predictor's engine speed now [rad/s]."""
+        observer_step(self.d, self.state.obs, engine_speed_can, gamma_e_bar)
+        return predict(self.d, self.state.obs, gamma_e_bar)
 
     def _aborted(self, pedal: float, y1: float) -> None:
         """Phase 5: the clutch opens at the abort rate; no engine request."""

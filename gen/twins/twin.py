@@ -356,8 +356,12 @@ class Twin:
         gamma_e_bar = self.delay_push(s.delay, gamma_e_raw) * c["IN_TORQUE_SCALE"]
         if open_idle:
             s.obs.omega_hat, s.obs.gamma_c_hat = omega_bar, 0
-        self.observer_step(s.obs, omega_bar, gamma_e_bar)
-        omega_pred = self.predict(s.obs, gamma_e_bar)
+        if self.tdc.fric_phase(s):  # the paper's observer rests, held at the measurement and f_hat a_hat
+            s.obs.omega_hat, s.obs.gamma_c_hat = omega_bar, self.tdc.fric_torque(s)
+            omega_pred = sat(s.fric.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
+        else:
+            self.observer_step(s.obs, omega_bar, gamma_e_bar)
+            omega_pred = self.predict(s.obs, gamma_e_bar)
         y1 = omega_pred - omega_g
         y1_fric = sat(s.fric.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) - omega_g if self.tdc.is_tdc(s) \
             else y1
@@ -389,7 +393,7 @@ class Twin:
             self._aborted(s)
         else:
             self._idle(s, pedal, y1, y1_fric, omega_pred)
-        if self.tdc.is_tdc(s) and s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
+        if self.tdc.fric_phase(s):
             omega_pred = sat(s.fric.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
         ts, ss = c["OUT_TORQUE_SHIFT"], c["OUT_SPEED_SHIFT"]
         return {

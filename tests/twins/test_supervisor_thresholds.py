@@ -265,3 +265,24 @@ def test_tdc_k_corr_follows_a_sample_one_period_later_and_not_after_the_horizon(
     inp = {**inp, "engine_frame_counter": 4, "engine_speed_can": inp["engine_speed_can"] - 40}
     s2, _ = step_both(b, s, inp)
     assert s2.fric_value == s.fric_value and s2.fric.f_hat == f0 and s2.k_corr == 12345
+
+
+@pytest.mark.parametrize("delta,fallback", [(0, False), (-1, True)])
+def test_tdc_stall_guard_reads_the_friction_observer_and_the_paper_observer_rests(fw_tdc: Built, delta: int,
+                                                                                  fallback: bool) -> None:
+    """TDC strategy, phase 2: the fallback starts when the friction observer's speed (after the period's
+    propagation) is under the guard, whatever the paper's observer holds; that observer rests at the held
+    CAN speed and the clutch torque f_hat a_hat (Q14 times the torque format, rounded)."""
+    b = fw_tdc
+    tw = b.twin
+    fs = b.spec["fmt"]["speed"]["frac"]
+    s, inp = _planning_state(b, q(0.9, 14), 10)
+    s.obs.omega_hat = q(180.0, fs)  # the paper's estimate far above the guard
+    t = copy.deepcopy(s)
+    tw.fr.propagate(t.fric, t.clutch_cmd, tw.tdc.can_torque(t))  # the speed the period will read
+    s.fric.omega_hat += _c(b, "STALL_GUARD") - t.fric.omega_hat + delta
+    s2, _ = step_both(b, s, inp)
+    assert (s2.phase == _phase(b, "fallback")) == fallback
+    assert s2.obs.omega_hat == s.can_speed * _c(b, "IN_SPEED_SCALE")
+    a = sat(t.fric.a_hat, 0, _c(b, "TORQUE_STATE_MAX"))
+    assert s2.obs.gamma_c_hat == (s2.fric.f_hat * a + 2**13) >> 14  # f_hat a_hat >= 0, rounded half up
