@@ -322,12 +322,11 @@ static int32_t is_tdc(const clutch_ctrl_t *c)
     return (c->strategy == (uint8_t)STRATEGY_TDC) ? 1 : 0;
 }
 
-/* 1 in the phases where the TDC strategy's slip is the friction observer's: open loop and optimal.
- */
-static int32_t fric_phase(const clutch_ctrl_t *c)
+/* 1 in the phases where the TDC strategy's (tdc != 0) slip is the friction observer's: open loop
+ * and optimal. */
+static int32_t fric_phase(int32_t tdc, uint8_t phase)
 {
-    return ((is_tdc(c) != 0) &&
-            ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (c->phase == CLUTCH_PHASE_OPTIMAL)))
+    return ((tdc != 0) && ((phase == CLUTCH_PHASE_OPEN_LOOP) || (phase == CLUTCH_PHASE_OPTIMAL)))
                ? 1
                : 0;
 }
@@ -703,11 +702,13 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
      * measurement, so the observers start every launch from them; the launch takes its strategy
      * here. */
     int32_t open_idle = open_and_idle(c);
+    int32_t tdc;
     if (open_idle != 0) {
         c->strategy = (clutch_cal.strategy == (uint8_t)STRATEGY_TDC) ? (uint8_t)STRATEGY_TDC
                                                                      : (uint8_t)STRATEGY_PAPER;
     }
-    if (is_tdc(c) != 0) {
+    tdc = is_tdc(c); /* the launch's strategy: nothing below writes it */
+    if (tdc != 0) {
         tdc_period(c, in, open_idle);
     }
     /* The engine's values are those of the last fresh frame (the alive counter moved). */
@@ -724,7 +725,7 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
         c->obs.omega_hat = omega_bar;
         c->obs.gamma_c_hat = 0;
     }
-    if (fric_phase(c) != 0) {
+    if (fric_phase(tdc, c->phase) != 0) {
         /* The TDC strategy's phases 1 and 2 read the friction observer's speed, which its samples
          * keep on the engine (the stall guard included). The paper's observer rests, held where it
          * would start from: the delayed engine speed and the clutch torque f_hat a_hat, so that a
@@ -742,7 +743,7 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
     /* The TDC strategy's slip: the friction observer's current speed less the gearbox speed (unused
      * by the paper's strategy, which reads y1). */
     y1_fric = y1;
-    if (is_tdc(c) != 0) {
+    if (tdc != 0) {
         y1_fric = cf_sat32((int64_t)c->fric.omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX) - omega_g;
     }
     c->clutch_cmd = cf_sat32((int64_t)c->clutch_cmd, 0, clutch_cal.clamp_torque);
@@ -791,7 +792,7 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
                                     CLUTCH_CLUTCH_TORQUE_CMD_RAW_MAX, OUT_TORQUE_SHIFT);
     out->engine_torque_cmd = output(c->engine_cmd, CLUTCH_ENGINE_TORQUE_CMD_RAW_MIN,
                                     CLUTCH_ENGINE_TORQUE_CMD_RAW_MAX, OUT_TORQUE_SHIFT);
-    if (fric_phase(c) != 0) {
+    if (fric_phase(tdc, c->phase) != 0) {
         /* The estimate the slip of these phases is made of. */
         omega_pred = cf_sat32((int64_t)c->fric.omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX);
     }

@@ -30,6 +30,9 @@
 #define FRIC_BIT_J (512U)
 /** a_hat under which a sample says nothing of f (5 N m), Q21 */
 #define FRIC_A_MIN ((int32_t)10485760)
+/** quotient bits of the friction step's long division: its saturation 1.99994 spans the f range 0.5
+ * .. 2 */
+#define FRIC_STEP_BITS (15U)
 /** 1 - exp(-T / tau_a): the actuator lag's step under a held command = 0.221199217 as c / 2^s */
 #define FRIC_ACT ((int32_t)1900086805)
 /** binary point of FRIC_ACT */
@@ -112,8 +115,9 @@ void clutch_friction_propagate(clutch_friction_t *fr, int32_t command, int32_t g
 }
 
 /* |g e| / (2 b) in Q14, g Q15, e and b Q19, b > 0, with the sign of e: a restoring long
- * division of 17 quotient bits (no division instruction, Cortex-M0), saturating at
- * 2^17 - 1 (8 in Q14, past any f range). The divisor 2 b makes the quotient Q14. */
+ * division of FRIC_STEP_BITS = 15 quotient bits (no division instruction, Cortex-M0),
+ * saturating at 2^15 - 1, at least FRIC_F_MAX - FRIC_F_MIN: a larger step lands f on the
+ * same bound of its range. The divisor 2 b makes the quotient Q14. */
 static int32_t friction_step(int32_t e, int32_t g, int32_t b)
 {
     uint32_t k;
@@ -121,15 +125,16 @@ static int32_t friction_step(int32_t e, int32_t g, int32_t b)
     int64_t num = cf_mul(g, e);
     int64_t rem =
         (num >= 0) ? num : -num; /* |g e| < 2^47: signed, so that rem - part provably stays >= 0 */
-    /* 2 b 2^(17 - 1) < 2^49 (b > 0), halved each bit by a constant shift (a variable
-     * 64-bit shift is a library call on the M0), exactly, as its low bits start at zero. */
-    uint64_t part = (uint64_t)b << 17U;
+    /* 2 b 2^(15 - 1) < 2^46 (0 < b < 2^31), halved each bit by a
+     * constant shift (a variable 64-bit shift is a library call on the M0), exactly, as its low
+     * bits start at zero. */
+    uint64_t part = (uint64_t)b << FRIC_STEP_BITS;
     uint64_t twice = part << 1U;
     int32_t r;
     if (rem >= (int64_t)twice) {
-        q = ((uint32_t)1U << 17U) - 1U;
+        q = ((uint32_t)1U << FRIC_STEP_BITS) - 1U;
     } else {
-        for (k = 0U; k < 17U; k++) {
+        for (k = 0U; k < FRIC_STEP_BITS; k++) {
             /* One quotient bit: 2 b 2^(bits - 1 - k) fits the remainder or not. */
             q = q << 1U;
             if (rem >= (int64_t)part) {

@@ -37,8 +37,6 @@ if TYPE_CHECKING:
 FRICTION_FRAC = 14
 #: Fraction bits of the gains K_w and G (both in [0, 1]).
 GAIN_FRAC = 15
-#: Quotient bits of the friction update's long division: |df| < 2^17 in Q14 (8), beyond the f range.
-STEP_BITS = 17
 #: The widest window the a_mask bits hold (bit N is the sample's instant).
 N_MAX = 31
 
@@ -64,6 +62,11 @@ def friction_consts(b: Builder, d: ControllerDesign, fs: int, ft: int, shared: t
     c.add("FRIC_F_MIN", f_min, "int32_t", f"smallest f, 1 / k_corr_max = {sched.f_min:g}, Q14")
     c.add("FRIC_F_MAX", f_max, "int32_t", f"largest f, 1 / k_corr_min = {sched.f_max:g}, Q14")
     c.add("FRIC_ONE", q(1.0, FRICTION_FRAC), "int32_t", "f = 1, Q14")
+    # A step of f_max - f_min or more lands f on the same bound of [f_min, f_max] from any f inside it,
+    # so a quotient saturated at 2^bits - 1 >= f_max - f_min changes nothing.
+    bits = (f_max - f_min).bit_length()
+    c.add("FRIC_STEP_BITS", bits, "uint32_t", f"quotient bits of the friction step's long division: its "
+          f"saturation {(2**bits - 1) / 2**FRICTION_FRAC:g} spans the f range {sched.f_min:g} .. {sched.f_max:g}")
     b.gain("friction", "FRIC_ACT", 1.0 - sched.act_decay, ft, ft, tm, "1",
            "1 - exp(-T / tau_a): the actuator lag's step under a held command")
     # Its input is a torque of the state's range, or (the TDC strategy's slip rate) a difference of two.
@@ -90,8 +93,8 @@ def friction_consts(b: Builder, d: ControllerDesign, fs: int, ft: int, shared: t
     r.add("friction", "fric_b", "int32_t", fs, "rad/s", -sm - n * ds_max, sm + n * ds_max, "b = b_acc - B")
     r.product("friction", "fric_g_times_e", (0, 2**GAIN_FRAC), (-2 * sm, 2 * sm), GAIN_FRAC + fs, "rad/s",
               "G e, the long division's dividend")
-    r.product("friction", "fric_step_part", (1, 2 * (sm + n * ds_max)), (1, 2**STEP_BITS), GAIN_FRAC + fs, "rad/s",
-              "2 b times the quotient bit tried, 2^17 (the saturation test) .. 1")
+    r.product("friction", "fric_step_part", (1, 2 * (sm + n * ds_max)), (1, 2**bits), GAIN_FRAC + fs, "rad/s",
+              f"2 b times the quotient bit tried, 2^{bits} (the saturation test) .. 1")
     carried = 3 * sm + (2 * f_max * n * ds_max >> FRICTION_FRAC) + 1  # |w| + |dw| <= 3 sm, |df B| below
     r.add("friction", "fric_omega_new", "int64_t", fs, "rad/s", -carried, carried,
           "omega_hat + dw - df B, before saturation")

@@ -22,7 +22,6 @@ import jinja2
 
 from gen.codegen.cformat import column_limit, format_c
 from gen.codegen.fixedpoint import CTYPES
-from gen.codegen.friction_spec import STEP_BITS
 from gen.codegen.layout import BY_NAME, LAUNCH_LENGTH
 from gen.codegen.spectypes import Const, Range, Spec
 
@@ -108,7 +107,7 @@ def context(spec: Spec) -> dict[str, Any]:
     ctx["t_step_cells"] = spec["design"]["t_step_cells"]
     ctx["structs"] = BY_NAME
     ctx["cal_length"] = LAUNCH_LENGTH
-    ctx["friction_step_bits"] = STEP_BITS
+    ctx["friction_step_bits"] = spec["consts"]["FRIC_STEP_BITS"]["value"]
     return ctx
 
 

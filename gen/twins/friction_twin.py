@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, NamedTuple
 
 from gen.codegen.fixedpoint import sat, shr_rnd
-from gen.codegen.friction_spec import STEP_BITS
 from gen.codegen.layout import Phase
 from gen.codegen.spectypes import Spec
 from gen.twins import fixed
@@ -106,17 +105,18 @@ class FrictionTwin:
         fr.a_hat = a
 
     def step(self, e: int, g: int, b: int) -> int:
-        """Twin of friction_step: trunc(|g e| / (2 b)) with the sign of e, saturating at 2^STEP_BITS - 1."""
+        """Twin of friction_step: trunc(|g e| / (2 b)) with the sign of e, saturating at 2^FRIC_STEP_BITS - 1."""
+        bits = self.c["FRIC_STEP_BITS"]
         num = abs(g * e)
         self.see("fric_g_times_e", g * e)
-        self.see("fric_step_part", (2 * b) << STEP_BITS)
-        top = (1 << STEP_BITS) - 1
-        if num >= (2 * b) << STEP_BITS:
+        self.see("fric_step_part", (2 * b) << bits)
+        top = (1 << bits) - 1
+        if num >= (2 * b) << bits:
             q = top
         else:
             q = num // (2 * b)
-            for k in range(STEP_BITS):  # the parts the C's long division tries
-                self.see("fric_step_part", (2 * b) << (STEP_BITS - 1 - k))
+            for k in range(bits):  # the parts the C's long division tries
+                self.see("fric_step_part", (2 * b) << (bits - 1 - k))
         return q if e >= 0 else -q
 
     def at_instant(self, fr: Friction) -> SampleInstant:

@@ -163,3 +163,23 @@ def test_f_is_held_under_the_smallest_torque_and_after_a_skip(block: Block) -> N
     # The speed takes the whole innovation: the estimate at the sample's instant is the sample.
     w_j = c.omega_hat - c.sum_u + (c.f_hat * c.sum_s) / 2**14
     assert abs(w_j - round(50.0 * q_speed)) <= 2
+
+
+@pytest.mark.parametrize("f0", ["FRIC_F_MIN", "FRIC_ONE", "FRIC_F_MAX"])
+def test_a_step_past_the_quotient_bits_lands_f_where_the_exact_update_does(block: Block, f0: str) -> None:
+    """f_new = clamp(f - sign(e) floor(|G e| / (2 b)), f_min, f_max) in exact integers, also where the quotient
+    needs more bits than the long division's FRIC_STEP_BITS (its saturation then changes nothing)."""
+    lib, c_of = block.lib, block.twin.c
+    bits, g = c_of["FRIC_STEP_BITS"], block.spec["g_f"][0]
+    w, big_e = round(100.0 * 2**block.speed_frac), round(5.0 * 2**block.speed_frac)
+    n = block.spec["n"]
+    for sign in (1, -1):
+        for q_target in (2**bits - 2, 2**bits - 1, 2**bits, 2**bits + 5, 2**(bits + 2)):
+            b = max(1, g * big_e // (2 * q_target))
+            c = block.ffi.new("clutch_friction_t *")
+            lib.clutch_friction_reset(c, w)
+            c.f_hat, c.a_mask, c.b_valid, c.b_acc, c.m = c_of[f0], (1 << (n + 1)) - 1, 1, b, 0
+            lib.clutch_friction_sample(c, w + sign * big_e)
+            q = (g * big_e) // (2 * b)
+            want = min(max(c_of[f0] - sign * q, c_of["FRIC_F_MIN"]), c_of["FRIC_F_MAX"])
+            assert c.f_hat == want, (sign, q_target, q)
