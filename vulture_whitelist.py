@@ -76,6 +76,7 @@ spectypes.Signal.raw_max  # idem
 spectypes.CalEntry.length_macro  # idem: templates/c/clutch_cal.h.j2 (the array length's macro)
 spectypes.Table.c_name  # idem: templates/c/clutch_tables.{c,h}.j2, templates/docs/clutch.a2l.j2
 spectypes.Table.internal  # idem: templates/c/clutch_interp.c.j2
+spectypes.Table.corner_shift  # idem: templates/c/clutch_interp.c.j2 (and the twin, as a key)
 spectypes.Formats.torque  # idem: the format keys, read as spec["fmt"][...] and in the templates
 spectypes.Formats.weight  # idem
 spectypes.Formats.kcorr  # idem

@@ -13,9 +13,12 @@
  * Uniform axes: a position is (x - x_min) / step, computed as a product with
  * the precomputed reciprocal of the step (no division at run time), in Q15
  * cells; its integer part is the cell, its fraction the weight of the upper
- * sample. Samples are brought to the internal format before interpolating, so
- * the only rounding is that of each Q15 weight product (half an lsb of the
- * internal format per stage).
+ * sample.
+ * Over (Gamma_e0, dGamma_c) a value is the sum of the cell's four corner samples,
+ * each weighted Q14 by the product of its two axis weights (the four summing to
+ * 2^14 exactly): one rounding to the internal format, at most half an lsb, and
+ * the weights' own rounding. Along t, cf_lerp() of two such values adds the
+ * second half lsb.
  *
  * The time axis has one cell more than the tables have steps: the last one,
  * [t_{N-1}, t_s), runs from the last stored sample to the state the problem
@@ -51,10 +54,11 @@
 #define GCF_MIN ((int32_t)48534088)
 /** Gamma_cf at the axis end, Q21 */
 #define GCF_MAX ((int32_t)194136358)
-#define W_ONE ((int32_t)32768)  /* weight 1.0 in Q15 */
-#define LAST_IE ((uint16_t)7U)  /* last Gamma_e0 cell, CLUTCH_NE - 2 */
-#define LAST_IC ((uint16_t)6U)  /* last dGamma_c cell, CLUTCH_NC - 2 */
-#define LAST_IT ((uint16_t)59U) /* last t cell [t_{N-1}, t_s), CLUTCH_NT - 1 */
+#define W_ONE ((int32_t)32768)      /* weight 1.0 in Q15 */
+#define CORNER_ONE ((int32_t)16384) /* corner weight 1.0 in Q14 */
+#define LAST_IE ((uint16_t)7U)      /* last Gamma_e0 cell, CLUTCH_NE - 2 */
+#define LAST_IC ((uint16_t)6U)      /* last dGamma_c cell, CLUTCH_NC - 2 */
+#define LAST_IT ((uint16_t)59U)     /* last t cell [t_{N-1}, t_s), CLUTCH_NT - 1 */
 
 /* Position of x in a uniform axis: cell index and Q15 weight of the upper sample. */
 static void axis_pos(int64_t pos, uint16_t last_cell, uint16_t *idx, int32_t *w)
@@ -108,32 +112,59 @@ static void safe_cell(const clutch_cell_t *cell, uint16_t *ie, uint16_t *ic, int
     *wc = clamp32(cell->wc, 0, W_ONE);
 }
 
-/* One sample of CLUTCH_Y10 in the internal format Q19:
- * activation slip y10(Gamma_e0, dGamma_c). */
-static int32_t y10_at(uint32_t ie, uint32_t ic)
+/* The bilinear weights of the cell's corners, w[2 e + c] for corner (ie + e, ic + c), Q14, summing
+ * to 2^14: the axis weights halved to Q14 (e, c: the lsb they drop is 2^-15 of a cell), w[3] = e c
+ * rounded, and the others what is left of e, of c and of 1. As w[3] <= min(e, c) and it is at most
+ * half an lsb below e c, none is below 0 or above 1: the clamps only state that range. The axis
+ * weights are in 0 .. 2^15 (safe_cell()), so the shifts act on non-negative values. */
+static void corner_weights(int32_t we, int32_t wc, int32_t w[4])
 {
-    return ((int32_t)CLUTCH_Y10[ie][ic] * (int32_t)2048) /* Q8 to Q19: exact */;
+    uint32_t ue = (uint32_t)we >> 1U; /* Q15 to Q14 */
+    uint32_t uc = (uint32_t)wc >> 1U;
+    uint32_t prod = ue * uc;                  /* Q28, at most 2^28 */
+    uint32_t rounded = (prod + 8192U) >> 14U; /* back to Q14, rounded */
+    int32_t e = (int32_t)ue;
+    int32_t c = (int32_t)uc;
+    int32_t both = (int32_t)rounded;
+    w[0] = clamp32((CORNER_ONE - e - c) + both, 0, CORNER_ONE);
+    w[1] = clamp32(c - both, 0, CORNER_ONE);
+    w[2] = clamp32(e - both, 0, CORNER_ONE);
+    w[3] = both;
 }
 
-/* One sample of CLUTCH_GAMMA_C_OPT in the internal format Q21:
- * optimal clutch torque Gamma_c*(t). */
-static int32_t gamma_c_opt_at(uint32_t ie, uint32_t ic, uint32_t it)
+/* CLUTCH_Y10 over the cell's corners, in the internal format Q19:
+ * activation slip y10(Gamma_e0, dGamma_c). The four Q8 samples weighted Q14 sum to Q22, within
+ * int32: four products of at most 2^14 2^15 = 2^29; the shift by 3 to Q19 is its one rounding. */
+static int32_t y10_at(uint32_t ie, uint32_t ic, const int32_t w[4])
 {
-    return ((int32_t)CLUTCH_GAMMA_C_OPT[ie][ic][it] * (int32_t)16384) /* Q7 to Q21: exact */;
+    int32_t s = (w[0] * (int32_t)CLUTCH_Y10[ie][ic]) + (w[1] * (int32_t)CLUTCH_Y10[ie][ic + 1U]) +
+                (w[2] * (int32_t)CLUTCH_Y10[ie + 1U][ic]) +
+                (w[3] * (int32_t)CLUTCH_Y10[ie + 1U][ic + 1U]);
+    return cf_shr_rnd32(s, 3U);
 }
 
-/* One sample of CLUTCH_Y1_OPT in the internal format Q19:
- * optimal slip y1*(t). */
-static int32_t y1_opt_at(uint32_t ie, uint32_t ic, uint32_t it)
+/* CLUTCH_GAMMA_C_OPT over the cell's corners at time sample it, in the internal format Q21:
+ * optimal clutch torque Gamma_c*(t). The four Q7 samples weighted Q14 sum to Q21, within int32:
+ * four products of at most 2^14 2^15 = 2^29, the internal format itself: no rounding. */
+static int32_t gamma_c_opt_at(uint32_t ie, uint32_t ic, uint32_t it, const int32_t w[4])
 {
-    return ((int32_t)CLUTCH_Y1_OPT[ie][ic][it] * (int32_t)2048) /* Q8 to Q19: exact */;
+    int32_t s = (w[0] * (int32_t)CLUTCH_GAMMA_C_OPT[ie][ic][it]) +
+                (w[1] * (int32_t)CLUTCH_GAMMA_C_OPT[ie][ic + 1U][it]) +
+                (w[2] * (int32_t)CLUTCH_GAMMA_C_OPT[ie + 1U][ic][it]) +
+                (w[3] * (int32_t)CLUTCH_GAMMA_C_OPT[ie + 1U][ic + 1U][it]);
+    return s;
 }
 
-/* Bilinear from the four values c[2 e + c] at the corners (ie + e, ic + c): along dGamma_c, then
- * along Gamma_e0. */
-static int32_t bilinear(const int32_t c[4], int32_t we, int32_t wc)
+/* CLUTCH_Y1_OPT over the cell's corners at time sample it, in the internal format Q19:
+ * optimal slip y1*(t). The four Q8 samples weighted Q14 sum to Q22, within int32: four products of
+ * at most 2^14 2^15 = 2^29; the shift by 3 to Q19 is its one rounding. */
+static int32_t y1_opt_at(uint32_t ie, uint32_t ic, uint32_t it, const int32_t w[4])
 {
-    return cf_lerp(cf_lerp(c[0], c[1], wc), cf_lerp(c[2], c[3], wc), we);
+    int32_t s = (w[0] * (int32_t)CLUTCH_Y1_OPT[ie][ic][it]) +
+                (w[1] * (int32_t)CLUTCH_Y1_OPT[ie][ic + 1U][it]) +
+                (w[2] * (int32_t)CLUTCH_Y1_OPT[ie + 1U][ic][it]) +
+                (w[3] * (int32_t)CLUTCH_Y1_OPT[ie + 1U][ic + 1U][it]);
+    return cf_shr_rnd32(s, 3U);
 }
 
 int32_t clutch_interp_y10(const clutch_cell_t *cell)
@@ -142,18 +173,14 @@ int32_t clutch_interp_y10(const clutch_cell_t *cell)
     uint16_t ic;
     int32_t we;
     int32_t wc;
-    int32_t y[4];
+    int32_t w[4];
     safe_cell(cell, &ie, &ic, &we, &wc);
-    y[0] = y10_at(ie, ic);
-    y[1] = y10_at(ie, ic + 1U);
-    y[2] = y10_at(ie + 1U, ic);
-    y[3] = y10_at(ie + 1U, ic + 1U);
-    return bilinear(y, we, wc);
+    corner_weights(we, wc, w);
+    return y10_at(ie, ic, w);
 }
 
-/* Gamma_c* at the time position (itc, wtc) and y1* at (ity, wty) (time_pos()) of one cell:
- * trilinear, along t at each of the four (Gamma_e0, dGamma_c) corners first, then bilinear over the
- * corners. */
+/* Gamma_c* at the time position (itc, wtc) and y1* at (ity, wty) (time_pos()) of one cell: the
+ * bilinear over the corners at the two time samples around each, then linear in t. */
 static void traj_pos(const clutch_cell_t *cell, uint16_t itc, int32_t wtc, uint16_t ity,
                      int32_t wty, int32_t *gamma_c_ref, int32_t *y1_ref)
 {
@@ -161,29 +188,25 @@ static void traj_pos(const clutch_cell_t *cell, uint16_t itc, int32_t wtc, uint1
     uint16_t ic;
     int32_t we;
     int32_t wc;
-    int32_t g[4];
-    int32_t y[4];
-    uint32_t de;
-    uint32_t dc;
+    int32_t w[4];
     /* Past t_{N-1} the upper sample is t_s's, the equilibrium (3): Gamma_cf and zero slip. The time
      * cells themselves are at most t_{N-1} (time_pos() clamps them). */
     uint32_t c_up = (uint32_t)itc + 1U;
     uint32_t y_up = (uint32_t)ity + 1U;
     /* Gamma_cf in the internal format of Gamma_c* (the torque format), clamped to the grid. */
     int32_t gcf = clamp32(cell->gcf, GCF_MIN, GCF_MAX);
+    int32_t g_up = gcf;
+    int32_t y1_up = 0;
     safe_cell(cell, &ie, &ic, &we, &wc);
-    for (de = 0U; de < 2U; de++) {
-        for (dc = 0U; dc < 2U; dc++) {
-            uint32_t e = (uint32_t)ie + de;
-            uint32_t c = (uint32_t)ic + dc;
-            int32_t g_up = (c_up < CLUTCH_NT) ? gamma_c_opt_at(e, c, c_up) : gcf;
-            int32_t y1_up = (y_up < CLUTCH_NT) ? y1_opt_at(e, c, y_up) : 0;
-            g[(2U * de) + dc] = cf_lerp(gamma_c_opt_at(e, c, itc), g_up, wtc);
-            y[(2U * de) + dc] = cf_lerp(y1_opt_at(e, c, ity), y1_up, wty);
-        }
+    corner_weights(we, wc, w);
+    if (c_up < CLUTCH_NT) {
+        g_up = gamma_c_opt_at(ie, ic, c_up, w);
     }
-    *gamma_c_ref = bilinear(g, we, wc);
-    *y1_ref = bilinear(y, we, wc);
+    if (y_up < CLUTCH_NT) {
+        y1_up = y1_opt_at(ie, ic, y_up, w);
+    }
+    *gamma_c_ref = cf_lerp(gamma_c_opt_at(ie, ic, itc, w), g_up, wtc);
+    *y1_ref = cf_lerp(y1_opt_at(ie, ic, ity, w), y1_up, wty);
 }
 
 void clutch_interp_traj(const clutch_cell_t *cell, uint16_t k, int32_t *gamma_c_ref,

@@ -129,8 +129,19 @@ class ProbedTwin(Twin):
         self._table = "launch"  # its cf_lerp's difference is the row launch_lerp_diff
         return super().launch_lookup(pedal, key)
 
-    def _sample(self, name: str, *idx: int) -> int:
-        v = super()._sample(name, *idx)
+    def _corner_weights(self, we: int, wc: int) -> tuple[int, int, int, int]:  # type: ignore[override]
+        w = Twin._corner_weights(we, wc)
+        for x in w:
+            self.probe.see("corner_weight", x)
+        return w
+
+    def _corner_sum(self, name: str, ie: int, ic: int, w: tuple[int, int, int, int], *it: int) -> int:
+        v = super()._corner_sum(name, ie, ic, w, *it)
+        self.probe.see(f"{name}_corner_sum", v)
+        return v
+
+    def _corner(self, name: str, ie: int, ic: int, w: tuple[int, int, int, int], *it: int) -> int:
+        v = super()._corner(name, ie, ic, w, *it)
         self._table = name
         self.probe.see(f"{name}_sample", v)
         return v

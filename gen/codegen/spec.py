@@ -42,6 +42,9 @@ from gen.offline.model import gamma_cf
 
 #: Q15 weights and pedal, Q14 friction correction.
 WEIGHT_FRAC = 15
+#: Fraction bits of a corner weight of the bilinear over (Gamma_e0, dGamma_c): one fewer than the axis weights',
+#: so that four weights times four int16_t samples sum within int32 (4 2^14 2^15 = 2^31).
+CORNER_FRAC = WEIGHT_FRAC - 1
 KCORR_FRAC = 14
 #: The controller's k counts periods in a uint16_t.
 MAX_CTRL_STEPS = 60_000
@@ -159,7 +162,7 @@ def _describe_tables(qt: QuantisedTables, fs: int, ft: int) -> dict[str, Table]:
             # Six significant digits: the QP's solution moves in the 11th from one CPU or numpy release
             # to another, and interface.json must be the same bytes wherever it is generated.
             "max_error": float(f"{t.max_error:.{MAX_ERROR_DIGITS}g}"), "bytes": t.nbytes, "doc": t.doc,
-            "up": f_int - t.frac, "internal": f"Q{f_int}",
+            "corner_shift": t.frac + CORNER_FRAC - f_int, "internal": f"Q{f_int}",
             "raw": t.raw.tolist(),
         }
     return out
@@ -195,6 +198,9 @@ def _interp_consts(b: Builder, veh: Vehicle, d: ControllerDesign, qt: QuantisedT
     r.add("interp", "axis_position", "int64_t", WEIGHT_FRAC, "cells", 0,
           max(ge.samples, dg.samples, n_t) * 2**WEIGHT_FRAC, "Q15 position in an axis, below 2^32")
     separable = qt.layout == "separable"
+    if not separable:
+        r.add("interp", "corner_weight", "int32_t", CORNER_FRAC, "1", 0, 2**CORNER_FRAC,
+              "a corner's bilinear weight, from the product of two axis weights")
     for name, tab in qt.tables.items():
         # Full tables are interpolated in the internal format; the separable shape
         # functions in their stored format, then scaled by dGamma_c.
@@ -205,11 +211,21 @@ def _interp_consts(b: Builder, veh: Vehicle, d: ControllerDesign, qt: QuantisedT
             # 0 for y1* and for both shapes, Gamma_cf (clamped to GCF_MIN .. GCF_MAX) for Gamma_c*.
             end = (gcf_min, gcf_max) if name == "gamma_c_opt" else (0, 0)
             lo, hi = min(lo, end[0]), max(hi, end[1])
-        where = "in its stored format" if separable else "in the internal format"
-        r.add("interp", f"{name}_sample", "int32_t", f_int, tab.unit, lo - 1, hi + 1,
-              f"a sample of {name} {where}" + ("" if name == "y10" else ", or its value at t_s"))
-        r.add("interp", f"{name}_lerp_diff", "int64_t", f_int, tab.unit, lo - hi - 2, hi - lo + 2,
-              "difference of two samples inside cf_lerp")
+        if separable:
+            r.add("interp", f"{name}_sample", "int32_t", f_int, tab.unit, lo - 1, hi + 1,
+                  f"a sample of {name} in its stored format, or its value at t_s")
+        else:
+            # The four corners' samples weighted by Q30 weights that sum to 2^30: a convex combination.
+            r.add("interp", f"{name}_corner_sum", "int32_t" if tab.ctype == "int16_t" else "int64_t",
+                  tab.frac + CORNER_FRAC, tab.unit,
+                  int(tab.raw.min()) * 2**CORNER_FRAC, int(tab.raw.max()) * 2**CORNER_FRAC,
+                  f"{name} over a cell's four corners, before its rounding shift")
+            r.add("interp", f"{name}_sample", "int32_t", f_int, tab.unit, lo - 1, hi + 1,
+                  f"{name} over a cell's corners in the internal format"
+                  + ("" if name == "y10" else " at a time sample, or its value at t_s"))
+        if separable or name != "y10":  # the full y10 is a bilinear alone: no cf_lerp along t
+            r.add("interp", f"{name}_lerp_diff", "int64_t", f_int, tab.unit, lo - hi - 2, hi - lo + 2,
+                  "difference of two samples inside cf_lerp")
         if separable:
             m = int(np.max(np.abs(tab.raw))) + 1
             r.product("interp", f"{name}_times_dg", (-m, m), (0, q(dg.max, ft)), tab.frac + ft, tab.unit,

@@ -46,7 +46,10 @@ class Signal(TypedDict):
 
 
 class Table(TypedDict):
-    """A stored table: ``ctype`` samples of ``lsb`` [unit] (Q``frac``), raised by ``up`` bits to ``internal``.
+    """A stored table: ``ctype`` samples of ``lsb`` [unit] (Q``frac``), interpolated into ``internal``.
+
+    A value over (Gamma_e0, dGamma_c) is the sum of four samples weighted Q14 (Q``frac`` + 14), brought to
+    ``internal`` by a rounding shift of ``corner_shift`` bits (an exact left shift when negative).
 
     ``raw`` is the nested list of samples (``shape``),
     ``max_error`` the worst quantisation error [unit] and ``bytes`` its size in ROM.
@@ -63,7 +66,7 @@ class Table(TypedDict):
     max_error: float
     bytes: int
     doc: str
-    up: int
+    corner_shift: int
     internal: str
     raw: list[Any]  # nested lists of int, as deep as ``shape`` is long
 

@@ -49,12 +49,30 @@ class Twin:
             return last_cell, fixed.W_ONE
         return i, up & 0x7FFF
 
-    def _sample(self, name: str, *idx: int) -> int:
-        t = self.tables[name]
-        v: Any = t["raw"]  # nested lists, one level per index
-        for i in idx:
-            v = v[i]
-        return v * (1 << t["up"]) if t["up"] >= 0 else shr_rnd(v, -t["up"])
+    @staticmethod
+    def _corner_weights(we: int, wc: int) -> tuple[int, int, int, int]:
+        """Twin of corner_weights: Q14 weights of the corners (ie + e, ic + c) at 2 e + c, summing to 2^14."""
+        one = fixed.W_ONE >> 1
+        e, c = we >> 1, wc >> 1  # we, wc in 0 .. 2^15 (safe_cell)
+        w3 = (e * c + 8192) >> 14
+        return sat(one - e - c + w3, 0, one), sat(c - w3, 0, one), sat(e - w3, 0, one), w3
+
+    def _corner_sum(self, name: str, ie: int, ic: int, w: tuple[int, int, int, int], *it: int) -> int:
+        """The four corners' raw samples (at time sample ``it`` of a 3-D table) weighted by ``w``: Q(frac + 14)."""
+        raw: Any = self.tables[name]["raw"]  # nested lists, one level per index
+
+        def at(i: int, j: int) -> int:
+            v: Any = raw[i][j]
+            return int(v[it[0]] if it else v)
+
+        return w[0] * at(ie, ic) + w[1] * at(ie, ic + 1) + w[2] * at(ie + 1, ic) + w[3] * at(ie + 1, ic + 1)
+
+    def _corner(self, name: str, ie: int, ic: int, w: tuple[int, int, int, int], *it: int) -> int:
+        """Twin of <name>_at: the bilinear over the cell's corners, rounded once to the internal format."""
+        shift = self.tables[name]["corner_shift"]
+        total = self._corner_sum(name, ie, ic, w, *it)
+        v = shr_rnd(total, shift) if shift > 0 else total * (1 << -shift)
+        return sat(v, fixed.INT32_MIN, fixed.INT32_MAX)
 
     def interp_cell(self, gamma_e0: int, dgamma_c: int) -> Cell:
         """Twin of clutch_interp_cell."""
@@ -81,21 +99,15 @@ class Twin:
             dg = sat(cell.dg, self.c["DG_MIN"], self.c["DG_MAX"])
             return shr_rnd(self.tables["s_y10"]["raw"][0] * dg, self.c["S_Y10_SHIFT"])
         ie, ic, we, wc = self._safe_cell(cell)
-        s = self._sample
-        lo = fixed.cf_lerp(s("y10", ie, ic), s("y10", ie, ic + 1), wc)
-        hi = fixed.cf_lerp(s("y10", ie + 1, ic), s("y10", ie + 1, ic + 1), wc)
-        return fixed.cf_lerp(lo, hi, we)
+        return self._corner("y10", ie, ic, self._corner_weights(we, wc))
 
-    def _tri(self, name: str, ie: int, ic: int, we: int, wc: int, it: int, wt: int, end: int) -> int:
-        """Trilinear; ``end`` is the value at t_s that stands for the sample past t_{N-1}."""
-        def s(i: int, j: int, k: int) -> int:
-            return self._sample(name, i, j, k) if k < self.nt else end
-
-        c00 = fixed.cf_lerp(s(ie, ic, it), s(ie, ic, it + 1), wt)
-        c01 = fixed.cf_lerp(s(ie, ic + 1, it), s(ie, ic + 1, it + 1), wt)
-        c10 = fixed.cf_lerp(s(ie + 1, ic, it), s(ie + 1, ic, it + 1), wt)
-        c11 = fixed.cf_lerp(s(ie + 1, ic + 1, it), s(ie + 1, ic + 1, it + 1), wt)
-        return fixed.cf_lerp(fixed.cf_lerp(c00, c01, wc), fixed.cf_lerp(c10, c11, wc), we)
+    def _along_t(self, name: str, ie: int, ic: int, w: tuple[int, int, int, int], it: int, wt: int,
+                 end: int) -> int:
+        """Bilinear at time samples it and it + 1, then linear in t; ``end`` (the value at t_s) stands for
+        the sample past t_{N-1}."""
+        lo = self._corner(name, ie, ic, w, it)
+        up = self._corner(name, ie, ic, w, it + 1) if it + 1 < self.nt else end
+        return fixed.cf_lerp(lo, up, wt)
 
     def interp_traj(self, cell: Cell, k: int, k_y: int | None = None) -> tuple[int, int]:
         """Twin of clutch_interp_traj (k_y None) and clutch_interp_traj_at: (Gamma_c* at k, y1* at k_y)."""
@@ -111,8 +123,9 @@ class Twin:
             s_y1 = fixed.cf_lerp(sy[ity], sy[ity + 1] if ity + 1 < self.nt else 0, wty)
             return gcf + shr_rnd(s_c * dg, c["S_C_SHIFT"]), shr_rnd(s_y1 * dg, c["S_Y1_SHIFT"])
         ie, ic, we, wc = self._safe_cell(cell)
-        return (self._tri("gamma_c_opt", ie, ic, we, wc, itc, wtc, gcf),
-                self._tri("y1_opt", ie, ic, we, wc, ity, wty, 0))
+        w = self._corner_weights(we, wc)
+        return (self._along_t("gamma_c_opt", ie, ic, w, itc, wtc, gcf),
+                self._along_t("y1_opt", ie, ic, w, ity, wty, 0))
 
     # ---------------------------------------------------------------- observer
     def observer_step(self, o: Observer, omega_bar: int, gamma_e_bar: int) -> None:

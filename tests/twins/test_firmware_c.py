@@ -10,6 +10,7 @@ derived here from the formats (quantisation, rounding and coefficient errors).
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 from typing import Any
 
 import numpy as np
@@ -202,6 +203,24 @@ def test_phase_2_lasts_the_horizon(fw_default: Built) -> None:
 # ------------------------------------------------------- twin against float
 
 
+def test_corner_weights_partition_one_within_half_an_lsb_of_the_products(fw_default: Built) -> None:
+    """The bilinear's Q14 corner weights (the twin's, bit-exact with the C through the interpolation tests):
+    each in 0 .. 1, summing to 1 exactly, and w[3] within half an lsb of the exact product e c of the Q14
+    axis weights, e and c the Q15 weights less their dropped lsb (so that a constant table interpolates to
+    itself and the error bound of test_interpolator_twin_within_format_bound_of_float holds)."""
+    one = 2**14
+    edges = [0, 1, 2, 3, 16383, 16384, 16385, 32765, 32766, 32767, 32768]
+    rng = np.random.default_rng(5)
+    pairs = [(a, c) for a in edges for c in edges] + [tuple(p) for p in rng.integers(0, 2**15 + 1, (20000, 2))]
+    for we, wc in pairs:
+        w = fw_default.twin._corner_weights(int(we), int(wc))
+        assert all(0 <= x <= one for x in w) and sum(w) == one, (we, wc, w)
+        e, c = Fraction(int(we) // 2), Fraction(int(wc) // 2)
+        assert abs(w[3] - e * c / one) <= Fraction(1, 2), (we, wc, w)
+        assert (w[2] + w[3], w[1] + w[3]) == (e, c), (we, wc, w)  # the rows and columns keep the axis weights
+
+
+
 def _phys(b: Built, raw: int, kind: str) -> float:
     return raw * 2.0 ** -b.spec["fmt"][kind]["frac"]
 
@@ -232,15 +251,23 @@ def test_interpolator_twin_within_format_bound_of_float(fw_default: Built, ge: f
     pc = _axis_pos_error(b, "DG_INV", ax["dgamma_c"]["max"] - ax["dgamma_c"]["min"], ft) / 2**15
     pt = _axis_pos_error(b, "T_STEP", d.horizon_steps, 0) / 2**15
 
-    def bound(v: np.ndarray, name: str, frac_int: int, stages: int) -> float:
+    def bound(v: np.ndarray, name: str, frac_int: int) -> float:
+        """Half a stored lsb; half an internal lsb for the corner sum's rounding shift (none when the sum is in
+        the internal format) and for the lerp along t; the axis positions' errors, each axis weight's Q15 to
+        Q14 truncation (2^-15 of a cell) included, times the largest step along that axis; and the corner
+        weight w[3]'s rounding (half of 2^-14), which moves the value by 2^-15 times the mixed difference
+        v00 - v01 - v10 + v11."""
         lsb = b.spec["tables"][name]["lsb"]
         steps = [np.max(np.abs(np.diff(v, axis=a))) for a in range(v.ndim)]
-        pos = [pe, pc, pt][: v.ndim]
-        return lsb / 2 + stages * 0.5 * 2.0**-frac_int + sum(s * p for s, p in zip(steps, pos, strict=False)) + 1e-9
+        pos = [pe + 2.0**-15, pc + 2.0**-15, pt][: v.ndim]
+        mixed = np.max(np.abs(np.diff(np.diff(v, axis=0), axis=1)))
+        stages = (b.spec["tables"][name]["corner_shift"] > 0) + (v.ndim == 3)
+        return (lsb / 2 + stages * 0.5 * 2.0**-frac_int + sum(s * p for s, p in zip(steps, pos, strict=False))
+                + mixed * 2.0**-15 + 1e-9)
 
-    assert abs(_phys(b, g_t, "torque") - g_f) <= bound(tab.gamma_c_opt, "gamma_c_opt", ft, 3)
-    assert abs(_phys(b, y_t, "speed") - y_f) <= bound(tab.y1_opt, "y1_opt", fs, 3)
-    assert abs(_phys(b, y10_t, "speed") - y10_f) <= bound(tab.y10, "y10", fs, 2)
+    assert abs(_phys(b, g_t, "torque") - g_f) <= bound(tab.gamma_c_opt, "gamma_c_opt", ft)
+    assert abs(_phys(b, y_t, "speed") - y_f) <= bound(tab.y1_opt, "y1_opt", fs)
+    assert abs(_phys(b, y10_t, "speed") - y10_f) <= bound(tab.y10, "y10", fs)
 
 
 def _gain_error(b: Built, name: str, coef: float, f_in: int, f_out: int) -> float:
