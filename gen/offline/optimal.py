@@ -37,6 +37,7 @@ Formulation choices (see docs/model-and-problem.md, "The offline problem"):
 
 from __future__ import annotations
 
+import functools
 import warnings
 from dataclasses import dataclass
 
@@ -235,6 +236,17 @@ class EngagementQP:
                         float("nan"), status, 0.0)
 
 
+@functools.lru_cache(maxsize=8)
+def _verification_model(p: DrivelineParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(Ad, Bd) of the full five-state model (2) at dt [s], which verify() re-simulates: one matrix exponential
+    per driveline and step, not one per grid point (read-only, shared by the calls)."""
+    A, B = state_space(p)
+    Ad, Bd = discretise_zoh(A, B, dt)
+    Ad.setflags(write=False)
+    Bd.setflags(write=False)
+    return Ad, Bd
+
+
 def verify(spec: ProblemSpec, sol: Solution) -> str | None:
     """Check a solution independently of the solver; None when it holds, else the reason.
 
@@ -249,8 +261,7 @@ def verify(spec: ProblemSpec, sol: Solution) -> str | None:
     p = spec.driveline
     sc = scaling(spec)
     full_scale = np.array([sc.x[0], sc.x[1], sc.x[2], sc.x[3], sc.x[3]])
-    A, B = state_space(p)
-    Ad, Bd = discretise_zoh(A, B, spec.dt)
+    Ad, Bd = _verification_model(p, spec.dt)
     x0 = initial_state(p, sol.y10, sol.gamma_e0, sol.gamma_c0)
     if np.max(np.abs(sol.x[0] - x0) / full_scale) > VERIFY_TOL:
         return "initial state differs from x0(y10) of section 3.2"
