@@ -641,12 +641,11 @@ static int32_t open_and_idle(const clutch_ctrl_t *c)
  * fresh frame's): the gearbox speed joins its history; the friction observer propagates under the
  * last period's command and CAN torque, then restarts while idle and open, starts a new interval
  * after lost frames (a counter skip), or takes a new speed value (the counter moved by one and the
- * value changed) in phase 1 and in phase 2 up to the horizon; there k_corr follows f_hat in the
- * periods without a sample. */
+ * value changed) in phase 1 and in phase 2 up to the horizon; there k_corr follows f_hat in every
+ * period. */
 static void tdc_period(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, int32_t open_idle)
 {
     uint32_t moved = frames_moved(c, in);
-    uint32_t sampled = 0U;
     /* Phase 2 before the horizon's end: the period that reaches it starts the gentle close, which
      * reads the model alone (and carries the lock ramp's long division). */
     uint8_t planning =
@@ -675,13 +674,12 @@ static void tdc_period(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, int32_t ope
                ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (planning != 0U))) {
         clutch_friction_sample(&c->fric, (int32_t)value * IN_SPEED_SCALE);
         c->fric_value = value;
-        sampled = 1U;
     } else {
         /* No new value, or one outside phases 1 and 2: the model alone. */
     }
-    if ((sampled == 0U) && (planning != 0U)) {
-        /* k_corr = 1 / f_hat follows the samples of phase 2 one period late (T, a fraction of the
-         * actuator lag), so that no period carries both the sample's long division and this one. */
+    if (planning != 0U) {
+        /* k_corr = 1 / f_hat meets each sample of phase 2 in its own period: the clutch's command
+         * uses the friction it has just learnt. */
         c->k_corr = k_corr_inv(fric_f(c));
     }
 }

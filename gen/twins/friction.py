@@ -141,7 +141,6 @@ class FrictionController(ReferenceController):
         counter = int(engine_frame_counter) % COUNTER_MODULO
         moved = None if self.last_counter is None else (counter - self.last_counter) % COUNTER_MODULO
         self.last_counter = counter
-        sampled = False
         # Phase 2 up to the horizon: the period that reaches it starts the gentle close, on the model alone.
         planning = s.phase == Phase.OPTIMAL and s.k < self.d.horizon_steps
         if (s.phase == Phase.IDLE and s.clutch_cmd == 0.0) or self.last_value is None:
@@ -153,9 +152,8 @@ class FrictionController(ReferenceController):
         elif moved == 1 and engine_speed_can != self.last_value and (s.phase == Phase.OPEN_LOOP or planning):
             o.sample(engine_speed_can)
             self.last_value = engine_speed_can
-            sampled = True
-        if planning and not sampled:
-            self.follow_friction()  # one period after the sample that moved f_hat
+        if planning:
+            self.follow_friction()  # in the period of the sample that moved f_hat, and every other
         self.y1_now = o.omega - gearbox_speed
         out = super().step(pedal, engine_speed_can, engine_torque_can, gearbox_speed, engine_frame_counter)
         if s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):

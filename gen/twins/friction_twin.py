@@ -260,6 +260,5 @@ class TdcTwin:
         elif known and moved == 1 and value != s.fric_value and (s.phase == Phase.OPEN_LOOP or planning):
             self.t.fr.sample(s.fric, value * c["IN_SPEED_SCALE"])
             s.fric_value = value
-            return
         if planning:
-            s.k_corr = self.k_corr_inv(self.fric_f(s))  # follows the samples one period late
+            s.k_corr = self.k_corr_inv(self.fric_f(s))  # meets each sample in its own period

@@ -248,9 +248,9 @@ def test_tdc_k_corr_is_one_over_f_hat_in_a_period_without_a_sample(fw_tdc: Built
         assert s2.k_corr == _one_over(b, f), f
 
 
-def test_tdc_k_corr_follows_a_sample_one_period_later_and_not_after_the_horizon(fw_tdc: Built) -> None:
-    """A period that takes a sample keeps k_corr (its long division is the sample's); the next one takes
-    1 / f_hat of the new estimate. The period that reaches the horizon takes no sample."""
+def test_tdc_k_corr_meets_a_sample_in_its_period_and_not_after_the_horizon(fw_tdc: Built) -> None:
+    """A period that takes a sample sets k_corr = 1 / f_hat of the estimate it has just updated. The period
+    that reaches the horizon takes no sample and leaves k_corr (the gentle close reads the model alone)."""
     b = fw_tdc
     f0 = q(0.8, 14)
     s, inp = _planning_state(b, f0, 10)
@@ -258,9 +258,7 @@ def test_tdc_k_corr_follows_a_sample_one_period_later_and_not_after_the_horizon(
     inp = {**inp, "engine_frame_counter": 4, "engine_speed_can": inp["engine_speed_can"] - 40}
     s2, _ = step_both(b, s, inp)
     assert s2.fric_value == inp["engine_speed_can"] and s2.fric.f_hat != f0  # sampled, and f_hat moved
-    assert s2.k_corr == 12345
-    s3, _ = step_both(b, s2, inp)  # the same frame again: no sample
-    assert s3.k_corr == _one_over(b, s3.fric.f_hat)
+    assert s2.k_corr == _one_over(b, s2.fric.f_hat) != _one_over(b, f0)
     s, inp = _planning_state(b, f0, _c(b, "HORIZON_STEPS"))
     inp = {**inp, "engine_frame_counter": 4, "engine_speed_can": inp["engine_speed_can"] - 40}
     s2, _ = step_both(b, s, inp)
