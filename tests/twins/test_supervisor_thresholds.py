@@ -284,3 +284,25 @@ def test_tdc_stall_guard_reads_the_friction_observer_and_the_paper_observer_rest
     assert s2.obs.omega_hat == s.can_speed * _c(b, "IN_SPEED_SCALE")
     a = sat(t.fric.a_hat, 0, _c(b, "TORQUE_STATE_MAX"))
     assert s2.obs.gamma_c_hat == (s2.fric.f_hat * a + 2**13) >> 14  # f_hat a_hat >= 0, rounded half up
+
+
+def test_tdc_launch_starts_on_the_friction_observers_slip(fw_tdc: Built) -> None:
+    """The first period of a TDC launch (idle and open, pedal pressed) already decides on the friction
+    observer's slip, which starts at the measurement, not on the paper predictor's: with the engine 5 rad/s
+    above the gearbox (over lock_slip) and a delayed engine torque of -30 N m (drag), the predictor's slip
+    is under lock_slip, and the launch must still open the loop instead of counting as engaged."""
+    b = fw_tdc
+    tw = b.twin
+    fs, ft = b.spec["fmt"]["speed"]["frac"], b.spec["fmt"]["torque"]["frac"]
+    s = tw.ctrl_init()
+    g_raw = round(q(-30.0, ft) / tw.c["IN_TORQUE_SCALE"])
+    s.delay.line = [g_raw] * len(s.delay.line)
+    speed_raw = round(q(150.0, fs) / tw.c["IN_SPEED_SCALE"])
+    gearbox_raw = speed_raw - round(q(5.0, fs) / tw.c["IN_SPEED_SCALE"])
+    s.obs.omega_hat, s.obs.gamma_c_hat = speed_raw * tw.c["IN_SPEED_SCALE"], 0  # what the idle step sets
+    inp = {"pedal": q(0.6, 15), "engine_speed_can": speed_raw, "engine_torque_can": g_raw,
+           "gearbox_speed": gearbox_raw, "engine_frame_counter": 1}
+    y1_paper = _omega_pred(tw, s, inp) - gearbox_raw * tw.c["IN_SPEED_SCALE"]
+    assert y1_paper <= _c(b, "LOCK_SLIP") < q(5.0, fs)  # the two slips are on either side of lock_slip
+    _, out = step_both(b, s, inp)
+    assert out["phase"] == _phase(b, "open_loop")
