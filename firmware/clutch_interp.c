@@ -54,11 +54,14 @@
 #define GCF_MIN ((int32_t)48534088)
 /** Gamma_cf at the axis end, Q21 */
 #define GCF_MAX ((int32_t)194136358)
-#define W_ONE ((int32_t)32768)      /* weight 1.0 in Q15 */
-#define CORNER_ONE ((int32_t)16384) /* corner weight 1.0 in Q14 */
-#define LAST_IE ((uint16_t)7U)      /* last Gamma_e0 cell, CLUTCH_NE - 2 */
-#define LAST_IC ((uint16_t)6U)      /* last dGamma_c cell, CLUTCH_NC - 2 */
-#define LAST_IT ((uint16_t)59U)     /* last t cell [t_{N-1}, t_s), CLUTCH_NT - 1 */
+#define W_ONE ((int32_t)32768) /* weight 1.0 in Q15 */
+/** corner weight 1.0, Q14 */
+#define CORNER_ONE ((int32_t)16384)
+/** binary point of a corner weight */
+#define CORNER_SHIFT (14U)
+#define LAST_IE ((uint16_t)7U)  /* last Gamma_e0 cell, CLUTCH_NE - 2 */
+#define LAST_IC ((uint16_t)6U)  /* last dGamma_c cell, CLUTCH_NC - 2 */
+#define LAST_IT ((uint16_t)59U) /* last t cell [t_{N-1}, t_s), CLUTCH_NT - 1 */
 
 /* Position of x in a uniform axis: cell index and Q15 weight of the upper sample. */
 static void axis_pos(int64_t pos, uint16_t last_cell, uint16_t *idx, int32_t *w)
@@ -121,8 +124,9 @@ static void corner_weights(int32_t we, int32_t wc, int32_t w[4])
 {
     uint32_t ue = (uint32_t)we >> 1U; /* Q15 to Q14 */
     uint32_t uc = (uint32_t)wc >> 1U;
-    uint32_t prod = ue * uc;                  /* Q28, at most 2^28 */
-    uint32_t rounded = (prod + 8192U) >> 14U; /* back to Q14, rounded */
+    uint32_t prod = ue * uc; /* Q28, at most 2^28 */
+    uint32_t rounded =
+        (prod + ((uint32_t)CORNER_ONE >> 1U)) >> CORNER_SHIFT; /* back to Q14, rounded */
     int32_t e = (int32_t)ue;
     int32_t c = (int32_t)uc;
     int32_t both = (int32_t)rounded;

@@ -129,8 +129,8 @@ class ProbedTwin(Twin):
         self._table = "launch"  # its cf_lerp's difference is the row launch_lerp_diff
         return super().launch_lookup(pedal, key)
 
-    def _corner_weights(self, we: int, wc: int) -> tuple[int, int, int, int]:  # type: ignore[override]
-        w = Twin._corner_weights(we, wc)
+    def _corner_weights(self, we: int, wc: int) -> tuple[int, int, int, int]:
+        w = super()._corner_weights(we, wc)
         for x in w:
             self.probe.see("corner_weight", x)
         return w

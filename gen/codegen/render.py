@@ -108,6 +108,7 @@ def context(spec: Spec) -> dict[str, Any]:
     ctx["structs"] = BY_NAME
     ctx["cal_length"] = LAUNCH_LENGTH
     ctx["friction_step_bits"] = spec["consts"]["FRIC_STEP_BITS"]["value"]
+    ctx["corner_frac"] = spec["consts"]["CORNER_SHIFT"]["value"] if "CORNER_SHIFT" in spec["consts"] else None
     return ctx
 
 

@@ -199,6 +199,8 @@ def _interp_consts(b: Builder, veh: Vehicle, d: ControllerDesign, qt: QuantisedT
           max(ge.samples, dg.samples, n_t) * 2**WEIGHT_FRAC, "Q15 position in an axis, below 2^32")
     separable = qt.layout == "separable"
     if not separable:
+        b.consts.add("CORNER_ONE", 2**CORNER_FRAC, "int32_t", f"corner weight 1.0, Q{CORNER_FRAC}")
+        b.consts.shift("CORNER_SHIFT", CORNER_FRAC, "binary point of a corner weight")
         r.add("interp", "corner_weight", "int32_t", CORNER_FRAC, "1", 0, 2**CORNER_FRAC,
               "a corner's bilinear weight, from the product of two axis weights")
     for name, tab in qt.tables.items():
@@ -215,7 +217,7 @@ def _interp_consts(b: Builder, veh: Vehicle, d: ControllerDesign, qt: QuantisedT
             r.add("interp", f"{name}_sample", "int32_t", f_int, tab.unit, lo - 1, hi + 1,
                   f"a sample of {name} in its stored format, or its value at t_s")
         else:
-            # The four corners' samples weighted by Q30 weights that sum to 2^30: a convex combination.
+            # The four corners' samples weighted by Q14 weights that sum to 2^14: a convex combination.
             r.add("interp", f"{name}_corner_sum", "int32_t" if tab.ctype == "int16_t" else "int64_t",
                   tab.frac + CORNER_FRAC, tab.unit,
                   int(tab.raw.min()) * 2**CORNER_FRAC, int(tab.raw.max()) * 2**CORNER_FRAC,

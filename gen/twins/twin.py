@@ -49,12 +49,11 @@ class Twin:
             return last_cell, fixed.W_ONE
         return i, up & 0x7FFF
 
-    @staticmethod
-    def _corner_weights(we: int, wc: int) -> tuple[int, int, int, int]:
+    def _corner_weights(self, we: int, wc: int) -> tuple[int, int, int, int]:
         """Twin of corner_weights: Q14 weights of the corners (ie + e, ic + c) at 2 e + c, summing to 2^14."""
-        one = fixed.W_ONE >> 1
+        one, shift = self.c["CORNER_ONE"], self.c["CORNER_SHIFT"]
         e, c = we >> 1, wc >> 1  # we, wc in 0 .. 2^15 (safe_cell)
-        w3 = (e * c + 8192) >> 14
+        w3 = (e * c + (one >> 1)) >> shift
         return sat(one - e - c + w3, 0, one), sat(c - w3, 0, one), sat(e - w3, 0, one), w3
 
     def _corner_sum(self, name: str, ie: int, ic: int, w: tuple[int, int, int, int], *it: int) -> int:

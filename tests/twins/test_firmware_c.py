@@ -220,7 +220,6 @@ def test_corner_weights_partition_one_within_half_an_lsb_of_the_products(fw_defa
         assert (w[2] + w[3], w[1] + w[3]) == (e, c), (we, wc, w)  # the rows and columns keep the axis weights
 
 
-
 def _phys(b: Built, raw: int, kind: str) -> float:
     return raw * 2.0 ** -b.spec["fmt"][kind]["frac"]
 
