@@ -113,8 +113,8 @@
 #define RATE_INV ((int32_t)1073741824)
 /** binary point of RATE_INV */
 #define RATE_INV_SHIFT (32U)
-/** k_corr_inv's first remainder: 2^28 without its 16 zero low bits */
-#define KCORR_INV_REM0 ((int32_t)4096)
+/** k_corr_inv's dividend: 1 in Q14 over f_hat Q14, in Q14 (2^28) */
+#define KCORR_INV_NUM (268435456U)
 
 void clutch_ctrl_init(clutch_ctrl_t *c)
 {
@@ -204,16 +204,14 @@ typedef struct {
 } launch_pos_t;
 
 /* The segment is the last breakpoint i at or below the pedal, so 0 <= num < den below: the weight
- * num / den comes, Q15, from a bounded long division of 15 steps (no division instruction,
- * Cortex-M0). The breakpoints are int16_t and the pedal 0 .. 32767, so num, den and the remainder
- * doubled stay below 2^17 whatever the calibration holds. */
+ * num / den in Q15 is floor(num 2^15 / den), within 15 bits. The breakpoints are int16_t and the
+ * pedal 0 .. 32767, so num < 2^16 and num 2^15 < 2^31 whatever the calibration holds. */
 static launch_pos_t launch_pos(int32_t pedal)
 {
     launch_pos_t p;
     uint32_t k;
     int32_t num;
     int32_t den;
-    int32_t rem;
     p.i = 0U;
     p.w = 0;
     for (k = 1U; k < CLUTCH_LAUNCH_N; k++) {
@@ -225,17 +223,7 @@ static launch_pos_t launch_pos(int32_t pedal)
     if ((p.j > p.i) && (pedal >= (int32_t)clutch_cal.launch_pedal[p.i])) {
         num = pedal - (int32_t)clutch_cal.launch_pedal[p.i];
         den = (int32_t)clutch_cal.launch_pedal[p.j] - (int32_t)clutch_cal.launch_pedal[p.i];
-        rem = num;
-        for (k = 0U; k < 15U; k++) {
-            /* One quotient bit: double the remainder (and the quotient), subtract den if it fits.
-             */
-            rem = rem * 2;
-            p.w = p.w * 2;
-            if (rem >= den) {
-                rem = rem - den;
-                p.w = p.w + 1;
-            }
-        }
+        p.w = (int32_t)cf_udiv_sat((uint32_t)num << 15U, (uint32_t)den, 15U);
     }
     return p;
 }
@@ -293,26 +281,12 @@ static int32_t k_corr_of(int32_t cmd, int32_t est)
 }
 
 /* The TDC strategy's k_corr = 1 / f_hat in Q14 (f_hat Q14, as fric_f() reads it), limited to
- * [kcorr_min, kcorr_max]: floor(2^28 / f), the value k_corr_of(FRIC_ONE, f) gives, by a restoring
- * division of 16 quotient bits in 32-bit arithmetic (no division instruction, Cortex-M0). The
- * dividend 2^28 has 16 zero low bits, so the remainder starts at its top part KCORR_INV_REM0 = 2^12
- * < FRIC_F_MIN (the quotient fits 16 bits) and doubles each bit: below 2 f before each test, below
- * f after it, and in [0, 2^28] whatever the tests (the difference is tested for its sign, so that
- * it is kept only when it is not negative). */
+ * [kcorr_min, kcorr_max]: floor(2^28 / f), the value k_corr_of(FRIC_ONE, f) gives. The dividend
+ * KCORR_INV_NUM = 2^28 is 1 in Q14 over f Q14, in Q14; f >= FRIC_F_MIN > 2^12 keeps the quotient
+ * within 16 bits. */
 static int32_t k_corr_inv(int32_t f)
 {
-    uint32_t bit;
-    uint32_t k = 0U;
-    int32_t rem = KCORR_INV_REM0;
-    int32_t less;
-    for (bit = 0U; bit < 16U; bit++) {
-        rem = rem * 2; /* the next (zero) bit of the dividend */
-        less = rem - f;
-        if (less >= 0) {
-            rem = less;
-            k |= (0x8000U >> bit);
-        }
-    }
+    uint32_t k = cf_udiv_sat(KCORR_INV_NUM, (uint32_t)f, 16U);
     return cf_sat32((int64_t)k, clutch_cal.kcorr_min, clutch_cal.kcorr_max);
 }
 
@@ -366,8 +340,6 @@ static int32_t lock_step(const clutch_ctrl_t *c, int32_t y)
 {
     uint32_t oldest = ((uint32_t)c->gearbox_head < CLUTCH_RATE_N) ? (uint32_t)c->gearbox_head : 0U;
     uint32_t newest = (oldest == 0U) ? (CLUTCH_RATE_N - 1U) : (oldest - 1U);
-    uint32_t k;
-    uint32_t q = 0U;
     /* The gearbox speed's change over CLUTCH_RATE_N - 1 periods, each raw value saturated to the
      * interface's range and scaled exactly to the internal format. */
     int32_t dg = (cf_sat32((int64_t)c->gearbox[newest], CLUTCH_GEARBOX_SPEED_RAW_MIN,
@@ -383,25 +355,11 @@ static int32_t lock_step(const clutch_ctrl_t *c, int32_t y)
     int64_t num = cf_mul(LOCK_STEP, LOCK_STEP) - cf_mul(v, v);
     uint64_t mag = (uint64_t)((num >= 0) ? num : -num);
     /* |A^2 - V^2| back to Q19, times J_s / (2 T) Q21: the dividend, Q40; over y Q19, Q21. */
-    int64_t rem =
-        cf_shr_rnd((int64_t)mag, GENTLE_SHIFT) * GENTLE_K; /* < 2^57, signed as in k_corr_of */
-    /* y 2^(GENTLE_BITS - 1): the first quotient bit tried, halved each bit by a constant shift. */
-    uint64_t part = (uint64_t)y << (GENTLE_BITS - 1U);
-    uint64_t twice = part << 1U;
-    int32_t step;
-    if (rem >= (int64_t)twice) {
-        q = (uint32_t)GENTLE_STEP_MAX; /* the quotient has more bits than the bound: saturated */
-    } else {
-        for (k = 0U; k < GENTLE_BITS; k++) {
-            q = q << 1U;
-            if (rem >= (int64_t)part) {
-                rem -= (int64_t)part;
-                q |= 1U;
-            }
-            part >>= 1U;
-        }
-    }
-    step = ((uint32_t)GENTLE_STEP_MAX < q) ? GENTLE_STEP_MAX : (int32_t)q;
+    int64_t rem = cf_shr_rnd((int64_t)mag, GENTLE_SHIFT) * GENTLE_K; /* in 0 .. 2^57 */
+    /* y < 2^31 is the slip's range; GENTLE_BITS quotient bits hold GENTLE_STEP_MAX, where it
+     * saturates */
+    uint32_t q = cf_udiv64_sat((uint64_t)rem, (uint32_t)y, GENTLE_BITS);
+    int32_t step = ((uint32_t)GENTLE_STEP_MAX < q) ? GENTLE_STEP_MAX : (int32_t)q;
     return ((num >= 0) || (v > 0)) ? step : -step;
 }
 

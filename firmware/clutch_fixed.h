@@ -141,4 +141,103 @@ static inline int32_t cf_lerp(int32_t a, int32_t b, int32_t w)
     return cf_sat32((int64_t)a + step, INT32_MIN, INT32_MAX);
 }
 
+/*
+ * CF_DIVIDE_LOOP: defined on ARMv6-M (the Cortex-M0), which has no divide instruction (its C
+ * division would call the library's __aeabi_uidiv); elsewhere (ARMv7-M and later, the host) the
+ * core divides 32 bits by 32 in one instruction, UDIV. A build may define it; the tests build both
+ * ways.
+ */
+#if defined(__ARM_ARCH) && !defined(__ARM_FEATURE_IDIV) && !defined(CF_DIVIDE_LOOP)
+#define CF_DIVIDE_LOOP
+#endif
+
+/**
+ * @brief The quotient floor(n / d), saturated to 2^bits - 1.
+ *
+ * One UDIV where the core has it (2 to 12 cycles on the Cortex-M4). On the
+ * Cortex-M0 a restoring division of bits steps in one register: it holds the
+ * remainder over the dividend's bits not yet taken, which it doubles at each
+ * step, and subtracts d 2^bits when it fits, setting the quotient bit that
+ * the doubling brought into the low end. It stays below d 2^bits <= 2^31, so
+ * the doubling does not overflow; the low bits end as the quotient.
+ * @param n dividend, any unsigned format Q fn
+ * @param d divisor, format Q fd, d 2^bits <= 2^31; d = 0 saturates
+ * @param bits quotient bits, 1 .. 31
+ * @return min(floor(n / d), 2^bits - 1), format Q (fn - fd)
+ */
+static inline uint32_t cf_udiv_sat(uint32_t n, uint32_t d, uint32_t bits)
+{
+    uint32_t top = ((uint32_t)1U << bits) - 1U;
+    uint32_t q = top;
+#ifdef CF_DIVIDE_LOOP
+    uint32_t dd = d << bits;
+    uint32_t k;
+#endif
+    /* n / 2^bits >= d is n >= d 2^bits: the quotient has more bits than asked (d = 0 too) */
+    if ((n >> bits) < d) {
+#ifndef CF_DIVIDE_LOOP
+        q = n / d;
+#else
+        q = n; /* below d 2^bits */
+        for (k = 0U; k < bits; k++) {
+            q = q << 1U;
+            if (q >= dd) {
+                q = (q - dd) + 1U;
+            }
+        }
+        q = q & top;
+#endif
+    }
+    return q;
+}
+
+/**
+ * @brief The quotient of a 64-bit dividend by a 31-bit divisor in bits bits, through cf_udiv_sat.
+ *
+ * Saturates, exactly, when n >= d 2^bits. Below it, n and d drop the same low
+ * bits (constant shifts of 16, 8, 4, 2 and 1: a variable 64-bit shift is a
+ * library call on the Cortex-M0) until d has at most 31 - bits bits; n is then
+ * below (d + 1) 2^bits <= 2^31, so one 32-bit division takes them. The
+ * quotient is floor(n / d) while d < 2^(31 - bits); beyond, with Q =
+ * floor(n / d), it lies in Q - 1 .. Q + 1 + Q / (2^(30 - bits) - 1).
+ * @param n dividend, any unsigned format Q fn, n < 2^63
+ * @param d divisor, format Q fd, d < 2^31; d = 0 saturates
+ * @param bits quotient bits, 1 .. 29
+ * @return about n / d within 2^bits - 1 (see above), format Q (fn - fd)
+ */
+static inline uint32_t cf_udiv64_sat(uint64_t n, uint32_t d, uint32_t bits)
+{
+    uint32_t q = ((uint32_t)1U << bits) - 1U;
+    uint32_t lead = (31U - bits) - 1U; /* d >= 2^lead: d has 31 - bits bits or more */
+    uint64_t nn = n;
+    uint32_t dd = d;
+    if (nn < ((uint64_t)dd << bits)) {
+        /* Shift by k while d >= 2^(lead + k), that is d / 2^k >= 2^lead: the fewest bits that leave
+         * d below 2^(lead + 1). */
+        if ((dd >> 16U) >= ((uint32_t)1U << lead)) {
+            dd >>= 16U;
+            nn >>= 16U;
+        }
+        if ((dd >> 8U) >= ((uint32_t)1U << lead)) {
+            dd >>= 8U;
+            nn >>= 8U;
+        }
+        if ((dd >> 4U) >= ((uint32_t)1U << lead)) {
+            dd >>= 4U;
+            nn >>= 4U;
+        }
+        if ((dd >> 2U) >= ((uint32_t)1U << lead)) {
+            dd >>= 2U;
+            nn >>= 2U;
+        }
+        if ((dd >> 1U) >= ((uint32_t)1U << lead)) {
+            dd >>= 1U;
+            nn >>= 1U;
+        }
+        /* nn < (dd + 1) 2^bits <= 2^31 */
+        q = cf_udiv_sat((uint32_t)nn, dd, bits);
+    }
+    return q;
+}
+
 #endif /* CLUTCH_FIXED_H */

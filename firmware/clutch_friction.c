@@ -30,8 +30,8 @@
 #define FRIC_BIT_J (512U)
 /** a_hat under which a sample says nothing of f (5 N m), Q21 */
 #define FRIC_A_MIN ((int32_t)10485760)
-/** quotient bits of the friction step's long division: its saturation 1.99994 spans the f range 0.5
- * .. 2 */
+/** quotient bits of the friction step's division: its saturation 1.99994 spans the f range 0.5 .. 2
+ */
 #define FRIC_STEP_BITS (15U)
 /** 1 - exp(-T / tau_a): the actuator lag's step under a held command = 0.221199217 as c / 2^s */
 #define FRIC_ACT ((int32_t)1900086805)
@@ -114,37 +114,16 @@ void clutch_friction_propagate(clutch_friction_t *fr, int32_t command, int32_t g
     fr->a_hat = a;
 }
 
-/* |g e| / (2 b) in Q14, g Q15, e and b Q19, b > 0, with the sign of e: a restoring long
- * division of FRIC_STEP_BITS = 15 quotient bits (no division instruction, Cortex-M0),
- * saturating at 2^15 - 1, at least FRIC_F_MAX - FRIC_F_MIN: a larger step lands f on the
- * same bound of its range. The divisor 2 b makes the quotient Q14. */
+/* |g e| / (2 b) in Q14, g Q15, e and b Q19, b > 0, with the sign of e, saturating at
+ * 2^FRIC_STEP_BITS - 1 = 32767, at least FRIC_F_MAX - FRIC_F_MIN: a larger step lands f on
+ * the same bound of its range. The divisor 2 b makes the quotient Q14. With 15 quotient bits
+ * cf_udiv64_sat gives it within 1 of trunc(|g e| / (2 b)), 2^-14 of f. */
 static int32_t friction_step(int32_t e, int32_t g, int32_t b)
 {
-    uint32_t k;
-    uint32_t q = 0U;
     int64_t num = cf_mul(g, e);
-    int64_t rem =
-        (num >= 0) ? num : -num; /* |g e| < 2^47: signed, so that rem - part provably stays >= 0 */
-    /* 2 b 2^(15 - 1) < 2^46 (0 < b < 2^31), halved each bit by a
-     * constant shift (a variable 64-bit shift is a library call on the M0), exactly, as its low
-     * bits start at zero. */
-    uint64_t part = (uint64_t)b << FRIC_STEP_BITS;
-    uint64_t twice = part << 1U;
-    int32_t r;
-    if (rem >= (int64_t)twice) {
-        q = ((uint32_t)1U << FRIC_STEP_BITS) - 1U;
-    } else {
-        for (k = 0U; k < FRIC_STEP_BITS; k++) {
-            /* One quotient bit: 2 b 2^(bits - 1 - k) fits the remainder or not. */
-            q = q << 1U;
-            if (rem >= (int64_t)part) {
-                rem -= (int64_t)part;
-                q |= 1U;
-            }
-            part >>= 1U;
-        }
-    }
-    r = (int32_t)q;
+    uint64_t n = (uint64_t)((num >= 0) ? num : -num); /* |g e| < 2^47 */
+    /* 2 b < 2^31: b's range */
+    int32_t r = (int32_t)cf_udiv64_sat(n, (uint32_t)b * 2U, FRIC_STEP_BITS);
     return (e >= 0) ? r : -r;
 }
 

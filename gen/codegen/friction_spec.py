@@ -65,7 +65,7 @@ def friction_consts(b: Builder, d: ControllerDesign, fs: int, ft: int, shared: t
     # A step of f_max - f_min or more lands f on the same bound of [f_min, f_max] from any f inside it,
     # so a quotient saturated at 2^bits - 1 >= f_max - f_min changes nothing.
     bits = (f_max - f_min).bit_length()
-    c.add("FRIC_STEP_BITS", bits, "uint32_t", f"quotient bits of the friction step's long division: its "
+    c.add("FRIC_STEP_BITS", bits, "uint32_t", f"quotient bits of the friction step's division: its "
           f"saturation {(2**bits - 1) / 2**FRICTION_FRAC:g} spans the f range {sched.f_min:g} .. {sched.f_max:g}")
     b.gain("friction", "FRIC_ACT", 1.0 - sched.act_decay, ft, ft, tm, "1",
            "1 - exp(-T / tau_a): the actuator lag's step under a held command")
@@ -94,7 +94,7 @@ def friction_consts(b: Builder, d: ControllerDesign, fs: int, ft: int, shared: t
     r.product("friction", "fric_g_times_e", (0, 2**GAIN_FRAC), (-2 * sm, 2 * sm), GAIN_FRAC + fs, "rad/s",
               "G e, the long division's dividend")
     r.product("friction", "fric_step_part", (1, 2 * (sm + n * ds_max)), (1, 2**bits), GAIN_FRAC + fs, "rad/s",
-              f"2 b times the quotient bit tried, 2^{bits} (the saturation test) .. 1")
+              f"2 b times 2^{bits}, the division's saturation test")
     carried = 3 * sm + (2 * f_max * n * ds_max >> FRICTION_FRAC) + 1  # |w| + |dw| <= 3 sm, |df B| below
     r.add("friction", "fric_omega_new", "int64_t", fs, "rad/s", -carried, carried,
           "omega_hat + dw - df B, before saturation")
@@ -146,17 +146,14 @@ def tdc_consts(b: Builder, d: ControllerDesign, fs: int, ft: int) -> None:
               "|a_lock^2 - v^2| back to Q fs, times J_s / (2 T)")
     y_max = c.items["SPEED_STATE_MAX"]["value"] + sm_if  # the slip's bound: the estimate less the gearbox speed
     r.product("ctrl", "gentle_part", (1, y_max), (1, 2**bits), fs + ft, "N m",
-              "the slip times the quotient bit tried")
+              f"the slip times 2^{bits}, the division's saturation test")
 
 
 def _k_corr_inv(b: Builder) -> None:
-    """k_corr_inv's start and remainder: floor(2^28 / f) by 16 quotient bits over f in [FRIC_F_MIN, FRIC_F_MAX]."""
+    """k_corr_inv's dividend: floor(2^28 / f) in 16 quotient bits over f in [FRIC_F_MIN, FRIC_F_MAX]."""
     c = b.consts
     dividend = c.items["FRIC_ONE"]["value"] * c.items["KCORR_ONE"]["value"]  # 1 in Q14 over f Q14, to Q14
-    rem0, low = divmod(dividend, 2**16)
-    f_min, f_max = c.items["FRIC_F_MIN"]["value"], c.items["FRIC_F_MAX"]["value"]
-    if low != 0 or not rem0 < f_min:
+    f_min = c.items["FRIC_F_MIN"]["value"]
+    if not dividend < f_min * 2**16:
         raise OverflowError(f"k_corr_inv: 2^28 / f for f >= {f_min} does not fit 16 quotient bits")
-    c.add("KCORR_INV_REM0", rem0, "int32_t", "k_corr_inv's first remainder: 2^28 without its 16 zero low bits")
-    b.ranges.add("ctrl", "k_corr_inv_remainder", "int32_t", FRICTION_FRAC, "1", 0, 2 * f_max - 1,
-                 "k_corr_inv: the remainder after the doubling, below 2 f (below f after each test)")
+    c.add("KCORR_INV_NUM", dividend, "uint32_t", "k_corr_inv's dividend: 1 in Q14 over f_hat Q14, in Q14 (2^28)")

@@ -105,18 +105,11 @@ class FrictionTwin:
         fr.a_hat = a
 
     def step(self, e: int, g: int, b: int) -> int:
-        """Twin of friction_step: trunc(|g e| / (2 b)) with the sign of e, saturating at 2^FRIC_STEP_BITS - 1."""
+        """Twin of friction_step: |g e| / (2 b) with the sign of e, saturating at 2^FRIC_STEP_BITS - 1."""
         bits = self.c["FRIC_STEP_BITS"]
-        num = abs(g * e)
         self.see("fric_g_times_e", g * e)
         self.see("fric_step_part", (2 * b) << bits)
-        top = (1 << bits) - 1
-        if num >= (2 * b) << bits:
-            q = top
-        else:
-            q = num // (2 * b)
-            for k in range(bits):  # the parts the C's long division tries
-                self.see("fric_step_part", (2 * b) << (bits - 1 - k))
+        q = fixed.cf_udiv64_sat(abs(g * e), 2 * b, bits)
         return q if e >= 0 else -q
 
     def at_instant(self, fr: Friction) -> SampleInstant:
@@ -176,16 +169,9 @@ class TdcTwin:
         return sat(s.fric.f_hat, self.t.c["FRIC_F_MIN"], self.t.c["FRIC_F_MAX"])
 
     def k_corr_inv(self, f: int) -> int:
-        """Twin of k_corr_inv: floor(2^28 / f) by 16 doublings of the remainder, limited to the calibration's."""
+        """Twin of k_corr_inv: floor(2^28 / f) (f > 0), limited to the calibration's."""
         c = self.t.c
-        rem, k = c["KCORR_INV_REM0"], 0
-        for bit in range(15, -1, -1):
-            rem *= 2
-            self.t.fr.see("k_corr_inv_remainder", rem)
-            if rem >= f:
-                rem -= f
-                k |= 1 << bit
-        return sat(k, c["KCORR_MIN"], c["KCORR_MAX"])
+        return sat(fixed.cf_udiv_sat(c["KCORR_INV_NUM"], f, 16), c["KCORR_MIN"], c["KCORR_MAX"])
 
     def fric_torque(self, s: Ctrl) -> int:
         """Twin of fric_torque: f_hat a_hat."""
@@ -214,12 +200,7 @@ class TdcTwin:
         see("gentle_dividend", rem)
         bits, top = c["GENTLE_BITS"], c["GENTLE_STEP_MAX"]
         see("gentle_part", y << bits)
-        if rem >= y << bits:
-            q = top
-        else:
-            q = min(rem // y, (1 << bits) - 1)
-            for k in range(bits):  # the parts the C's long division tries
-                see("gentle_part", y << (bits - 1 - k))
+        q = fixed.cf_udiv64_sat(rem, y, bits)
         step = min(q, top)
         return step if num >= 0 or v > 0 else -step
 

@@ -223,7 +223,7 @@ class Twin:
         j = min(i + 1, n - 1)
         w = 0
         if j > i and pedal >= p[i]:
-            w = ((pedal - p[i]) << 15) // (p[j] - p[i])  # the C's 15-step long division: the floor
+            w = fixed.cf_udiv_sat((pedal - p[i]) << 15, p[j] - p[i], 15)
         return sat(fixed.cf_lerp(y[i], y[j], w), 0, self.c["ENGINE_CMD_MAX"])
 
     @staticmethod

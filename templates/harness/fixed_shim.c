@@ -10,3 +10,5 @@ int32_t shim_sat32(int64_t x, int32_t lo, int32_t hi) { return cf_sat32(x, lo, h
 int64_t shim_mul(int32_t a, int32_t b) { return cf_mul(a, b); }
 int64_t shim_gain(int32_t x, int32_t c, uint32_t s) { return cf_gain(x, c, s); }
 int32_t shim_lerp(int32_t a, int32_t b, int32_t w) { return cf_lerp(a, b, w); }
+uint32_t shim_udiv_sat(uint32_t n, uint32_t d, uint32_t bits) { return cf_udiv_sat(n, d, bits); }
+uint32_t shim_udiv64_sat(uint64_t n, uint32_t d, uint32_t bits) { return cf_udiv64_sat(n, d, bits); }

@@ -54,30 +54,52 @@ def oracle_gain(x: int, c: int, s: int) -> int:
     return round_half_away(Fraction(x * c, 2**s))
 
 
-@pytest.fixture(scope="module")
-def prim(fw_default: Built, tmp_path_factory: pytest.TempPathFactory) -> Any:
-    """clutch_fixed.h of the default firmware, compiled with the strict flags behind the shim."""
-    out: Path = tmp_path_factory.mktemp("fixed_shim")
+def oracle_udiv_sat(n: int, d: int, bits: int) -> int:
+    """min(floor(n / d), 2^bits - 1); a zero divisor saturates."""
+    return (1 << bits) - 1 if d == 0 else min(n // d, (1 << bits) - 1)
+
+
+CDEF = """
+    int64_t shim_shr_rnd(int64_t x, uint32_t s);
+    int32_t shim_sat32(int64_t x, int32_t lo, int32_t hi);
+    int64_t shim_mul(int32_t a, int32_t b);
+    int64_t shim_gain(int32_t x, int32_t c, uint32_t s);
+    int32_t shim_lerp(int32_t a, int32_t b, int32_t w);
+    uint32_t shim_udiv_sat(uint32_t n, uint32_t d, uint32_t bits);
+    uint32_t shim_udiv64_sat(uint64_t n, uint32_t d, uint32_t bits);
+"""
+
+
+def _shim(fw: Built, out: Path, loop: bool) -> Any:
+    """clutch_fixed.h of the firmware, compiled with the strict flags behind the shim; loop defines
+    CF_DIVIDE_LOOP (the Cortex-M0's division; without it the C division, as on the host and the Cortex-M4)."""
+    name = f"_clutch_fixed_shim{int(loop)}"
     ffi = cffi.FFI()
-    ffi.cdef("""
-        int64_t shim_shr_rnd(int64_t x, uint32_t s);
-        int32_t shim_sat32(int64_t x, int32_t lo, int32_t hi);
-        int64_t shim_mul(int32_t a, int32_t b);
-        int64_t shim_gain(int32_t x, int32_t c, uint32_t s);
-        int32_t shim_lerp(int32_t a, int32_t b, int32_t w);
-    """)
+    ffi.cdef(CDEF)
     shim = (resources.files("gen.templates") / "harness" / "fixed_shim.c").read_text(encoding="utf-8")
-    ffi.set_source("_clutch_fixed_shim", shim, include_dirs=[str(fw_default.path)],
+    ffi.set_source(name, shim, include_dirs=[str(fw.path)],
+                   define_macros=[("CF_DIVIDE_LOOP", None)] if loop else [],
                    extra_compile_args=[f for f in STRICT_FLAGS if f != "-Wpedantic"])
     lib_path = ffi.compile(tmpdir=str(out), verbose=False)
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("_clutch_fixed_shim", lib_path)
+    spec = importlib.util.spec_from_file_location(name, lib_path)
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod.lib
 
+
+@pytest.fixture(scope="module")
+def prim(fw_default: Built, tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """clutch_fixed.h of the default firmware with the host's division."""
+    return _shim(fw_default, tmp_path_factory.mktemp("fixed_shim"), False)
+
+
+@pytest.fixture(scope="module")
+def prim_loop(fw_default: Built, tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """The same with the Cortex-M0's division loop (CF_DIVIDE_LOOP), run on the host."""
+    return _shim(fw_default, tmp_path_factory.mktemp("fixed_shim_loop"), True)
 
 SHIFTS = st.integers(1, 62)
 SHR_ARGS = st.integers(-SHR_MAX, SHR_MAX)
@@ -166,6 +188,74 @@ def test_lerp_on_nodes_ties_and_edges(prim: Any) -> None:
         assert twin.cf_lerp(a, b, w) == want, (a, b, w)
     assert prim.shim_lerp(0, 1, W_ONE // 2) == 1  # exactly half an lsb: away from zero
     assert prim.shim_lerp(0, -1, W_ONE // 2) == -1
+
+
+@st.composite
+def udiv_args(draw: st.DrawFn) -> tuple[int, int, int]:
+    """cf_udiv_sat's domain: d 2^bits <= 2^31, any n; d near its edges and n near the saturation."""
+    bits = draw(st.integers(1, 31))
+    d_max = 2 ** (31 - bits)
+    d = draw(st.one_of(st.integers(0, d_max), st.sampled_from([0, 1, d_max, max(d_max - 1, 0)])))
+    edge = d << bits
+    n = draw(st.one_of(st.integers(0, 2**32 - 1),
+                       st.integers(max(edge - 2, 0), min(edge + 1, 2**32 - 1)), st.integers(0, 3)))
+    return n, d, bits
+
+
+@settings(max_examples=4000, deadline=None)
+@given(udiv_args())
+def test_udiv_sat_is_the_saturated_floor_both_ways(prim: Any, prim_loop: Any, args: tuple[int, int, int]) -> None:
+    """The C division and the Cortex-M0's restoring loop, each against floor(n / d) limited to bits bits."""
+    n, d, bits = args
+    want = oracle_udiv_sat(n, d, bits)
+    assert prim.shim_udiv_sat(n, d, bits) == want
+    assert prim_loop.shim_udiv_sat(n, d, bits) == want
+    assert twin.cf_udiv_sat(n, d, bits) == want
+
+
+@st.composite
+def udiv64_args(draw: st.DrawFn) -> tuple[int, int, int]:
+    """cf_udiv64_sat's domain: n < 2^63, d < 2^31, bits 1 .. 29; divisors on both sides of 2^(31 - bits)."""
+    bits = draw(st.integers(1, 29))
+    exact = 2 ** (31 - bits)
+    d = draw(st.one_of(st.integers(0, 2**31 - 1), st.integers(max(exact - 2, 0), exact + 2),
+                       st.integers(1, 2**16), st.sampled_from([2**31 - 1])))
+    edge = d << bits
+    n = draw(st.one_of(st.integers(0, 2**63 - 1), st.integers(0, edge), st.integers(max(edge - 2, 0), edge + 1),
+                       st.integers(0, 2**20)))
+    return n, d, bits
+
+
+@settings(max_examples=4000, deadline=None)
+@given(udiv64_args())
+def test_udiv64_sat_within_its_stated_bound_of_the_floor(prim: Any, prim_loop: Any,
+                                                          args: tuple[int, int, int]) -> None:
+    """clutch_fixed.h's bound: exact saturation at n >= d 2^bits; floor(n / d) exactly while d < 2^(31 - bits);
+    beyond, Q - 1 .. Q + 1 + Q / (2^(30 - bits) - 1) of Q = floor(n / d), within bits bits."""
+    n, d, bits = args
+    q = prim.shim_udiv64_sat(n, d, bits)
+    assert prim_loop.shim_udiv64_sat(n, d, bits) == q
+    assert twin.cf_udiv64_sat(n, d, bits) == q
+    top = (1 << bits) - 1
+    if d == 0 or n >= d << bits:
+        assert q == top
+        return
+    floor_q = n // d
+    if d < 2 ** (31 - bits):
+        assert q == min(floor_q, top)
+    else:
+        assert floor_q - 1 <= q <= min(top, floor_q + 1 + Fraction(floor_q, 2 ** (30 - bits) - 1))
+
+
+def test_udiv64_sat_drops_bits_only_when_the_divisor_needs_it(prim: Any) -> None:
+    """A divisor of 31 - bits bits divides exactly; one bit more, and an odd dividend loses its low bit."""
+    bits = 15
+    d = 2**16 - 1  # 16 = 31 - 15 bits: exact
+    n = d * 12345 + d - 1
+    assert prim.shim_udiv64_sat(n, d, bits) == 12345
+    d2 = 2**16 + 1  # 17 bits: both drop one, 2^15 / (2^15 + 0) and n // 2
+    n2 = d2 * 3 + d2 - 1
+    assert prim.shim_udiv64_sat(n2, d2, bits) == (n2 >> 1) // (d2 >> 1)
 
 
 # --------------------------------------------------------- quantisation of constants and tables
