@@ -234,8 +234,9 @@ static inline uint32_t cf_udiv64_sat(uint64_t n, uint32_t d, uint32_t bits)
             dd >>= 1U;
             nn >>= 1U;
         }
-        /* nn < (dd + 1) 2^bits <= 2^31 */
-        q = cf_udiv_sat((uint32_t)nn, dd, bits);
+        /* nn < (dd + 1) 2^bits <= 2^31, a bound relating two values: the limit states it for the
+         * analysis and never acts. */
+        q = cf_udiv_sat((nn < (uint64_t)INT32_MAX) ? (uint32_t)nn : (uint32_t)INT32_MAX, dd, bits);
     }
     return q;
 }
