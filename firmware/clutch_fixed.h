@@ -179,7 +179,8 @@ static inline uint32_t cf_udiv_sat(uint32_t n, uint32_t d, uint32_t bits)
         q = n / d;
 #else
         q = n; /* below d 2^bits */
-        for (k = 0U; k < bits; k++) {
+        /* bits steps, to the constant bound of the most bits (1 .. 31) */
+        for (k = 31U - bits; k < 31U; k++) {
             q = q << 1U;
             if (q >= dd) {
                 q = (q - dd) + 1U;

@@ -83,32 +83,35 @@ void clutch_friction_propagate(clutch_friction_t *fr, int32_t command, int32_t g
     uint32_t next = (up < CLUTCH_FRIC_N) ? up : 0U;
     /* The lag under a held command: a moves by (1 - exp(-T / tau_a)) of the gap, and its
      * integral over the period is T cmd + tau_a (1 - exp(-T / tau_a)) (a0 - cmd); both
-     * gains go from torque Q21 to speed Q19 through 1 / J_e. */
-    int32_t a =
-        cf_sat32((int64_t)a0 + cf_gain(cmd - a0, FRIC_ACT, FRIC_ACT_SHIFT), 0, TORQUE_STATE_MAX);
-    int32_t ds = cf_sat32(cf_gain(cmd, FRIC_T_JE, FRIC_T_JE_SHIFT) +
-                              cf_gain(a0 - cmd, FRIC_LAG_JE, FRIC_LAG_JE_SHIFT),
+     * gains go from torque Q21 to speed Q19 through 1 / J_e. Every sum of this function stays
+     * within int32 by its operands' ranges (clutch_ranges.md: fric_a_sum, fric_ds_sum, fric_w_sum,
+     * ...), so it is formed in 32 bits and saturated after. */
+    int32_t a = cf_sat32((int64_t)(a0 + (int32_t)cf_gain(cmd - a0, FRIC_ACT, FRIC_ACT_SHIFT)), 0,
+                         TORQUE_STATE_MAX);
+    int32_t ds = cf_sat32((int64_t)((int32_t)cf_gain(cmd, FRIC_T_JE, FRIC_T_JE_SHIFT) +
+                                    (int32_t)cf_gain(a0 - cmd, FRIC_LAG_JE, FRIC_LAG_JE_SHIFT)),
                           -FRIC_S_MAX, FRIC_S_MAX);
-    int32_t du = cf_sat32(cf_gain(ge, FRIC_T_JE, FRIC_T_JE_SHIFT), -FRIC_U_MAX, FRIC_U_MAX);
+    int32_t du = cf_sat32((int64_t)(int32_t)cf_gain(ge, FRIC_T_JE, FRIC_T_JE_SHIFT), -FRIC_U_MAX,
+                          FRIC_U_MAX);
     /* f Q14 times dS Q19, back to Q19: the speed the clutch took. */
-    int64_t w = (int64_t)cf_sat32((int64_t)fr->omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX) + du -
-                cf_shr_rnd(cf_mul(f, ds), 14U);
-    int64_t su = (int64_t)cf_sat32((int64_t)fr->sum_u, -FRIC_SUM_U_MAX, FRIC_SUM_U_MAX) + du -
+    int32_t w = (cf_sat32((int64_t)fr->omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX) + du) -
+                (int32_t)cf_shr_rnd(cf_mul(f, ds), 14U);
+    int32_t su = (cf_sat32((int64_t)fr->sum_u, -FRIC_SUM_U_MAX, FRIC_SUM_U_MAX) + du) -
                  cf_sat32((int64_t)fr->win_u[h], -FRIC_U_MAX, FRIC_U_MAX);
-    int64_t ss = (int64_t)cf_sat32((int64_t)fr->sum_s, -FRIC_SUM_S_MAX, FRIC_SUM_S_MAX) + ds -
+    int32_t ss = (cf_sat32((int64_t)fr->sum_s, -FRIC_SUM_S_MAX, FRIC_SUM_S_MAX) + ds) -
                  cf_sat32((int64_t)fr->win_s[h], -FRIC_S_MAX, FRIC_S_MAX);
-    int64_t b = (int64_t)cf_sat32((int64_t)fr->b_acc, -FRIC_B_CAP, FRIC_B_CAP) + ds;
-    fr->omega_hat = cf_sat32(w, SPEED_STATE_MIN, SPEED_STATE_MAX);
-    fr->sum_u = cf_sat32(su, -FRIC_SUM_U_MAX, FRIC_SUM_U_MAX);
-    fr->sum_s = cf_sat32(ss, -FRIC_SUM_S_MAX, FRIC_SUM_S_MAX);
+    int32_t b = cf_sat32((int64_t)fr->b_acc, -FRIC_B_CAP, FRIC_B_CAP) + ds;
+    fr->omega_hat = cf_sat32((int64_t)w, SPEED_STATE_MIN, SPEED_STATE_MAX);
+    fr->sum_u = cf_sat32((int64_t)su, -FRIC_SUM_U_MAX, FRIC_SUM_U_MAX);
+    fr->sum_s = cf_sat32((int64_t)ss, -FRIC_SUM_S_MAX, FRIC_SUM_S_MAX);
     fr->win_u[h] = du;
     fr->win_s[h] = ds;
     fr->head = (uint16_t)next;
-    if ((b >= (int64_t)FRIC_B_CAP) || (b <= -(int64_t)FRIC_B_CAP)) {
+    if ((b >= FRIC_B_CAP) || (b <= -FRIC_B_CAP)) {
         /* No sample for so long that b left its format: the next one starts a new interval. */
         fr->b_valid = 0U;
     }
-    fr->b_acc = cf_sat32(b, -FRIC_B_CAP, FRIC_B_CAP);
+    fr->b_acc = cf_sat32((int64_t)b, -FRIC_B_CAP, FRIC_B_CAP);
     /* Bit 0 is this period; bit CLUTCH_FRIC_N the instant of the sample that arrives now. */
     fr->a_mask = (((fr->a_mask & (FRIC_MASK >> 1U)) << 1U) | ((a >= FRIC_A_MIN) ? 1U : 0U));
     fr->a_hat = a;
@@ -141,8 +144,8 @@ void clutch_friction_sample(clutch_friction_t *fr, int32_t omega_meas)
     int32_t ss = cf_sat32((int64_t)fr->sum_s, -FRIC_SUM_S_MAX, FRIC_SUM_S_MAX);
     int32_t w = cf_sat32((int64_t)fr->omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX);
     /* The estimate at the sample's instant: the window's increments undone, f B back to Q19. */
-    int32_t w_j = cf_sat32((int64_t)w - su + cf_shr_rnd(cf_mul(f, ss), 14U), SPEED_STATE_MIN,
-                           SPEED_STATE_MAX);
+    int32_t w_j = cf_sat32((int64_t)((w - su) + (int32_t)cf_shr_rnd(cf_mul(f, ss), 14U)),
+                           SPEED_STATE_MIN, SPEED_STATE_MAX);
     int32_t e = cf_sat32((int64_t)omega_meas, SPEED_STATE_MIN, SPEED_STATE_MAX) - w_j;
     int32_t b = cf_sat32((int64_t)fr->b_acc, -FRIC_B_CAP, FRIC_B_CAP) - ss;
     int32_t dw = e; /* nothing to say about f: take the speed */

@@ -87,17 +87,29 @@ def friction_consts(b: Builder, d: ControllerDesign, fs: int, ft: int, shared: t
     sums = n * u_max + (f_max * n * ds_max >> FRICTION_FRAC) + 1
     r.add("friction", "fric_f_times_ds", "int64_t", fs + FRICTION_FRAC, "rad/s", -f_max * ds_max, f_max * ds_max,
           "f dS, before the shift by 14")
-    r.add("friction", "fric_omega_j", "int64_t", fs, "rad/s", -sm - sums, sm + sums,
+    r.add("friction", "fric_omega_j", "int32_t", fs, "rad/s", -sm - sums, sm + sums,
           "omega_hat - U + f B, the estimate at the sample's instant, before saturation")
     r.add("friction", "fric_e", "int32_t", fs, "rad/s", -2 * sm, 2 * sm, "innovation omega_meas - omega_hat(t_j)")
     r.add("friction", "fric_b", "int32_t", fs, "rad/s", -sm - n * ds_max, sm + n * ds_max, "b = b_acc - B")
     r.product("friction", "fric_g_times_e", (0, 2**GAIN_FRAC), (-2 * sm, 2 * sm), GAIN_FRAC + fs, "rad/s",
-              "G e, the long division's dividend")
+              "G e, the division's dividend")
     r.product("friction", "fric_step_part", (1, 2 * (sm + n * ds_max)), (1, 2**bits), GAIN_FRAC + fs, "rad/s",
               f"2 b times 2^{bits}, the division's saturation test")
     carried = 3 * sm + (2 * f_max * n * ds_max >> FRICTION_FRAC) + 1  # |w| + |dw| <= 3 sm, |df B| below
     r.add("friction", "fric_omega_new", "int64_t", fs, "rad/s", -carried, carried,
           "omega_hat + dw - df B, before saturation")
+    # The sums the C forms in 32 bits: each range must fit int32_t.
+    act_max = -(-(c.items["FRIC_ACT"]["value"] * tm) >> c.items["FRIC_ACT_SHIFT"]["value"]) + 1
+    r.add("friction", "fric_a_sum", "int32_t", ft, "N m", -act_max, tm + act_max,
+          "a_hat plus the actuator lag's step, before saturation")
+    r.add("friction", "fric_ds_sum", "int32_t", fs, "rad/s", -ds_max, ds_max, "dS's two terms, before saturation")
+    w_max = sm + u_max + (f_max * ds_max >> FRICTION_FRAC) + 1
+    r.add("friction", "fric_w_sum", "int32_t", fs, "rad/s", -w_max, w_max, "omega_hat + u - f dS, before saturation")
+    r.add("friction", "fric_su_sum", "int32_t", fs, "rad/s", -(n + 2) * u_max, (n + 2) * u_max,
+          "U + u less the window's oldest u, before saturation")
+    r.add("friction", "fric_ss_sum", "int32_t", fs, "rad/s", -(n + 2) * ds_max, (n + 2) * ds_max,
+          "B + dS less the window's oldest dS, before saturation")
+    r.add("friction", "fric_b_sum", "int32_t", fs, "rad/s", -sm - ds_max, sm + ds_max, "b_acc + dS, before saturation")
     return {
         "consts": [name for name in c.items if name.startswith("FRIC_") and name not in shared],
         "k_w": k_w, "g_f": g_f, "n": n, "act_lag": sched.act_lag,

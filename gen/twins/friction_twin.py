@@ -82,9 +82,13 @@ class FrictionTwin:
         ge = sat(gamma_e_bar, c["TORQUE_STATE_MIN"], tsm)
         f = sat(fr.f_hat, c["FRIC_F_MIN"], c["FRIC_F_MAX"])
         h = fr.head if fr.head < self.n else 0
-        a = sat(a0 + fixed.cf_gain(cmd - a0, c["FRIC_ACT"], c["FRIC_ACT_SHIFT"]), 0, tsm)
-        ds = sat(fixed.cf_gain(cmd, c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"])
-                 + fixed.cf_gain(a0 - cmd, c["FRIC_LAG_JE"], c["FRIC_LAG_JE_SHIFT"]), -c["FRIC_S_MAX"], c["FRIC_S_MAX"])
+        a = a0 + fixed.cf_gain(cmd - a0, c["FRIC_ACT"], c["FRIC_ACT_SHIFT"])
+        self.see("fric_a_sum", a)
+        a = sat(a, 0, tsm)
+        ds = (fixed.cf_gain(cmd, c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"])
+              + fixed.cf_gain(a0 - cmd, c["FRIC_LAG_JE"], c["FRIC_LAG_JE_SHIFT"]))
+        self.see("fric_ds_sum", ds)
+        ds = sat(ds, -c["FRIC_S_MAX"], c["FRIC_S_MAX"])
         du = sat(fixed.cf_gain(ge, c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"]), -c["FRIC_U_MAX"], c["FRIC_U_MAX"])
         self.see("fric_f_times_ds", f * ds)
         w = sat(fr.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"]) + du - shr_rnd(f * ds, 14)
@@ -93,6 +97,8 @@ class FrictionTwin:
         ss = (sat(fr.sum_s, -c["FRIC_SUM_S_MAX"], c["FRIC_SUM_S_MAX"]) + ds
               - sat(fr.win_s[h], -c["FRIC_S_MAX"], c["FRIC_S_MAX"]))
         b = sat(fr.b_acc, -c["FRIC_B_CAP"], c["FRIC_B_CAP"]) + ds
+        for name, value in (("fric_w_sum", w), ("fric_su_sum", su), ("fric_ss_sum", ss), ("fric_b_sum", b)):
+            self.see(name, value)
         fr.omega_hat = sat(w, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
         fr.sum_u = sat(su, -c["FRIC_SUM_U_MAX"], c["FRIC_SUM_U_MAX"])
         fr.sum_s = sat(ss, -c["FRIC_SUM_S_MAX"], c["FRIC_SUM_S_MAX"])

@@ -63,16 +63,22 @@ def test_no_float_division_heap_or_stdio_symbol(builds: dict[str, TargetBuild], 
 
 
 @pytest.mark.parametrize("target", TARGETS)
-def test_no_division_or_float_instruction(builds: dict[str, TargetBuild], target: str) -> None:
-    """No hardware divide (the M0 has none; the C promises none) and no VFP instruction anywhere."""
+def test_division_instructions_only_where_the_core_has_them(builds: dict[str, TargetBuild], target: str) -> None:
+    """ARMv7-M has UDIV and SDIV, ARMv6-M neither (ARM v6-M ARM: no divide). The C divides only unsigned, in
+    cf_udiv_sat: UDIV on the M4 (the friction step and the supervisor's divisions), no divide instruction on the
+    M0 (its loop); no SDIV and no VFP instruction anywhere."""
     b = builds[target]
+    seen: set[str] = set()
     for name in b.objects:
         obj = b.out_dir / f"{Path(name).stem}.o"
         text = subprocess.run(["arm-none-eabi-objdump", "-d", str(obj)], capture_output=True, text=True,
                               check=True).stdout
         mnemonics = {line.split("\t")[2].split()[0] for line in text.splitlines() if line.count("\t") >= 2}
-        assert not mnemonics & {"sdiv", "udiv"}, f"{target} {name}: hardware division"
+        assert "sdiv" not in mnemonics, f"{target} {name}: a signed division"
         assert not [m for m in mnemonics if m.startswith("v")], f"{target} {name}: floating-point instruction"
+        if "udiv" in mnemonics:
+            seen.add(name)
+    assert seen == ({"clutch_ctrl.c", "clutch_friction.c"} if target == "cortex-m4" else set()), seen
 
 
 @pytest.mark.parametrize("target", TARGETS)
