@@ -161,7 +161,7 @@ static inline int32_t cf_lerp(int32_t a, int32_t b, int32_t w)
  * the doubling brought into the low end. It stays below d 2^bits <= 2^31, so
  * the doubling does not overflow; the low bits end as the quotient.
  * @param n dividend, any unsigned format Q fn
- * @param d divisor, format Q fd, d 2^bits <= 2^31; d = 0 saturates
+ * @param d divisor, format Q fd, d 2^bits <= 2^31 (beyond, and at d = 0, it saturates)
  * @param bits quotient bits, 1 .. 31
  * @return min(floor(n / d), 2^bits - 1), format Q (fn - fd)
  */
@@ -170,18 +170,21 @@ static inline uint32_t cf_udiv_sat(uint32_t n, uint32_t d, uint32_t bits)
     uint32_t top = ((uint32_t)1U << bits) - 1U;
     uint32_t q = top;
 #ifdef CF_DIVIDE_LOOP
-    uint32_t dd = d << bits;
+    uint32_t dd;
     uint32_t k;
 #endif
-    /* n / 2^bits >= d is n >= d 2^bits: the quotient has more bits than asked (d = 0 too) */
-    if ((n >> bits) < d) {
+    /* n / 2^bits >= d is n >= d 2^bits: the quotient has more bits than asked (d = 0 too). A
+     * divisor outside the domain saturates as well, on both paths alike. */
+    if (((n >> bits) < d) && (d <= ((uint32_t)0x80000000U >> bits))) {
 #ifndef CF_DIVIDE_LOOP
         q = n / d;
 #else
-        q = n; /* below d 2^bits */
+        dd = d << bits; /* <= 2^31 */
+        q = n;          /* below dd */
         /* bits steps, to the constant bound of the most bits (1 .. 31) */
         for (k = 31U - bits; k < 31U; k++) {
-            q = q << 1U;
+            /* q < dd <= 2^31 before the doubling: the mask never acts, it states that bound */
+            q = (q & 0x7FFFFFFFU) << 1U;
             if (q >= dd) {
                 q = (q - dd) + 1U;
             }

@@ -82,13 +82,15 @@ def eva_command(fw_dir: Path, out: Path, rte: bool = False, machdep: str = "x86_
 
     With rte, the RTE plug-in first writes an explicit assertion for every possible
     run-time error (so that the report counts every check), which Eva then proves. machdep
-    sets the sizes of the C types (x86_32 has the ILP32 model of the Cortex-M targets).
+    sets the sizes of the C types (x86_32 has the ILP32 model of the Cortex-M targets); that run
+    also takes the Cortex-M0's division loop (CF_DIVIDE_LOOP), the others the C division.
     """
     fw_dir = Path(fw_dir).resolve()
     out = Path(out).resolve()
     inc = write_limits(fw_dir, out / "include")
+    m0_loop = " -DCF_DIVIDE_LOOP" if machdep == "x86_32" else ""
     return [need("frama-c"), "-machdep", machdep, "-pp-annot",
-            f"-cpp-extra-args=-I{fw_dir} -I{inc}",
+            f"-cpp-extra-args=-I{fw_dir} -I{inc}{m0_loop}",
             str(HARNESS_DIR / "prove_main.c"), *map(str, c_sources(fw_dir)),
             *EVA_WARN, *(["-rte", "-then"] if rte else []), "-eva", *EVA_PRECISION, "-eva-no-show-progress",
             "-then", "-report-csv", str(out / "eva-all.csv"),
@@ -172,7 +174,7 @@ def unjustified(alarms: Sequence[Alarm], deviations_md: str) -> list[Alarm]:
 #: The runs of `clutchgen prove`: (machdep, rte, what it shows).
 PROVE_RUNS = (("x86_64", False, "the proof (LP64 host)"),
               ("x86_64", True, "with an RTE assertion for every check"),
-              ("x86_32", False, "ILP32, the type sizes of the Cortex-M targets"),
+              ("x86_32", False, "ILP32, the type sizes of the Cortex-M targets, with the M0's division loop"),
               ("x86_16", False, "16-bit int: no dependence on the width of int"))
 
 
