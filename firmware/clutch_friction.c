@@ -86,11 +86,11 @@ void clutch_friction_propagate(clutch_friction_t *fr, int32_t command, int32_t g
      * gains go from torque Q21 to speed Q19 through 1 / J_e. Every sum of this function stays
      * within int32 by its operands' ranges (clutch_ranges.md: fric_a_sum, fric_ds_sum, fric_w_sum,
      * ...), so it is formed in 32 bits and saturated after. */
-    int32_t a = cf_sat32((int64_t)(a0 + (int32_t)cf_gain(cmd - a0, FRIC_ACT, FRIC_ACT_SHIFT)), 0,
-                         TORQUE_STATE_MAX);
-    int32_t ds = cf_sat32((int64_t)((int32_t)cf_gain(cmd, FRIC_T_JE, FRIC_T_JE_SHIFT) +
-                                    (int32_t)cf_gain(a0 - cmd, FRIC_LAG_JE, FRIC_LAG_JE_SHIFT)),
-                          -FRIC_S_MAX, FRIC_S_MAX);
+    int32_t a_sum = a0 + (int32_t)cf_gain(cmd - a0, FRIC_ACT, FRIC_ACT_SHIFT);
+    int32_t ds_sum = (int32_t)cf_gain(cmd, FRIC_T_JE, FRIC_T_JE_SHIFT) +
+                     (int32_t)cf_gain(a0 - cmd, FRIC_LAG_JE, FRIC_LAG_JE_SHIFT);
+    int32_t a = cf_sat32((int64_t)a_sum, 0, TORQUE_STATE_MAX);
+    int32_t ds = cf_sat32((int64_t)ds_sum, -FRIC_S_MAX, FRIC_S_MAX);
     int32_t du = cf_sat32((int64_t)(int32_t)cf_gain(ge, FRIC_T_JE, FRIC_T_JE_SHIFT), -FRIC_U_MAX,
                           FRIC_U_MAX);
     /* f Q14 times dS Q19, back to Q19: the speed the clutch took. */
@@ -144,8 +144,9 @@ void clutch_friction_sample(clutch_friction_t *fr, int32_t omega_meas)
     int32_t ss = cf_sat32((int64_t)fr->sum_s, -FRIC_SUM_S_MAX, FRIC_SUM_S_MAX);
     int32_t w = cf_sat32((int64_t)fr->omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX);
     /* The estimate at the sample's instant: the window's increments undone, f B back to Q19. */
-    int32_t w_j = cf_sat32((int64_t)((w - su) + (int32_t)cf_shr_rnd(cf_mul(f, ss), 14U)),
-                           SPEED_STATE_MIN, SPEED_STATE_MAX);
+    int32_t w_j_sum =
+        (w - su) + (int32_t)cf_shr_rnd(cf_mul(f, ss), 14U); /* within int32: fric_omega_j */
+    int32_t w_j = cf_sat32((int64_t)w_j_sum, SPEED_STATE_MIN, SPEED_STATE_MAX);
     int32_t e = cf_sat32((int64_t)omega_meas, SPEED_STATE_MIN, SPEED_STATE_MAX) - w_j;
     int32_t b = cf_sat32((int64_t)fr->b_acc, -FRIC_B_CAP, FRIC_B_CAP) - ss;
     int32_t dw = e; /* nothing to say about f: take the speed */
