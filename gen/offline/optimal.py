@@ -40,9 +40,11 @@ from __future__ import annotations
 import functools
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
+import scipy.sparse as sp
 
 from gen.config import DrivelineParams
 from gen.errors import ToolError
@@ -136,8 +138,45 @@ def reduced_dynamics(spec: ProblemSpec) -> tuple[np.ndarray, np.ndarray, np.ndar
     return Ad[np.ix_(idx, idx)], Bd[idx, 0], Ad[idx, GAMMA_E]
 
 
+#: Clarabel's settings for every solve [dimensionless tolerances, iterations].
+CLARABEL_OPTS: dict[str, Any] = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 200}
+
+
+@dataclass(frozen=True)
+class _AffineData:
+    """The solver's data of :class:`EngagementQP` with b affine in (Gamma_e0, Gamma_c0) [N m]."""
+
+    data: dict[str, Any]
+    chain: Any
+    inverse: Any
+    b0: np.ndarray
+    b_e: np.ndarray
+    b_c: np.ndarray
+
+
+def _equal(a: Any, b: Any) -> bool:
+    """Two entries of cvxpy's solver data hold the same values (sparse, dense or other)."""
+    if isinstance(a, sp.csc_matrix | sp.csc_array) and isinstance(b, sp.csc_matrix | sp.csc_array):
+        ca, cb = sp.csr_array(a), sp.csr_array(b)
+        ca.sum_duplicates()
+        cb.sum_duplicates()
+        return ca.shape == cb.shape and all(np.array_equal(x, y) for x, y in (
+            (ca.indptr, cb.indptr), (ca.indices, cb.indices), (ca.data, cb.data)))
+    if isinstance(a, np.ndarray) and isinstance(b, np.ndarray):
+        return a.shape == b.shape and bool(np.array_equal(a, b))
+    try:
+        return bool(a == b)
+    except (TypeError, ValueError):  # no plain equality: taken as different, so cvxpy's own path is used
+        return False
+
+
 class EngagementQP:
-    """The problem canonicalised once (DPP); :meth:`solve` re-solves it for one grid point."""
+    """The problem canonicalised once (DPP); :meth:`solve` re-solves it for one grid point.
+
+    Its solver data are affine in (Gamma_e0, Gamma_c0) (:meth:`_affine_data` checks it), so a solve forms
+    the right-hand side b from three vectors and hands it to Clarabel through cvxpy's solving chain
+    (``get_problem_data``, ``solve_via_data``, ``unpack_results``), without cvxpy's parameter application.
+    """
 
     def __init__(self, spec: ProblemSpec) -> None:
         self.spec = spec
@@ -150,6 +189,7 @@ class EngagementQP:
             raise ToolError(status=2, tool="cvxpy",
                             problem="the QP is not DPP in (Gamma_e0, Gamma_c0): every grid point would be "
                             "canonicalised anew")
+        self._affine = self._affine_data()
 
     def _build(self) -> tuple[cp.Problem, cp.Variable, cp.Variable]:
         spec, sc = self.spec, self.scale
@@ -201,6 +241,37 @@ class EngagementQP:
         expr: cp.Expression = unit[1:] * self.gamma_c0
         return expr
 
+    def _data_at(self, gamma_e0: float, gamma_c0: float) -> tuple[dict[str, Any], Any, Any]:
+        """cvxpy's Clarabel data of the problem at one parameter point, its solving chain and inverse data."""
+        self.gamma_e0.value = gamma_e0
+        self.gamma_c0.value = gamma_c0
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            data, chain, inverse = self.problem.get_problem_data(cp.CLARABEL, solver_opts=CLARABEL_OPTS)
+        return data, chain, inverse
+
+    def _affine_data(self) -> _AffineData | None:
+        """The solver's data as b = b0 + Gamma_e0 b_e + Gamma_c0 b_c with the rest constant, when it is so.
+
+        The parameters enter the QP only through equality right-hand sides, so cvxpy's parameter
+        application (a sparse tensor product per solve) reduces to this sum; it is read off three
+        parameter points and checked on a fourth, else every solve goes through cvxpy's own path.
+        """
+        (d0, chain, inverse), (d1, _, _), (d2, _, _), (d3, _, _) = (
+            self._data_at(0.0, 0.0), self._data_at(1.0, 0.0), self._data_at(0.0, 1.0), self._data_at(1.0, 1.0))
+        b0, b_e, b_c = d0["b"], d1["b"] - d0["b"], d2["b"] - d0["b"]
+        same = all(_equal(d0[k], d[k]) for d in (d1, d2, d3) for k in d0 if k not in ("b", "param_prob"))
+        if not same or not np.allclose(d3["b"], b0 + b_e + b_c, rtol=1e-12, atol=1e-12 * float(np.max(np.abs(b0)))):
+            return None
+        return _AffineData(d0, chain, inverse, b0, b_e, b_c)
+
+    def _solve_affine(self, a: _AffineData, gamma_e0: float, gamma_c0: float) -> None:
+        """One Clarabel solve from the affine data, the variables and status set as cvxpy's solve() sets them."""
+        data = dict(a.data)
+        data["b"] = a.b0 + gamma_e0 * a.b_e + gamma_c0 * a.b_c
+        raw = a.chain.solve_via_data(self.problem, data, warm_start=True, verbose=False, solver_opts=CLARABEL_OPTS)
+        self.problem.unpack_results(raw, a.chain, a.inverse)
+
     def solve(self, gamma_e0: float, gamma_c0: float) -> Solution:
         """Solve the QP for one (Gamma_e0, Gamma_c0) [N m]; the status is not checked here."""
         self.gamma_e0.value = gamma_e0
@@ -210,8 +281,10 @@ class EngagementQP:
                 # cvxpy warns (on stderr, several lines) about badly scaled data; a failing point is
                 # reported on one line by the caller instead, and a good one needs no warning.
                 warnings.simplefilter("ignore")
-                self.problem.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10,
-                                   tol_feas=1e-10, max_iter=200)
+                if self._affine is not None:
+                    self._solve_affine(self._affine, gamma_e0, gamma_c0)
+                else:
+                    self.problem.solve(solver=cp.CLARABEL, **CLARABEL_OPTS)
         except (cp.error.SolverError, ValueError) as exc:
             return self._failed(gamma_e0, gamma_c0, f"solver error: {exc}")
         if self.xs.value is None or self.us.value is None:

@@ -26,7 +26,7 @@ from helpers.paper import paper_gamma_cf, paper_x0, paper_x_eq, scipy_zoh, simul
 from scipy.linalg import null_space
 
 from gen.config import Vehicle, load_vehicle, with_overrides
-from gen.offline.optimal import EngagementQP, ProblemSpec, Solution, verify
+from gen.offline.optimal import CLARABEL_OPTS, EngagementQP, ProblemSpec, Solution, verify
 from gen.offline.tables import problem_spec
 
 REPO = Path(__file__).resolve().parents[2]
@@ -101,6 +101,28 @@ def test_problem_is_dpp_and_sized_as_the_paper(grid: Grid) -> None:
     assert grid.spec.N == 60
     assert grid.ge.shape == (9,) and grid.dg.shape == (8,)
     assert EngagementQP(grid.spec).problem.is_dpp()
+
+
+def test_the_affine_data_path_solves_what_cvxpy_solves(grid: Grid) -> None:
+    """The parameters enter the QP's equality right-hand sides only, so its solver data are affine in them and
+    EngagementQP solves from that sum; at the grid's corners and its middle, cvxpy's own solve() of the same
+    problem (its parameter application) gives the same trajectory and cost."""
+    qp = EngagementQP(grid.spec)
+    assert qp._affine is not None  # the default problem takes the affine path
+    p = grid.veh.driveline
+    for g, d in ((grid.ge[0], grid.dg[0]), (grid.ge[-1], grid.dg[-1]), (grid.ge[4], grid.dg[3]),
+                 (grid.ge[0], grid.dg[-1])):
+        gc = paper_gamma_cf(p, float(g)) + float(d)
+        fast = qp.solve(float(g), gc)
+        qp.gamma_e0.value, qp.gamma_c0.value = float(g), gc
+        qp.problem.solve(solver="CLARABEL", **CLARABEL_OPTS)
+        assert qp.xs.value is not None and qp.us.value is not None
+        scale = qp.scale
+        np.testing.assert_allclose(fast.x[:, [Y1, Y2, THETA, GC]], qp.xs.value * scale.x[None, :], rtol=1e-9,
+                                   atol=1e-9 * float(np.max(np.abs(fast.x))))
+        np.testing.assert_allclose(fast.u, np.asarray(qp.us.value) * scale.u, rtol=1e-9,
+                                   atol=1e-9 * float(np.max(np.abs(fast.u))))
+        assert fast.cost == pytest.approx(float(qp.problem.value), rel=1e-9)
 
 
 def test_every_default_grid_point_solves_and_verifies(grid: Grid) -> None:
