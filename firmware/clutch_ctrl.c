@@ -616,24 +616,29 @@ static void tdc_period(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, int32_t ope
     uint32_t next = (up < CLUTCH_RATE_N) ? up : 0U;
     uint32_t held =
         ((uint32_t)c->gearbox_n < CLUTCH_RATE_N) ? ((uint32_t)c->gearbox_n + 1U) : CLUTCH_RATE_N;
+    uint8_t counted = ((uint32_t)c->can_counter <= CAN_COUNTER_MASK) ? 1U : 0U;
+    int32_t gamma_e_bar = can_torque(c);
     c->gearbox[h] = (int16_t)cf_sat32((int64_t)in->gearbox_speed, CLUTCH_GEARBOX_SPEED_RAW_MIN,
                                       CLUTCH_GEARBOX_SPEED_RAW_MAX);
     c->gearbox_head = (uint8_t)next;
     c->gearbox_n = (uint8_t)held;
-    clutch_friction_propagate(&c->fric, c->clutch_cmd, can_torque(c));
-    if (open_idle != 0) {
-        clutch_friction_reset(&c->fric, (int32_t)value * IN_SPEED_SCALE);
-        c->fric_value = value;
-    } else if (((uint32_t)c->can_counter <= CAN_COUNTER_MASK) && (moved > 1U)) {
-        clutch_friction_skip(&c->fric);
-        c->fric_value = value;
-    } else if (((uint32_t)c->can_counter <= CAN_COUNTER_MASK) && (moved == 1U) &&
-               (value != c->fric_value) &&
-               ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (planning != 0U))) {
-        clutch_friction_sample(&c->fric, (int32_t)value * IN_SPEED_SCALE);
+    if ((open_idle == 0) && (counted != 0U) && (moved == 1U) && (value != c->fric_value) &&
+        ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (planning != 0U))) {
+        /* The period, then the sample, in one pass. */
+        clutch_friction_propagate_sample(&c->fric, c->clutch_cmd, gamma_e_bar,
+                                         (int32_t)value * IN_SPEED_SCALE);
         c->fric_value = value;
     } else {
-        /* No new value, or one outside phases 1 and 2: the model alone. */
+        clutch_friction_propagate(&c->fric, c->clutch_cmd, gamma_e_bar);
+        if (open_idle != 0) {
+            clutch_friction_reset(&c->fric, (int32_t)value * IN_SPEED_SCALE);
+            c->fric_value = value;
+        } else if ((counted != 0U) && (moved > 1U)) {
+            clutch_friction_skip(&c->fric);
+            c->fric_value = value;
+        } else {
+            /* No new value, or one outside phases 1 and 2: the model alone. */
+        }
     }
     if (planning != 0U) {
         /* k_corr = 1 / f_hat meets each sample of phase 2 in its own period: the clutch's command

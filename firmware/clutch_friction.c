@@ -130,7 +130,17 @@ static int32_t friction_step(int32_t e, int32_t g, int32_t b)
     return (e >= 0) ? r : -r;
 }
 
-void clutch_friction_sample(clutch_friction_t *fr, int32_t omega_meas)
+/* The state a sample reads, each member within its range: f_hat, sum_u, sum_s, omega_hat, b_acc. */
+typedef struct {
+    int32_t f;
+    int32_t su;
+    int32_t ss;
+    int32_t w;
+    int32_t b;
+} fric_read_t;
+
+/* clutch_friction_sample() on the state now holds (each member clamped to its range). */
+static inline void sample(clutch_friction_t *fr, const fric_read_t *now, int32_t omega_meas)
 {
     /** K_w[m]: the speed gain of the m-th update since the reset, Q15. */
     static const int32_t fric_k_w[FRIC_GAINS] = { 32388, 29262, 27171, 22828, 20983, 19813, 17693,
@@ -139,16 +149,16 @@ void clutch_friction_sample(clutch_friction_t *fr, int32_t omega_meas)
     /** G[m] = -K_f[m] b: the friction gain of the m-th update, Q15 (f moves by G e / b). */
     static const int32_t fric_g_f[FRIC_GAINS] = { 31217, 23900, 16936, 12387, 10959, 7297, 5066,
                                                   5368,  4002,  3074,  2451,  2015,  1715, 1498 };
-    int32_t f = cf_sat32((int64_t)fr->f_hat, FRIC_F_MIN, FRIC_F_MAX);
-    int32_t su = cf_sat32((int64_t)fr->sum_u, -FRIC_SUM_U_MAX, FRIC_SUM_U_MAX);
-    int32_t ss = cf_sat32((int64_t)fr->sum_s, -FRIC_SUM_S_MAX, FRIC_SUM_S_MAX);
-    int32_t w = cf_sat32((int64_t)fr->omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX);
+    int32_t f = now->f;
+    int32_t su = now->su;
+    int32_t ss = now->ss;
+    int32_t w = now->w;
     /* The estimate at the sample's instant: the window's increments undone, f B back to Q19. */
     int32_t w_j_sum =
         (w - su) + (int32_t)cf_shr_rnd(cf_mul(f, ss), 14U); /* within int32: fric_omega_j */
     int32_t w_j = cf_sat32((int64_t)w_j_sum, SPEED_STATE_MIN, SPEED_STATE_MAX);
     int32_t e = cf_sat32((int64_t)omega_meas, SPEED_STATE_MIN, SPEED_STATE_MAX) - w_j;
-    int32_t b = cf_sat32((int64_t)fr->b_acc, -FRIC_B_CAP, FRIC_B_CAP) - ss;
+    int32_t b = now->b - ss;
     int32_t dw = e; /* nothing to say about f: take the speed */
     int32_t df = 0;
     uint32_t m;
@@ -165,6 +175,32 @@ void clutch_friction_sample(clutch_friction_t *fr, int32_t omega_meas)
                              SPEED_STATE_MAX);
     fr->b_acc = ss; /* S(now) - S(t_j) */
     fr->b_valid = 1U;
+}
+
+void clutch_friction_sample(clutch_friction_t *fr, int32_t omega_meas)
+{
+    fric_read_t now;
+    now.f = cf_sat32((int64_t)fr->f_hat, FRIC_F_MIN, FRIC_F_MAX);
+    now.su = cf_sat32((int64_t)fr->sum_u, -FRIC_SUM_U_MAX, FRIC_SUM_U_MAX);
+    now.ss = cf_sat32((int64_t)fr->sum_s, -FRIC_SUM_S_MAX, FRIC_SUM_S_MAX);
+    now.w = cf_sat32((int64_t)fr->omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX);
+    now.b = cf_sat32((int64_t)fr->b_acc, -FRIC_B_CAP, FRIC_B_CAP);
+    sample(fr, &now, omega_meas);
+}
+
+void clutch_friction_propagate_sample(clutch_friction_t *fr, int32_t command, int32_t gamma_e_bar,
+                                      int32_t omega_meas)
+{
+    fric_read_t now;
+    clutch_friction_propagate(fr, command, gamma_e_bar);
+    /* The members the period has just stored, each clamped to its range there; f_hat it only read.
+     */
+    now.f = cf_sat32((int64_t)fr->f_hat, FRIC_F_MIN, FRIC_F_MAX);
+    now.su = fr->sum_u;
+    now.ss = fr->sum_s;
+    now.w = fr->omega_hat;
+    now.b = fr->b_acc;
+    sample(fr, &now, omega_meas);
 }
 
 void clutch_friction_skip(clutch_friction_t *fr)

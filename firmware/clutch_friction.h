@@ -76,6 +76,17 @@ void clutch_friction_propagate(clutch_friction_t *fr, int32_t command, int32_t g
 void clutch_friction_sample(clutch_friction_t *fr, int32_t omega_meas);
 
 /**
+ * @brief clutch_friction_propagate() then clutch_friction_sample(), with the same result, in one
+ * pass: the sample takes the values the period has just stored instead of reading them back.
+ * @param[in,out] fr the observer state
+ * @param command clutch torque command of the period, int32_t Q21 [N m]
+ * @param gamma_e_bar engine torque estimate of the period, int32_t Q21 [N m]
+ * @param omega_meas the new CAN engine speed, int32_t Q19 [rad/s]
+ */
+void clutch_friction_propagate_sample(clutch_friction_t *fr, int32_t command, int32_t gamma_e_bar,
+                                      int32_t omega_meas);
+
+/**
  * @brief Frames were lost: the next value's TDC can lie anywhere in the unseen span, so it only
  * sets the speed and starts a new interval for f.
  * @param[in,out] fr the observer state

@@ -136,9 +136,9 @@ static void corner_weights(int32_t we, int32_t wc, int32_t w[4])
     w[3] = both;
 }
 
-/* CLUTCH_Y10 over the cell's corners, in the internal format Q19:
- * activation slip y10(Gamma_e0, dGamma_c). The four Q8 samples weighted Q14 sum to Q22, within
- * int32: four products of at most 2^14 2^15 = 2^29; the shift by 3 to Q19 is its one rounding. */
+/* CLUTCH_Y10 over the cell's corners, in the internal format Q19: activation slip y10(Gamma_e0,
+ * dGamma_c). The four Q8 samples weighted Q14 sum to Q22, within int32: four products of at most
+ * 2^14 2^15 = 2^29; the shift by 3 to Q19 is its one rounding. */
 static int32_t y10_at(uint32_t ie, uint32_t ic, const int32_t w[4])
 {
     int32_t s = (w[0] * (int32_t)CLUTCH_Y10[ie][ic]) + (w[1] * (int32_t)CLUTCH_Y10[ie][ic + 1U]) +
@@ -147,28 +147,56 @@ static int32_t y10_at(uint32_t ie, uint32_t ic, const int32_t w[4])
     return cf_shr_rnd32(s, 3U);
 }
 
-/* CLUTCH_GAMMA_C_OPT over the cell's corners at time sample it, in the internal format Q21:
- * optimal clutch torque Gamma_c*(t). The four Q7 samples weighted Q14 sum to Q21, within int32:
- * four products of at most 2^14 2^15 = 2^29, the internal format itself: no rounding. */
-static int32_t gamma_c_opt_at(uint32_t ie, uint32_t ic, uint32_t it, const int32_t w[4])
+/* CLUTCH_GAMMA_C_OPT of the cell (ie, ic) at the time position (it, wt), in the internal format
+ * Q21: optimal clutch torque Gamma_c*(t). At each of the time samples it and it + 1 the bilinear
+ * over the corners, then cf_lerp() between them; past t_{N-1} the upper value is end, the state at
+ * t_s. The four Q7 samples weighted Q14 sum to Q21, within int32: four products of at most 2^14
+ * 2^15 = 2^29, the internal format itself: no rounding. The four corners' rows are located once for
+ * both time samples (the index arithmetic of the four corners is most of a corner sum's cost). */
+static int32_t gamma_c_opt_lerp(uint32_t ie, uint32_t ic, uint32_t it, int32_t wt,
+                                const int32_t w[4], int32_t end)
 {
-    int32_t s = (w[0] * (int32_t)CLUTCH_GAMMA_C_OPT[ie][ic][it]) +
-                (w[1] * (int32_t)CLUTCH_GAMMA_C_OPT[ie][ic + 1U][it]) +
-                (w[2] * (int32_t)CLUTCH_GAMMA_C_OPT[ie + 1U][ic][it]) +
-                (w[3] * (int32_t)CLUTCH_GAMMA_C_OPT[ie + 1U][ic + 1U][it]);
-    return s;
+    const int16_t *row0 = CLUTCH_GAMMA_C_OPT[ie][ic];
+    const int16_t *row1 = CLUTCH_GAMMA_C_OPT[ie][ic + 1U];
+    const int16_t *row2 = CLUTCH_GAMMA_C_OPT[ie + 1U][ic];
+    const int16_t *row3 = CLUTCH_GAMMA_C_OPT[ie + 1U][ic + 1U];
+    uint32_t iu = it + 1U;
+    int32_t s = (w[0] * (int32_t)row0[it]) + (w[1] * (int32_t)row1[it]) +
+                (w[2] * (int32_t)row2[it]) + (w[3] * (int32_t)row3[it]);
+    int32_t lo = s;
+    int32_t up = end;
+    if (iu < CLUTCH_NT) {
+        s = (w[0] * (int32_t)row0[iu]) + (w[1] * (int32_t)row1[iu]) + (w[2] * (int32_t)row2[iu]) +
+            (w[3] * (int32_t)row3[iu]);
+        up = s;
+    }
+    return cf_lerp(lo, up, wt);
 }
 
-/* CLUTCH_Y1_OPT over the cell's corners at time sample it, in the internal format Q19:
- * optimal slip y1*(t). The four Q8 samples weighted Q14 sum to Q22, within int32: four products of
- * at most 2^14 2^15 = 2^29; the shift by 3 to Q19 is its one rounding. */
-static int32_t y1_opt_at(uint32_t ie, uint32_t ic, uint32_t it, const int32_t w[4])
+/* CLUTCH_Y1_OPT of the cell (ie, ic) at the time position (it, wt), in the internal format
+ * Q19: optimal slip y1*(t). At each of the time samples it and it + 1 the bilinear over the
+ * corners, then cf_lerp() between them; past t_{N-1} the upper value is end, the state at t_s.
+ * The four Q8 samples weighted Q14 sum to Q22, within int32: four products of at most 2^14 2^15 =
+ * 2^29; the shift by 3 to Q19 is its one rounding. The four corners' rows are located once for both
+ * time samples (the index arithmetic of the four corners is most of a corner sum's cost). */
+static int32_t y1_opt_lerp(uint32_t ie, uint32_t ic, uint32_t it, int32_t wt, const int32_t w[4],
+                           int32_t end)
 {
-    int32_t s = (w[0] * (int32_t)CLUTCH_Y1_OPT[ie][ic][it]) +
-                (w[1] * (int32_t)CLUTCH_Y1_OPT[ie][ic + 1U][it]) +
-                (w[2] * (int32_t)CLUTCH_Y1_OPT[ie + 1U][ic][it]) +
-                (w[3] * (int32_t)CLUTCH_Y1_OPT[ie + 1U][ic + 1U][it]);
-    return cf_shr_rnd32(s, 3U);
+    const int16_t *row0 = CLUTCH_Y1_OPT[ie][ic];
+    const int16_t *row1 = CLUTCH_Y1_OPT[ie][ic + 1U];
+    const int16_t *row2 = CLUTCH_Y1_OPT[ie + 1U][ic];
+    const int16_t *row3 = CLUTCH_Y1_OPT[ie + 1U][ic + 1U];
+    uint32_t iu = it + 1U;
+    int32_t s = (w[0] * (int32_t)row0[it]) + (w[1] * (int32_t)row1[it]) +
+                (w[2] * (int32_t)row2[it]) + (w[3] * (int32_t)row3[it]);
+    int32_t lo = cf_shr_rnd32(s, 3U);
+    int32_t up = end;
+    if (iu < CLUTCH_NT) {
+        s = (w[0] * (int32_t)row0[iu]) + (w[1] * (int32_t)row1[iu]) + (w[2] * (int32_t)row2[iu]) +
+            (w[3] * (int32_t)row3[iu]);
+        up = cf_shr_rnd32(s, 3U);
+    }
+    return cf_lerp(lo, up, wt);
 }
 
 int32_t clutch_interp_y10(const clutch_cell_t *cell)
@@ -194,23 +222,13 @@ static void traj_pos(const clutch_cell_t *cell, uint16_t itc, int32_t wtc, uint1
     int32_t wc;
     int32_t w[4];
     /* Past t_{N-1} the upper sample is t_s's, the equilibrium (3): Gamma_cf and zero slip. The time
-     * cells themselves are at most t_{N-1} (time_pos() clamps them). */
-    uint32_t c_up = (uint32_t)itc + 1U;
-    uint32_t y_up = (uint32_t)ity + 1U;
-    /* Gamma_cf in the internal format of Gamma_c* (the torque format), clamped to the grid. */
+     * cells themselves are at most t_{N-1} (time_pos() clamps them). Gamma_cf in the internal
+     * format of Gamma_c* (the torque format), clamped to the grid. */
     int32_t gcf = clamp32(cell->gcf, GCF_MIN, GCF_MAX);
-    int32_t g_up = gcf;
-    int32_t y1_up = 0;
     safe_cell(cell, &ie, &ic, &we, &wc);
     corner_weights(we, wc, w);
-    if (c_up < CLUTCH_NT) {
-        g_up = gamma_c_opt_at(ie, ic, c_up, w);
-    }
-    if (y_up < CLUTCH_NT) {
-        y1_up = y1_opt_at(ie, ic, y_up, w);
-    }
-    *gamma_c_ref = cf_lerp(gamma_c_opt_at(ie, ic, itc, w), g_up, wtc);
-    *y1_ref = cf_lerp(y1_opt_at(ie, ic, ity, w), y1_up, wty);
+    *gamma_c_ref = gamma_c_opt_lerp(ie, ic, itc, wtc, w, gcf);
+    *y1_ref = y1_opt_lerp(ie, ic, ity, wty, w, 0);
 }
 
 void clutch_interp_traj(const clutch_cell_t *cell, uint16_t k, int32_t *gamma_c_ref,

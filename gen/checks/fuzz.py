@@ -61,9 +61,9 @@ def seed_inputs() -> dict[str, bytes]:
     rng = random.Random(6)
     rnd = bytes(rng.randrange(256) for _ in range(160))
     blocks = b"".join(bytes([10, k]) + bytes(rng.randrange(256) for _ in range(26)) for k in range(8))
-    # The friction block alone (block 6), each of its four calls on a state of random bytes.
+    # The friction block alone (block 6), each of its five calls on a state of random bytes.
     friction = {f"friction_block_{name}": b"\0" + bytes([10, 6, op]) + bytes(rng.randrange(256) for _ in range(240))
-                for op, name in enumerate(("reset", "propagate", "sample", "skip"))}
+                for op, name in enumerate(("reset", "propagate", "sample", "skip", "propagate_sample"))}
     all_in = bytes([0]) + _i16(16384) + _i16(9000) + _i16(8000) + _i16(0) + bytes([200])
     return {
         "launch": b"\0" + op_launch(),

@@ -120,16 +120,19 @@ def replay_trace(lines: Iterator[str], tw: Twin, *, max_steps: int | None = None
 
 def _block(tw: Twin, tag: str, a: list[int], lengths: dict[str, int]) -> list[int]:
     if tag == "BF":
-        fr = unflatten(Friction, a[3:], lengths)
-        op, x, y = a[0], a[1], a[2]
+        fr = unflatten(Friction, a[4:], lengths)
+        op, x, y, z = a[0], a[1], a[2], a[3]
         if op == 0:
             tw.fr.reset(fr, x)
         elif op == 1:
             tw.fr.propagate(fr, x, y)
         elif op == 2:
             tw.fr.sample(fr, x)
-        else:
+        elif op == 3:
             tw.fr.skip(fr)
+        else:  # clutch_friction_propagate_sample: the two calls in one
+            tw.fr.propagate(fr, x, y)
+            tw.fr.sample(fr, z)
         return flatten(fr)
     if tag == "BC":
         return flatten(tw.interp_cell(a[0], a[1]))

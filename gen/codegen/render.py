@@ -137,7 +137,8 @@ RANGE_BLOCKS = {
     "observer": "clutch_observer.c: clutch_observer_step",
     "predictor": "clutch_predictor.c: clutch_predict",
     "stab": "clutch_stab.c: clutch_stab",
-    "friction": "clutch_friction.c: clutch_friction_propagate, clutch_friction_sample",
+    "friction": "clutch_friction.c: clutch_friction_propagate, clutch_friction_sample (and the two in one, "
+                "clutch_friction_propagate_sample)",
     "ctrl": "clutch_ctrl.c: clutch_ctrl_step and its phases",
 }
 

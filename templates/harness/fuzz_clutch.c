@@ -517,36 +517,39 @@ static void trace_friction(const clutch_friction_t *tr_p)
 }
 
 /* One call of the friction block (TDC strategy) on a state of arbitrary bytes: restart, one period's
- * propagation, a sample or a skip. Every member it writes must then lie within its declared range
+ * propagation, a sample, a skip, or a propagation and a sample in one call. Every member it writes must then lie within its declared range
  * (clutch_ranges.md, block friction): it clamps what it reads, so no stored value can carry it out.
  * The replay compares every member with the twin's (f_hat's clamp to its range among them). */
 static void friction_call(rd_t *r)
 {
     clutch_friction_t fr;
-    uint8_t op = (uint8_t)(rd_u8(r) % 4U);
+    uint8_t op = (uint8_t)(rd_u8(r) % 5U);
     int32_t a;
     int32_t b;
+    int32_t w;
     rd_bytes(r, &fr, sizeof fr);
     a = rd_i32(r);
     b = rd_i32(r);
-    TRACE("BF %u %ld %ld", (unsigned)op, (long)a, (long)b);
+    w = rd_i32(r);
+    TRACE("BF %u %ld %ld %ld", (unsigned)op, (long)a, (long)b, (long)w);
     trace_friction(&fr);
     switch (op) {
     case 0: clutch_friction_reset(&fr, a); break;
     case 1: clutch_friction_propagate(&fr, a, b); break;
     case 2: clutch_friction_sample(&fr, a); break;
-    default: clutch_friction_skip(&fr); break;
+    case 3: clutch_friction_skip(&fr); break;
+    default: clutch_friction_propagate_sample(&fr, a, b, w); break;
     }
     TRACE(" :");
     trace_friction(&fr);
     TRACE("\n");
-    if (op <= 1U && fr.head >= CLUTCH_FRIC_N) {
+    if ((op <= 1U || op == 4U) && fr.head >= CLUTCH_FRIC_N) {
         fail("friction: window head outside the window", fr.head);
     }
-    if (op <= 2U && (fr.omega_hat < SPEED_STATE_MIN || fr.omega_hat > SPEED_STATE_MAX)) {
+    if ((op <= 2U || op == 4U) && (fr.omega_hat < SPEED_STATE_MIN || fr.omega_hat > SPEED_STATE_MAX)) {
         fail("friction: speed estimate outside the speed state's range", fr.omega_hat);
     }
-    if (op <= 1U && (fr.a_hat < 0 || fr.a_hat > TORQUE_STATE_MAX)) {
+    if ((op <= 1U || op == 4U) && (fr.a_hat < 0 || fr.a_hat > TORQUE_STATE_MAX)) {
         fail("friction: actuator estimate outside 0 .. the torque state's bound", fr.a_hat);
     }
 }

@@ -102,6 +102,11 @@ int main(void)
     arbitrary(&fr, sizeof fr);
     clutch_friction_sample(&fr, any32());
     arbitrary(&fr, sizeof fr);
+    clutch_friction_propagate_sample(&fr, any32(), any32(), any32());
+    if (fr.head >= CLUTCH_FRIC_N) {
+        prove_fail();
+    }
+    arbitrary(&fr, sizeof fr);
     clutch_friction_skip(&fr);
     clutch_friction_reset(&fr, any32());
     arbitrary(&obs, sizeof obs);

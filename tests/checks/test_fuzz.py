@@ -112,10 +112,10 @@ def test_fuzz_corpus_is_bit_exact_with_the_twin_and_stays_in_the_declared_ranges
               f"{rep.state_checks} state checks, {rep.inputs} inputs\n{probe.table()}")
         assert not rep.mismatches, "\n".join(rep.mismatches)
         assert rep.steps >= 50_000 and rep.block_calls > 0
-        # The friction block alone from arbitrary bytes: each of its four calls (restart, propagation, sample,
-        # skip) among them (the seeds hold one of each).
+        # The friction block alone from arbitrary bytes: each of its five calls (restart, propagation, sample,
+        # skip, propagation and sample in one) among them (the seeds hold one of each).
         text = trace.read_text()
-        assert all(f"\nBF {op} " in text for op in range(4)), strategy
+        assert all(f"\nBF {op} " in text for op in range(5)), strategy
         state_checks += rep.state_checks
         assert not probe.violations(), "\n".join(probe.violations())
         assert not {u for u in probe.unknown if u.startswith("gain")}, \

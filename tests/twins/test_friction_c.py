@@ -57,7 +57,8 @@ def _same(c: Any, t: Friction) -> bool:
 
 
 OPS = st.one_of(st.tuples(st.just("propagate"), I32, I32), st.tuples(st.just("sample"), I32),
-                st.tuples(st.just("skip")), st.tuples(st.just("reset"), I32))
+                st.tuples(st.just("skip")), st.tuples(st.just("reset"), I32),
+                st.tuples(st.just("propagate_sample"), I32, I32, I32))
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -75,6 +76,11 @@ def test_the_block_is_bit_exact_from_any_state(block: Block, data: st.DataObject
         elif op[0] == "skip":
             lib.clutch_friction_skip(c)
             tw.skip(t)
+        elif op[0] == "propagate_sample":
+            # The period and the sample in one pass: what the two calls, in this order, do.
+            lib.clutch_friction_propagate_sample(c, op[1], op[2], op[3])
+            tw.propagate(t, op[1], op[2])
+            tw.sample(t, op[3])
         else:
             lib.clutch_friction_reset(c, op[1])
             tw.reset(t, op[1])
