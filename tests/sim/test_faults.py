@@ -1,9 +1,9 @@
 """Faults in closed loop (robustness issue): the generated C on the simulated car never loses a launch.
 
 Each fault runs on the plant of gen/sim/plant.py with the CAN view of gen/sim/can.py and
-the C controller through cffi. A launch must lock up without stall, or fall
-back to the documented conventional strategy (phase 4 of interface.json) and
-then lock up; the clutch command must never run away or keep oscillating.
+the C controller through cffi, once with each of its strategies (controller.strategy: the paper's and
+the TDC one). A launch must lock up without stall, or fall back to the documented conventional strategy
+(phase 4 of interface.json) and then lock up; the clutch command must never run away or keep oscillating.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import pytest
 from helpers.fwfixtures import Built, build_firmware
 
 from gen.codegen.fixedpoint import q
+from gen.codegen.friction_spec import STRATEGIES
 from gen.config import Vehicle, load_vehicle, with_overrides
 from gen.sim.hil import CController
 from gen.sim.simulate import SCENARIOS, fleet_of, simulate
@@ -45,20 +46,29 @@ FAULTS = {
 }
 
 
-@pytest.fixture(scope="module")
-def runs(fw_default: Built) -> tuple[Any, list[str]]:
-    """One vectorised run: a car per fault, traces recorded."""
+#: What a fault run holds: the results, the fault names in fleet order, and the firmware.
+Runs = tuple[Any, list[str], Built]
+
+
+@pytest.fixture(scope="module", params=STRATEGIES)
+def runs(request: pytest.FixtureRequest, fw_root: Path) -> Runs:
+    """One vectorised run per strategy: a car per fault, traces recorded."""
+    b = build_firmware(fw_root, with_overrides(VEH, "controller", strategy=request.param))
     names = list(FAULTS)
-    ctrl = CController(fw_default.path, fw_default.spec, build_dir=fw_default.path.parent / "build")
+    ctrl = CController(b.path, b.spec, build_dir=b.path.parent / "build")
     res = simulate(ctrl, VEH, fleet_of(VEH, [FAULTS[n] for n in names]), duration=8.0, record=True)
-    return res, names
+    return res, names, b
+
+
+def _strategy(runs: Runs) -> str:
+    return str(runs[2].fw.vehicle.controller.strategy)
 
 
 WEAK = [n for n in FAULTS if n.startswith("friction_x0.4")]
 
 
 @pytest.mark.parametrize("name", WEAK)
-def test_a_clutch_too_weak_for_the_open_loop_times_out_into_the_fallback(runs: tuple[Any, list[str]],
+def test_a_clutch_too_weak_for_the_open_loop_times_out_into_the_fallback(runs: Runs,
                                                                          name: str) -> None:
     """The open loop asks the engine for Gamma_e and the clutch for Gamma_c,target (the launch tables at the
     pedal). With friction 0.4 x the calibrated one the clutch then transmits 0.4 Gamma_c,target, less than
@@ -83,14 +93,14 @@ def _phase_sequence(phases: np.ndarray) -> list[int]:
     return [int(p) for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
 
 
-def _car(runs: tuple[Any, list[str]], name: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    res, names = runs
+def _car(runs: Runs, name: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    res, names, _ = runs
     i = names.index(name)
     return res.metrics.car(i), res.trace.car(i)
 
 
 @pytest.mark.parametrize("name", list(FAULTS))
-def test_fault_never_loses_the_launch(runs: tuple[Any, list[str]], name: str) -> None:
+def test_fault_never_loses_the_launch(runs: Runs, name: str) -> None:
     m, tr = _car(runs, name)
     assert not m["stalled"] and m["locked"], m
     phases = tr["phase"].astype(int)
@@ -105,7 +115,7 @@ def test_fault_never_loses_the_launch(runs: tuple[Any, list[str]], name: str) ->
 
 
 @pytest.mark.parametrize("name", list(FAULTS))
-def test_clutch_command_never_runs_away_nor_keeps_oscillating(runs: tuple[Any, list[str]], name: str) -> None:
+def test_clutch_command_never_runs_away_nor_keeps_oscillating(runs: Runs, name: str) -> None:
     _, tr = _car(runs, name)
     cmd, phase = tr["clutch_cmd"], tr["phase"].astype(int)
     T = VEH.controller.period
@@ -113,13 +123,20 @@ def test_clutch_command_never_runs_away_nor_keeps_oscillating(runs: tuple[Any, l
     assert cmd.min() >= 0.0 and cmd.max() <= VEH.controller.clamp_torque
     per_task = np.diff(cmd[:: round(T / VEH.plant.step)])
     ph_task = phase[:: round(T / VEH.plant.step)][1:]
-    # Open loop and fallback move the clutch at the launch rate at most; phase 3 closes monotonically
-    # at the close rate: a runaway command would break one of these.
+    # Open loop and fallback move the clutch at the launch rate at most; phase 3 at the close rate: a
+    # runaway command would break one of these.
     for ph, rate in ((1, VEH.launch.clutch_rate), (4, VEH.launch.clutch_rate)):
         if np.any(ph_task == ph):
             assert np.max(np.abs(per_task[ph_task == ph])) <= rate * T + lsb
-    locked = per_task[ph_task == 3]
-    assert np.all(locked >= -lsb) and np.max(locked) <= VEH.controller.close_rate * T + lsb
+    in_3 = np.flatnonzero(ph_task == 3)
+    locked = per_task[in_3]
+    assert np.max(np.abs(locked)) <= VEH.controller.close_rate * T + lsb
+    # The paper's phase 3 only closes. The TDC strategy's starts with its gentle close, whose lock ramp
+    # J_s (a_lock^2 - v^2) / (2 T y) may open the clutch (down to the torque a locked driveline carries),
+    # for GENTLE_STEPS periods at most; from then on phase 3 only closes.
+    gentle = runs[2].spec["consts"]["GENTLE_STEPS"]["value"] if _strategy(runs) == "tdc" else 0
+    opening = in_3[locked < -lsb]
+    assert np.all(opening < in_3[0] + gentle), (name, opening[:3], in_3[0], gentle)
     # Once the optimal phase is over nothing oscillates: the locked phase is monotone (above), and the
     # last 0.5 s of the run hold a constant command.
     tail = cmd[-round(0.5 / VEH.plant.step):]
@@ -140,7 +157,7 @@ def swings(x: np.ndarray, h: float) -> int:
 
 
 @pytest.mark.parametrize("name", list(FAULTS))
-def test_no_oscillation_of_the_clutch_command_in_the_optimal_phase(runs: tuple[Any, list[str]], name: str) -> None:
+def test_no_oscillation_of_the_clutch_command_in_the_optimal_phase(runs: Runs, name: str) -> None:
     """The optimal trajectory is monotone (u <= 0) and the stabiliser a first-order loop with T_cl = 0.1 s,
     whose closed loop cannot follow much above 1 / (2 pi T_cl) = 1.6 Hz: in the 0.6 s phase a genuine
     correction reverses the command a couple of times. An oscillation at a driveline mode (3.4 or 8.9 Hz)
@@ -152,7 +169,7 @@ def test_no_oscillation_of_the_clutch_command_in_the_optimal_phase(runs: tuple[A
         assert swings(cmd[phase == 2], VEH.stabiliser.limit / 4) < 5
 
 
-def test_frozen_speed_window_falls_in_the_optimal_phase_then_times_out(runs: tuple[Any, list[str]]) -> None:
+def test_frozen_speed_window_falls_in_the_optimal_phase_then_times_out(runs: Runs) -> None:
     """The 200 ms freeze must hit phase 2, else the scenario would not test what it claims; it is longer
     than can.timeout, so from can.timeout after the last frame received the controller is in phase 4."""
     _, tr = _car(runs, "speed_frozen_200ms_phase2")
@@ -183,7 +200,7 @@ def _fastest_rate_step() -> float:
 
 
 @pytest.mark.parametrize("name", ["speed_frozen_200ms_phase2", "frames_stop_1s_phase1"])
-def test_a_can_timeout_moves_the_clutch_at_a_configured_rate_never_in_a_step(runs: tuple[Any, list[str]],
+def test_a_can_timeout_moves_the_clutch_at_a_configured_rate_never_in_a_step(runs: Runs,
                                                                            name: str) -> None:
     """From the loss of the frames to the end of the run, including the switch out of phase 2 and the
     return of the frames, the command moves by at most the fastest configured rate times the period; with
@@ -193,6 +210,11 @@ def test_a_can_timeout_moves_the_clutch_at_a_configured_rate_never_in_a_step(run
     cmd, req, phase = _per_task(tr, "clutch_cmd"), _per_task(tr, "engine_cmd"), _per_task(tr, "phase")
     start = FAULTS[name].frames_lost[0] + VEH.can.delay  # no frame reaches the gearbox unit from here [s]
     after = t[1:] >= start
+    if _strategy(runs) == "tdc" and np.any(phase == 2):
+        # The TDC strategy's first trajectory period (the one after the switch, which keeps the open loop's
+        # command) takes the plan tau_a ahead: the command drops by the actuator lag's lead of the ramp, a
+        # step of the command that the clutch torque follows through the lag. Not a reaction to the loss.
+        after[int(np.argmax(phase == 2))] = False
     assert np.max(np.abs(np.diff(cmd))[after]) <= _fastest_rate_step()
     # The timeout itself: can.timeout after the last frame, phase 4.
     last = start - VEH.can.period
