@@ -226,11 +226,13 @@ def test_a_can_timeout_moves_the_clutch_at_a_configured_rate_never_in_a_step(run
     assert np.all(np.abs(cmd[stale] - VEH.controller.fallback_ratio * req[stale]) <= 2.0**-6)
 
 
-def test_frames_that_never_return_end_the_launch_safely(fw_default: Built) -> None:
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_frames_that_never_return_end_the_launch_safely(fw_root: Path, strategy: str) -> None:
     """Frames lost for good from inside phase 2: the controller stays in phase 4 with the clutch at
     fallback_ratio x the engine request, below the engine's torque, so the engine never stalls; no step."""
+    b = build_firmware(fw_root, with_overrides(VEH, "controller", strategy=strategy))
     sc = replace(BASE, name="frames_stop_forever", frames_lost=(0.50, 100.0))
-    ctrl = CController(fw_default.path, fw_default.spec, build_dir=fw_default.path.parent / "build")
+    ctrl = CController(b.path, b.spec, build_dir=b.path.parent / "build")
     res = simulate(ctrl, VEH, fleet_of(VEH, [sc]), duration=6.0, record=True, stop_when_settled=False)
     m, tr = res.metrics.car(0), res.trace.car(0)
     assert not m["stalled"] and m["min_engine_speed"] > VEH.plant.stall_speed
