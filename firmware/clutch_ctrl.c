@@ -230,7 +230,7 @@ static launch_pos_t launch_pos(int32_t pedal)
 
 /* Piecewise-linear table y (Q21) over the pedal axis, constant beyond its end breakpoints,
  * saturated to 0 .. ENGINE_CMD_MAX (the calibration limits of both tables). */
-static int32_t launch_at(const launch_pos_t *p, const int32_t y[])
+static inline int32_t launch_at(const launch_pos_t *p, const int32_t y[])
 {
     return cf_sat32((int64_t)cf_lerp(y[p->i], y[p->j], p->w), 0, ENGINE_CMD_MAX);
 }
@@ -464,20 +464,17 @@ static void activate(clutch_ctrl_t *c, int32_t gamma_e0, const clutch_cell_t *ce
 }
 
 /* y1 is the paper's slip and y1_fric the friction observer's: the TDC strategy plans from the
- * latter. */
+ * latter. gamma_c_plan is the clutch torque the switch plans from, internal torque format: the
+ * paper's observer's Gamma_c_hat(t - tau_0), or the TDC strategy's f_hat a_hat now. */
 static void step_open_loop(clutch_ctrl_t *c, int32_t pedal, int32_t y1_paper, int32_t y1_fric,
-                           int32_t omega_pred)
+                           int32_t omega_pred, int32_t gamma_c_plan)
 {
     launch_pos_t lp = launch_pos(pedal); /* one look-up of the axis for both tables */
     int32_t gamma_e = launch_at(&lp, clutch_cal.launch_engine);
     int32_t target = launch_at(&lp, clutch_cal.launch_clutch);
     int32_t tdc = is_tdc(c);
     int32_t y1 = (tdc != 0) ? y1_fric : y1_paper;
-    /* The clutch torque the switch plans from: the observer's Gamma_c_hat(t - tau_0), or f_hat
-     * a_hat now. */
-    int32_t gamma_c_hat =
-        (tdc != 0) ? fric_torque(c)
-                   : cf_sat32((int64_t)c->obs.gamma_c_hat, TORQUE_STATE_MIN, TORQUE_STATE_MAX);
+    int32_t gamma_c_hat = cf_sat32((int64_t)gamma_c_plan, TORQUE_STATE_MIN, TORQUE_STATE_MAX);
     /* dGamma_c = Gamma_c_hat - Gamma_cf(Gamma_e), Gamma_cf a gain of Gamma_e. */
     int32_t dg = gamma_c_hat - (int32_t)cf_gain(gamma_e, CF_RATIO, CF_RATIO_SHIFT);
     clutch_cell_t cell;
@@ -551,7 +548,8 @@ static void step_idle(clutch_ctrl_t *c, int32_t pedal, int32_t y1, int32_t y1_fr
             lp = launch_pos(pedal);
             step_fallback(c, pedal, &lp, y1, omega_pred); /* no engine speed: the no-stall branch */
         } else {
-            step_open_loop(c, pedal, y1, y1_fric, omega_pred);
+            step_open_loop(c, pedal, y1, y1_fric, omega_pred,
+                           (is_tdc(c) != 0) ? fric_torque(c) : c->obs.gamma_c_hat);
         }
     } else {
         c->phase = CLUTCH_PHASE_IDLE;
@@ -658,6 +656,7 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
     int32_t omega_pred;
     int32_t y1;
     int32_t y1_fric;
+    int32_t omega_fric;
     launch_pos_t lp;
     /* Idle with the clutch open: the clutch torque is known to be zero and the engine speed is the
      * measurement, so the observers start every launch from them; the launch takes its strategy
@@ -672,6 +671,8 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
     if (tdc != 0) {
         tdc_period(c, in, open_idle);
     }
+    /* The friction observer's speed: nothing below writes that observer. */
+    omega_fric = cf_sat32((int64_t)c->fric.omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX);
     /* The engine's values are those of the last fresh frame (the alive counter moved). */
     can_receive(c, in);
     omega_bar = input(c->can_speed, CLUTCH_ENGINE_SPEED_CAN_RAW_MIN,
@@ -694,7 +695,7 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
          * measurement and zero. */
         c->obs.omega_hat = omega_bar;
         c->obs.gamma_c_hat = fric_torque(c);
-        omega_pred = cf_sat32((int64_t)c->fric.omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX);
+        omega_pred = omega_fric;
     } else {
         clutch_observer_step(&c->obs, omega_bar, gamma_e_bar);
         omega_pred = clutch_predict(&c->obs, gamma_e_bar);
@@ -705,7 +706,7 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
      * by the paper's strategy, which reads y1). */
     y1_fric = y1;
     if (tdc != 0) {
-        y1_fric = cf_sat32((int64_t)c->fric.omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX) - omega_g;
+        y1_fric = omega_fric - omega_g;
     }
     c->clutch_cmd = cf_sat32((int64_t)c->clutch_cmd, 0, clutch_cal.clamp_torque);
     c->engine_cmd = cf_sat32((int64_t)c->engine_cmd, 0, ENGINE_CMD_MAX);
@@ -718,7 +719,8 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
             lp = launch_pos(pedal);
             step_fallback(c, pedal, &lp, y1, omega_pred); /* no engine speed: the no-stall branch */
         } else {
-            step_open_loop(c, pedal, y1, y1_fric, omega_pred);
+            /* The TDC strategy's phase 1 holds the paper's observer at f_hat a_hat (above). */
+            step_open_loop(c, pedal, y1, y1_fric, omega_pred, c->obs.gamma_c_hat);
         }
         break;
     case CLUTCH_PHASE_OPTIMAL:
@@ -755,7 +757,7 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
                                     CLUTCH_ENGINE_TORQUE_CMD_RAW_MAX, OUT_TORQUE_SHIFT);
     if (fric_phase(tdc, c->phase) != 0) {
         /* The estimate the slip of these phases is made of. */
-        omega_pred = cf_sat32((int64_t)c->fric.omega_hat, SPEED_STATE_MIN, SPEED_STATE_MAX);
+        omega_pred = omega_fric;
     }
     out->engine_speed_pred = output(omega_pred, CLUTCH_ENGINE_SPEED_PRED_RAW_MIN,
                                     CLUTCH_ENGINE_SPEED_PRED_RAW_MAX, OUT_SPEED_SHIFT);
