@@ -37,5 +37,5 @@ CLUTCH_CAL_SECTION const clutch_cal_t clutch_cal = {
     .open_loop_timeout = 600U,
     .can_timeout = 20U,
     .abort_step = 2621440,
-    .strategy = 0U,
+    .strategy = 1U,
 };

@@ -29,7 +29,7 @@
  *   5 aborted    after clutch_ctrl_abort(): the clutch opens at 250.0 N m/s, no engine
  *                request, until clutch_ctrl_init().
  *
- * Strategy (paper in this calibration; clutch_cal.strategy, taken at the start of each launch):
+ * Strategy (tdc in this calibration; clutch_cal.strategy, taken at the start of each launch):
  *   paper  the controller above as the paper prints it.
  *   tdc    the same phases with the TDC friction observer (clutch_friction.h) in
  *          phases 1 and 2: the slip is its current engine speed less the gearbox

@@ -20,8 +20,14 @@ def fw_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def fw_default(fw_root: Path) -> Built:
-    """The reference vehicle's firmware (full tables, 16-bit)."""
+    """The reference vehicle's firmware (full tables, 16-bit, the default strategy)."""
     return build_firmware(fw_root)
+
+
+@pytest.fixture(scope="session")
+def fw_paper(fw_root: Path) -> Built:
+    """The reference vehicle's firmware with the paper's strategy as its calibration (controller.strategy)."""
+    return build_firmware(fw_root, with_overrides(load_vehicle(), "controller", strategy="paper"))
 
 
 @pytest.fixture(scope="session")

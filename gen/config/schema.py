@@ -90,9 +90,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                           "released over 0.32 s, longer than the locked shuffle period", "pos"),
         "speed_max": Key("float", 800.0, "rad/s", "largest engine or gearbox speed the interface carries", "pos"),
         "torque_max": Key("float", 250.0, "N m", "largest engine or clutch torque the interface carries", "pos"),
-        "strategy": Key("choice", "paper", "", "the controller a launch runs: 'paper' as the paper prints it, or "
-                        "'tdc' with a friction observer of the engine's top-dead-centre speed samples and a "
-                        "gentle close to lock-up; also calibratable (clutch_cal.strategy)",
+        "strategy": Key("choice", "tdc", "", "the controller a launch runs: 'tdc' with a friction observer of the "
+                        "engine's top-dead-centre speed samples and a gentle close to lock-up, or 'paper' as the "
+                        "paper prints it; also calibratable (clutch_cal.strategy)",
                         choices=("paper", "tdc")),
     },
     "launch": {

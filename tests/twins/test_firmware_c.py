@@ -349,8 +349,10 @@ def _held(b: Built, n: int, pedal: float, w_e: float, w_g: float, torque: float 
                              "gearbox_speed": raw_of(b, "gearbox_speed", w_g)}] * n)
 
 
-def test_fallback_on_the_stall_guard_and_on_the_open_loop_timeout(fw_default: Built) -> None:
-    b = fw_default
+def test_fallback_on_the_stall_guard_and_on_the_open_loop_timeout(fw_paper: Built) -> None:
+    """With the paper's strategy, whose slip is the observer's on the CAN speed held here; the TDC strategy
+    would run its model between samples that a held speed never gives (tests/twins/test_tdc_c.py)."""
+    b = fw_paper
     d, T = b.spec["design"], b.spec["period_s"]
     lsb = b.spec["outputs"][0]["lsb"]
     # Engine speed under the stall guard during the open loop: phase 4 at once, and the clutch torque

@@ -6,7 +6,8 @@ and the twin from that state, and checks the phase both take against the
 rule the firmware documents: the launch starts at pedal >= pedal_on; the
 optimal phase starts when y1 <= y10(Gamma_e, dGamma_c); the fallback when
 the predicted engine speed is below the stall guard; k_corr = command /
-estimate, limited to [k_corr_min, k_corr_max].
+estimate, limited to [k_corr_min, k_corr_max]. These run with the paper's strategy (its observer's slip);
+the TDC strategy's own comparisons follow them.
 """
 
 from __future__ import annotations
@@ -113,8 +114,8 @@ def _on_grid(b: Built, s: Ctrl, inp: dict[str, int]) -> tuple[Ctrl, int]:
 
 
 @pytest.mark.parametrize("offset,started", [(0, True), (-1, False), (1, True)])
-def test_launch_starts_at_pedal_on(fw_default: Built, offset: int, started: bool) -> None:
-    b = fw_default
+def test_launch_starts_at_pedal_on(fw_paper: Built, offset: int, started: bool) -> None:
+    b = fw_paper
     s = b.twin.ctrl_init()
     pedal = _c(b, "PEDAL_ON") + offset
     inp = {"pedal": pedal, "engine_speed_can": 2688, "engine_torque_can": 0, "gearbox_speed": 0}
@@ -123,9 +124,9 @@ def test_launch_starts_at_pedal_on(fw_default: Built, offset: int, started: bool
 
 
 @pytest.mark.parametrize("delta,switched", [(0, True), (1, False), (-1, True)])
-def test_optimal_phase_starts_at_y1_equal_y10(fw_default: Built, delta: int, switched: bool) -> None:
+def test_optimal_phase_starts_at_y1_equal_y10(fw_paper: Built, delta: int, switched: bool) -> None:
     """Section 3.4: the switch happens when the slip has come down to y10 (y1 <= y10), not only below it."""
-    b = fw_default
+    b = fw_paper
     pedal = q(0.6, 15)
     s, inp = _launch_state(b, pedal, clutch=110.0, gamma_c_hat=100.0, w=180.0)
     s, y10 = _on_grid(b, s, inp)
@@ -138,10 +139,10 @@ def test_optimal_phase_starts_at_y1_equal_y10(fw_default: Built, delta: int, swi
 
 
 @pytest.mark.parametrize("ratio", [3.0, 1.3, 0.75, 0.2])
-def test_k_corr_is_the_ratio_limited_to_its_bounds(fw_default: Built, ratio: float) -> None:
+def test_k_corr_is_the_ratio_limited_to_its_bounds(fw_paper: Built, ratio: float) -> None:
     """At the switch k_corr = clutch command / Gamma_c_hat (Q14, rounded down by the bit search), limited to
     [k_corr_min, k_corr_max]; a ratio beyond either bound is clamped."""
-    b = fw_default
+    b = fw_paper
     veh = b.fw.vehicle
     pedal = q(0.6, 15)
     g_hat = 100.0
@@ -170,9 +171,9 @@ def _obs_after(b: Built, s: Ctrl, inp: dict[str, int]) -> int:
 
 
 @pytest.mark.parametrize("delta,fallback", [(0, False), (-1, True)])
-def test_fallback_starts_below_the_stall_guard(fw_default: Built, delta: int, fallback: bool) -> None:
+def test_fallback_starts_below_the_stall_guard(fw_paper: Built, delta: int, fallback: bool) -> None:
     """Phase 2 leaves for the fallback when the predicted engine speed is under the guard (strictly)."""
-    b = fw_default
+    b = fw_paper
     guard = _c(b, "STALL_GUARD")
     pedal = q(0.6, 15)
     fs = b.spec["fmt"]["speed"]["frac"]
@@ -195,12 +196,12 @@ def test_fallback_starts_below_the_stall_guard(fw_default: Built, delta: int, fa
 
 
 @pytest.mark.parametrize("before,fallback", [(-1, False), (0, True)])
-def test_open_loop_gives_up_after_its_timeout(fw_default: Built, before: int, fallback: bool) -> None:
+def test_open_loop_gives_up_after_its_timeout(fw_paper: Built, before: int, fallback: bool) -> None:
     """The open loop lasts open_loop_timeout / T periods (from the vehicle file, not the spec's constant):
     the step that would make it one period longer leaves for the fallback, the one before stays. The engine
     runs at 150 rad/s (far above the stall guard), the gearbox stands still (no lock-up) and the clutch
     estimate is nil (no activation), so the timeout is the only comparison that can fire."""
-    b = fw_default
+    b = fw_paper
     veh = b.fw.vehicle
     periods = round(veh.controller.open_loop_timeout / veh.controller.period)
     s, inp = _launch_state(b, q(0.6, 15), clutch=40.0, gamma_c_hat=0.0, w=150.0)
