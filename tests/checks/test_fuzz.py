@@ -68,10 +68,10 @@ Fuzzed = dict[str, tuple[Built, Path, Path, FuzzResult]]
 
 
 @pytest.fixture(scope="module")
-def fuzzed(fw_default: Built, fw_tdc: Built, tmp_path_factory: pytest.TempPathFactory) -> Fuzzed:
+def fuzzed(fw_paper: Built, fw_tdc: Built, tmp_path_factory: pytest.TempPathFactory) -> Fuzzed:
     """The short libFuzzer pass over each strategy's firmware: {strategy: (firmware, corpus, seeds, result)}."""
     out: Fuzzed = {}
-    for strategy, fw in zip(STRATEGIES, (fw_default, fw_tdc), strict=True):
+    for strategy, fw in zip(STRATEGIES, (fw_paper, fw_tdc), strict=True):
         assert fw.spec["design"]["strategy"] == strategy
         where = tmp_path_factory.mktemp(f"fuzz_{strategy}")
         exe = _build(fw.path, where, "fuzz")
@@ -133,9 +133,9 @@ def test_fuzz_corpus_covers_the_generated_c(fuzzed: Fuzzed, tmp_path: Path) -> N
     runs = []
     for strategy, (fw, corpus, seeds, _) in fuzzed.items():
         runs.append((_build(fw.path, tmp_path / strategy, "coverage"), [seeds, corpus]))
-    fw_default = fuzzed["paper"][0]
+    first = next(iter(fuzzed.values()))[0]  # the sources are the same in both: only the calibration differs
     try:
-        cov = source_coverage(runs[0][0], runs[0][1], tmp_path, fw_default.path, more=runs[1:])
+        cov = source_coverage(runs[0][0], runs[0][1], tmp_path, first.path, more=runs[1:])
     except ToolMissingError as exc:
         _missing(f"{exc} (package llvm-14)")
     print("\ncoverage:", json.dumps(cov, indent=1))
