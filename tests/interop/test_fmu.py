@@ -371,7 +371,11 @@ def test_cli_reference_and_variant(tmp_path: Path) -> None:
         sig["engine_torque_can"] = 20.0
         res = simulate_fmu(str(out), stop_time=n * period, output_interval=period, input=sig,
                            output=["phase", "clutch_torque_cmd"], fmi_type="CoSimulation")
-        assert len(res) == n + 1 and max(res["phase"]) == 1, "the pedal press starts the launch"
+        started = [int(p) for p in res["phase"] if p != 0]
+        # The pedal press starts the launch: its first phase after idle is the open loop. (What follows
+        # depends on the strategy: the scripted engine speed never changes, so the TDC strategy's friction
+        # observer takes no sample and its model alone may end the launch in the fallback.)
+        assert len(res) == n + 1 and res["phase"][0] == 0 and started and started[0] == 1, list(res["phase"])
 
 
 def test_cli_bad_destination(tmp_path: Path) -> None:

@@ -254,14 +254,14 @@ OFF_MODEL = (0.4, 2.5)
 PEDALS = (20, 40, 60, 80, 100)
 
 
-def _calibrated_on(f: float) -> Vehicle:
+def _calibrated_on(f: float, strategy: str) -> Vehicle:
     """The reference vehicle with its launch calibrated on a clutch f x as strong as the controller's torque
     model: the launch tables' clutch torques and their rate are commands, so a calibrator who tunes the open
     loop on that car for the reference's short slip writes 1 / f x the reference's values. For f < 1 the
     clutch torque that holds the engine once locked (controller.clamp_torque, with the interface range that
     carries it) is a command as well and grows the same way."""
     s = 1.0 / f
-    veh = VEH
+    veh = with_overrides(VEH, "controller", strategy=strategy)
     if s > 1.0:
         veh = with_overrides(veh, "controller", torque_max=VEH.controller.torque_max * s,
                              clamp_torque=VEH.controller.clamp_torque * s)
@@ -269,11 +269,12 @@ def _calibrated_on(f: float) -> Vehicle:
                           clutch_rate=VEH.launch.clutch_rate * s)
 
 
-@pytest.fixture(scope="module", params=OFF_MODEL, ids=lambda f: f"friction_x{f}")
+@pytest.fixture(scope="module", params=[(f, s) for s in STRATEGIES for f in OFF_MODEL],
+                ids=lambda p: f"{p[1]}-friction_x{p[0]}")
 def off_model(request: pytest.FixtureRequest, fw_root: Path) -> tuple[float, Vehicle, Any, CController]:
-    """One vectorised run per friction: a car per pedal, on the vehicle calibrated on that clutch."""
-    f = float(request.param)
-    veh = _calibrated_on(f)
+    """One vectorised run per friction and strategy: a car per pedal, on the vehicle calibrated on that clutch."""
+    f = float(request.param[0])
+    veh = _calibrated_on(f, request.param[1])
     b = build_firmware(fw_root, veh)
     ctrl = CController(b.path, b.spec, build_dir=b.path.parent / "build")
     fleet = fleet_of(veh, [replace(SCENARIOS[f"nominal_p{p}"], name=f"friction_x{f}_p{p}", friction_factor=f)
@@ -286,11 +287,14 @@ def off_model(request: pytest.FixtureRequest, fw_root: Path) -> tuple[float, Veh
 def test_a_clutch_far_from_the_torque_model_locks_with_k_corr_at_its_bound(
         off_model: tuple[float, Vehicle, Any, CController], i: int) -> None:
     """With the open loop calibrated on the car, phase 1 transmits what it does on the reference car, so the
-    slip falls to y10 as it does there; the observer has then followed the clutch torque, f times the command,
-    and k_corr = command / Gamma_c_hat is about 1 / f: 2.5 or 0.4, beyond k_corr_max = 2 or k_corr_min = 0.5.
-    The C holds k_corr at that bound (Q14), and the launch runs the optimal phase with the clutch 0.8 or
-    1.25 x the planned torque, then locks in phase 3: no fallback, no stall, the engine inside the speeds the
-    interface carries."""
+    slip falls to y10 as it does there. The paper's observer has then followed the clutch torque, f times the
+    command, and k_corr = command / Gamma_c_hat is about 1 / f: 2.5 or 0.4, beyond k_corr_max = 2 or
+    k_corr_min = 0.5; the C holds k_corr at that bound (Q14). The TDC strategy's friction observer estimates
+    f itself, within [1 / k_corr_max, 1 / k_corr_min] (its format's range): the true f lies beyond that bound
+    by a factor 1.25, so the estimate ends pressed against it (within 2 %, under a tenth of the gap), and
+    k_corr is its reciprocal floor(2^28 / f_hat) (Q14). Either way the launch runs the optimal phase with the
+    clutch 0.8 or 1.25 x the planned torque, then locks in phase 3: no fallback, no stall, the engine inside
+    the speeds the interface carries."""
     f, veh, res, ctrl = off_model
     st = veh.stabiliser
     assert 1.0 / f > st.k_corr_max or 1.0 / f < st.k_corr_min  # the premise, from the vehicle file
@@ -298,7 +302,12 @@ def test_a_clutch_far_from_the_torque_model_locks_with_k_corr_at_its_bound(
     seen = _phase_sequence(tr["phase"].astype(int))
     assert seen == [0, 1, 2, 3], seen
     bound = st.k_corr_max if 1.0 / f > st.k_corr_max else st.k_corr_min
-    assert int(ctrl.c[i].k_corr) == q(bound, 14)
+    if veh.controller.strategy == "paper":
+        assert int(ctrl.c[i].k_corr) == q(bound, 14)
+    else:
+        f_hat = int(ctrl.c[i].fric.f_hat)
+        assert abs(f_hat / 2**14 - 1.0 / bound) <= 0.02 / bound, (f_hat, 1.0 / bound)
+        assert int(ctrl.c[i].k_corr) == min(max(2**28 // f_hat, q(st.k_corr_min, 14)), q(st.k_corr_max, 14))
     assert m["locked"] and not m["stalled"]
     assert m["min_engine_speed"] > veh.plant.stall_speed
     assert float(np.max(tr["omega_e"])) < veh.controller.speed_max

@@ -1,10 +1,13 @@
 """Host-in-the-loop launches: the generated C driving the simulated car (issue 4's tests).
 
 One vectorised run per strategy over the whole scenario matrix (one car per
-scenario) is shared by every test through a module fixture; the C run records,
+scenario) is shared by every test through a module fixture: the C controller
+with the default strategy (``optimal``), the C with the paper's strategy
+(``paper``), the standard and the manual baselines. The paper's C run records,
 at every task, the quantised inputs the C saw, its outputs and its observer
 state, so that the Python float controller can be replayed on exactly those
-inputs and Theorem 1 checked against the run's own disturbances.
+inputs and Theorem 1 checked against the run's own disturbances (both are the
+paper's observer, which the TDC strategy rests in phases 1 and 2).
 """
 
 from __future__ import annotations
@@ -67,8 +70,10 @@ class Recorder:
 
 @dataclass
 class Matrix:
-    built: Built
-    optimal: SimResult
+    built: Built  # the default firmware
+    optimal: SimResult  # its C controller
+    paper_built: Built  # the firmware with controller.strategy = "paper"
+    paper: SimResult  # its C controller, recorded in ``log``
     standard: SimResult
     manual: SimResult
     log: Recorder
@@ -80,30 +85,39 @@ class Matrix:
         return getattr(self, strategy).metrics.car(NAMES.index(name))
 
 
+#: The C controller's two runs: the default strategy and the paper's.
+C_RUNS = ("optimal", "paper")
+
+
 @pytest.fixture(scope="module")
-def matrix(fw_default: Built, fw_root) -> Matrix:
-    """Every scenario with the C controller (recorded), the standard and the manual strategy: one fleet each."""
-    rec = Recorder(CController(fw_default.path, fw_default.spec, build_dir=fw_root / "build"))
-    opt = simulate(rec, VEH, FLEET, record=True)
+def matrix(fw_default: Built, fw_paper: Built, fw_root) -> Matrix:
+    """Every scenario with the C controller under both strategies (the paper's recorded), the standard and the
+    manual strategy: one fleet each."""
+    assert fw_default.spec["design"]["strategy"] == VEH.controller.strategy
+    opt = simulate(CController(fw_default.path, fw_default.spec, build_dir=fw_root / "build"), VEH, FLEET,
+                   record=True)
+    rec = Recorder(CController(fw_paper.path, fw_paper.spec, build_dir=fw_root / "build"))
+    paper = simulate(rec, fw_paper.fw.vehicle, FLEET, record=True)
     std = simulate(StandardController(VEH), VEH, FLEET, record=True)
     man = simulate(ManualController(VEH), VEH, FLEET, record=True)
-    return Matrix(fw_default, opt, std, man, rec)
+    return Matrix(fw_default, opt, fw_paper, paper, std, man, rec)
 
 
 # --------------------------------------------------------------------------- outcomes
 
 
 def test_every_scenario_locks_up_without_stall_through_the_optimal_phase(matrix: Matrix) -> None:
-    """Section 3.4: phase 1, then the optimal phase 2, then locked (3), never stalled, in every scenario."""
-    for name in NAMES:
-        m, tr = matrix.metrics("optimal", name), matrix.car("optimal", name)
+    """Section 3.4: phase 1, then the optimal phase 2, then locked (3), never stalled, in every scenario, with
+    either strategy."""
+    for run, name in ((r, n) for r in C_RUNS for n in NAMES):
+        m, tr = matrix.metrics(run, name), matrix.car(run, name)
         phases = set(np.unique(tr["phase"]).astype(int))
-        assert m["locked"] and not m["stalled"], name
-        assert {Phase.IDLE, Phase.OPEN_LOOP, Phase.OPTIMAL, Phase.LOCKED} <= phases, (name, phases)
-        assert tr["phase"][-1] == Phase.LOCKED, name
-        assert m["min_engine_speed"] > VEH.plant.stall_speed, name
+        assert m["locked"] and not m["stalled"], (run, name)
+        assert {Phase.IDLE, Phase.OPEN_LOOP, Phase.OPTIMAL, Phase.LOCKED} <= phases, (run, name, phases)
+        assert tr["phase"][-1] == Phase.LOCKED, (run, name)
+        assert m["min_engine_speed"] > VEH.plant.stall_speed, (run, name)
     # +400 kg (the paper's robustness test) among them:
-    assert matrix.metrics("optimal", "ballast_400kg")["locked"]
+    assert "ballast_400kg" in NAMES
 
 
 def test_nominal_optimal_is_gentler_than_manual_and_quicker_than_standard(matrix: Matrix) -> None:
@@ -112,11 +126,11 @@ def test_nominal_optimal_is_gentler_than_manual_and_quicker_than_standard(matrix
     (dy1/dt = (Gamma_e - Gamma_c)/J_e - ... < 0), and with less jerk, which follows from the torque step at
     lock-up. The standard strategy keeps Gamma_c close to Gamma_e, so the slip closes only through the
     gearbox's acceleration: a longer slip than the optimal strategy's short open-loop phase."""
-    for name in NOMINAL:
-        opt, man, std = (matrix.metrics(s, name) for s in ("optimal", "manual", "standard"))
-        assert abs(opt["slip_rate_at_lock"]) < abs(man["slip_rate_at_lock"]), name
-        assert opt["peak_jerk"] < man["peak_jerk"], name
-        assert opt["slip_time"] < std["slip_time"], name
+    for run, name in ((r, n) for r in C_RUNS for n in NOMINAL):
+        opt, man, std = (matrix.metrics(s, name) for s in (run, "manual", "standard"))
+        assert abs(opt["slip_rate_at_lock"]) < abs(man["slip_rate_at_lock"]), (run, name)
+        assert opt["peak_jerk"] < man["peak_jerk"], (run, name)
+        assert opt["slip_time"] < std["slip_time"], (run, name)
 
 
 def test_predicted_and_actual_synchronisation_times(matrix: Matrix) -> None:
@@ -125,18 +139,18 @@ def test_predicted_and_actual_synchronisation_times(matrix: Matrix) -> None:
     makes the switch: its trajectory sample t = 0 is applied one period later); the sync error is lock-up
     minus the prediction."""
     period, horizon = VEH.controller.period, VEH.optimal.horizon
-    for name in NAMES:
-        m, tr = matrix.metrics("optimal", name), matrix.car("optimal", name)
+    for run, name in ((r, n) for r in C_RUNS for n in NAMES):
+        m, tr = matrix.metrics(run, name), matrix.car(run, name)
         first = float(tr["t"][np.argmax(tr["phase"] == Phase.OPTIMAL)])
         assert m["t_activation"] == pytest.approx(first + period, abs=1e-9)
         # y1*(t) is reported from t_0 on, not in the switch period (whose slip_ref output is no reference).
         ref_from = float(tr["t"][np.argmax((tr["phase"] == Phase.OPTIMAL) & np.isfinite(tr["y1_ref"]))])
-        assert ref_from == pytest.approx(m["t_activation"], abs=1e-9), name
+        assert ref_from == pytest.approx(m["t_activation"], abs=1e-9), (run, name)
         assert round(m["t_activation"] / period) * period == pytest.approx(m["t_activation"], abs=1e-9)
         assert m["t_sync_predicted"] == pytest.approx(m["t_activation"] + horizon, abs=1e-12)
         assert m["sync_error"] == pytest.approx(m["t_lock"] - m["t_sync_predicted"], abs=1e-12)
         # The slip cannot close before the optimal phase began: a lock-up in phase 1 would skip phase 2.
-        assert m["t_lock"] > m["t_activation"], name
+        assert m["t_lock"] > m["t_activation"], (run, name)
 
 
 # --------------------------------------------------------------------------- tracking
@@ -172,8 +186,8 @@ def test_phase_2_slip_follows_the_optimal_trajectory_within_the_disturbance_budg
     d = matrix.built.fw.design
     task = round(VEH.controller.period / VEH.plant.step)
     p = FLEET.plant
-    for i, name in enumerate(NAMES):
-        tr = matrix.car("optimal", name)
+    for run, (i, name) in ((r, c) for r in C_RUNS for c in enumerate(NAMES)):
+        tr = matrix.car(run, name)
         # The phase-2 tasks that carry a trajectory sample (from t_0 on; the switch task carries none).
         idx = np.flatnonzero((tr["phase"] == Phase.OPTIMAL) & np.isfinite(tr["y1_ref"]))[::task]
         slipping = idx[tr["locked"][idx] < 0.5]
@@ -187,10 +201,10 @@ def test_phase_2_slip_follows_the_optimal_trajectory_within_the_disturbance_budg
                 + d.J_s / j_g * (tr["shaft_torque"] - j_v * tr["clutch_torque"] / (j_g + j_v)))[slipping]
         t_cl = VEH.stabiliser.time_constant
         budget = _rms(e0 * np.exp(-t / t_cl)) + _rms(e_pred) + t_cl / d.J_s * _rms(dist)
-        assert _rms(e) <= budget, (name, _rms(e), budget)
+        assert _rms(e) <= budget, (run, name, _rms(e), budget)
         # The metric: RMS of y1 - y1* over every phase-2 task (the slip is 0 once locked).
         all_e = (tr["slip"] - tr["y1_ref"])[idx]
-        assert matrix.metrics("optimal", name)["y1_rms"] == pytest.approx(_rms(all_e), rel=1e-9)
+        assert matrix.metrics(run, name)["y1_rms"] == pytest.approx(_rms(all_e), rel=1e-9)
 
 
 # --------------------------------------------------------------------------- C against Python
@@ -277,8 +291,9 @@ def test_c_and_python_controllers_agree_within_the_format_bound_on_the_same_inpu
     A discrete decision taken on a quantity within its threshold's quantisation may fall one task apart
     (e.g. the pedal crossing pedal_on exactly at a task: the C compares with the Q15 threshold); from such a
     task on the two runs are different launches, so the comparison stops there, and the test checks that
-    the first differing phase is such a tie. Every other scenario is compared through its whole phase 2."""
-    b = matrix.built
+    the first differing phase is such a tie. Every other scenario is compared through its whole phase 2.
+    The C is the paper strategy's, which the float reference (gen/twins/reference.py) implements."""
+    b = matrix.paper_built
     d = b.fw.design
     pedal_lsb = 2.0**-15
     for i, name in enumerate(NAMES):
@@ -437,7 +452,7 @@ def test_theorem_1_observer_error_within_the_l2_bound_of_the_run_disturbances(ma
     jumps to the holding torque (u has a Dirac). L2 norms are Riemann sums on the 0.5 ms plant grid, for the
     error and the disturbances alike; 2 % is allowed for that quadrature.
     """
-    b = matrix.built
+    b = matrix.paper_built  # the paper's observer runs in every phase of its strategy
     d = b.fw.design
     lam = d.observer.lam
     j_e = VEH.driveline.J_e
@@ -452,9 +467,9 @@ def test_theorem_1_observer_error_within_the_l2_bound_of_the_run_disturbances(ma
     within = [expm(F * (q * dt)) for q in range(sub)]
     over = expm(F * T)
     for i, name in enumerate(NAMES):
-        tr = matrix.car("optimal", name)
+        tr = matrix.car("paper", name)
         s = matrix.log.series(i)
-        t_lock = matrix.metrics("optimal", name)["t_lock"]
+        t_lock = matrix.metrics("paper", name)["t_lock"]
         torque_in = fresh_values(s, "in_engine_torque_can")
         speed_in = fresh_values(s, "in_engine_speed_can")
         fs, lag = float(p.friction_scale[i]), float(p.actuator_lag[i])
@@ -506,13 +521,14 @@ def test_closed_loop_energy_balance_with_the_c_controller(matrix: Matrix) -> Non
     scenario launched by the C. The commands are held over whole plant steps (the task period is 10 steps), so
     RK4's local error (|lambda| dt)^5 / 120 ~ 1e-10 relative (gen/sim/plant.py) applies as in tests/sim/test_plant.py:
     the residual of the plant's integrals must stay below 1e-6 of the engine's work."""
-    e = matrix.optimal.energy
-    work = e.engine_work
-    assert np.all(work > 0.0)
-    assert np.all(np.abs(e.residual) <= 1e-6 * work), e.residual / work
-    assert np.all(e.clutch_loss > 0.0) and np.all(e.damping_loss >= 0.0)
-    # The dissipation metric is the clutch's friction work of the budget.
-    assert np.allclose(matrix.optimal.metrics.dissipated_energy, e.clutch_loss, rtol=1e-12)
+    for res in (matrix.optimal, matrix.paper):
+        e = res.energy
+        work = e.engine_work
+        assert np.all(work > 0.0)
+        assert np.all(np.abs(e.residual) <= 1e-6 * work), e.residual / work
+        assert np.all(e.clutch_loss > 0.0) and np.all(e.damping_loss >= 0.0)
+        # The dissipation metric is the clutch's friction work of the budget.
+        assert np.allclose(res.metrics.dissipated_energy, e.clutch_loss, rtol=1e-12)
 
 
 # --------------------------------------------------------------------------- the documented figures
@@ -527,7 +543,8 @@ def _doc_section(title: str) -> str:
 
 def test_the_documented_nominal_table_is_the_runs(matrix: Matrix) -> None:
     """docs/simulation.md's "Measured" table of the nominal launches, number by number, regenerated from this
-    run of the C controller and the two baselines (rounded as the table prints them: 2, 0 and 1 decimals)."""
+    run of the C controller (the default strategy, then the paper's) and the two baselines (rounded as the
+    table prints them: 2, 0 and 1 decimals)."""
     import re
 
     rows = {}
@@ -536,7 +553,7 @@ def test_the_documented_nominal_table_is_the_runs(matrix: Matrix) -> None:
         if m:
             rows[int(m.group(1))] = [float(x) for x in re.findall(r"-?\d+(?:\.\d+)?", m.group(2))]
     assert sorted(rows) == [round(100 * lv) for lv in NOMINAL_PEDALS]
-    strategies = ("optimal", "standard", "manual")
+    strategies = ("optimal", "paper", "standard", "manual")
     for pct, got in rows.items():
         ms = [matrix.metrics(s, f"nominal_p{pct}") for s in strategies]
         want = ([float(f"{m['slip_time']:.2f}") for m in ms] + [float(f"{m['slip_rate_at_lock']:.0f}") for m in ms]
@@ -550,19 +567,15 @@ def _span(values: list[float], spec: str) -> tuple[float, float]:
 
 def test_the_documented_matrix_ranges_are_the_runs(matrix: Matrix) -> None:
     """The ranges docs/simulation.md states over the matrix (energy, y2 oscillation, lowest engine speed, RMS of
-    y1 - y1* in phase 2, how early and late the lock-up comes), regenerated from this run and compared as
-    numbers at the precision the text prints them."""
+    y1 - y1* in phase 2, how early and late the lock-up comes), for the default strategy and then the paper's,
+    regenerated from this run and compared as numbers at the precision the text prints them."""
     import re
 
-    text = " ".join(_doc_section("## Measured (reference vehicle, C controller)").split())
-    opt = [matrix.metrics("optimal", n) for n in NAMES]
+    section = " ".join(_doc_section("## Measured (reference vehicle, C controller)").split())
+    default_text = section.split("The default strategy over the matrix", 1)[1].split("With the paper's strategy", 1)
+    texts = {"optimal": default_text[0], "paper": default_text[1]}
     std = [matrix.metrics("standard", n) for n in NAMES if matrix.metrics("standard", n)["locked"]]
     man = [matrix.metrics("manual", n) for n in NAMES]
-
-    def span_of(pattern: str) -> tuple[float, float]:
-        m = re.search(pattern, text)
-        assert m is not None, pattern
-        return float(m.group(1)), float(m.group(2))
 
     def one_decimal_or_int(v: float) -> str:
         return "{:.0f}" if v >= 10 else "{:.1f}"
@@ -571,26 +584,36 @@ def test_the_documented_matrix_ranges_are_the_runs(matrix: Matrix) -> None:
         lo, hi = min(values), max(values)
         return float(one_decimal_or_int(lo).format(lo)), float(one_decimal_or_int(hi).format(hi))
 
-    lowest = min(range(len(NAMES)), key=lambda i: opt[i]["min_engine_speed"])
-    m = re.search(r"lowest engine speed (\d+(?:\.\d+)?) rad/s \(`(\w+)`\)", text)
-    assert m is not None
-    early = [-1e3 * m["sync_error"] for m in opt if m["sync_error"] < 0]
-    late = [1e3 * m["sync_error"] for m in opt if m["sync_error"] >= 0]
-    checks = [
-        ("energy", span_of(r"energy (\d+(?:\.\d+)?)-(\d+(?:\.\d+)?) kJ"),
-         doc_span([m["dissipated_energy"] / 1e3 for m in opt])),
-        ("standard energy", span_of(r"\(standard (\d+(?:\.\d+)?)-(\d+(?:\.\d+)?) kJ\)"),
-         doc_span([m["dissipated_energy"] / 1e3 for m in std])),
-        ("y2", span_of(r"lock-up (\d+(?:\.\d+)?)-(\d+(?:\.\d+)?) rad/s peak to peak"),
-         doc_span([m["oscillation"] for m in opt])),
-        ("manual y2", span_of(r"\(manual (\d+(?:\.\d+)?)-(\d+(?:\.\d+)?)\)"),
-         doc_span([m["oscillation"] for m in man])),
-        ("lowest engine speed", (float(m.group(1)), m.group(2)),
-         (float(f"{opt[lowest]['min_engine_speed']:.1f}"), NAMES[lowest])),
-        ("RMS", span_of(r"in phase 2 (\d+(?:\.\d+)?)-(\d+(?:\.\d+)?) rad/s"),
-         doc_span([m["y1_rms"] for m in opt])),
-        ("early", span_of(r"lock-up (\d+) to (\d+) ms before"), _span(early, "{:.0f}")),
-        ("late", span_of(r"(\d+) to (\d+) ms after it"), _span(late, "{:.0f}")),
-    ]
-    wrong = [c for c in checks if c[1] != c[2]]
-    assert not wrong, wrong
+    for run, text in texts.items():
+        def span_of(pattern: str, text: str = text, run: str = run) -> tuple[float, float]:
+            m = re.search(pattern, text)
+            assert m is not None, (run, pattern)
+            return float(m.group(1)), float(m.group(2))
+
+        opt = [matrix.metrics(run, n) for n in NAMES]
+        lowest = min(range(len(NAMES)), key=lambda i: opt[i]["min_engine_speed"])
+        m = re.search(r"lowest engine speed (\d+(?:\.\d+)?) rad/s \(`(\w+)`\)", text)
+        assert m is not None, run
+        early = [-1e3 * m["sync_error"] for m in opt if m["sync_error"] < 0]
+        late = [1e3 * m["sync_error"] for m in opt if m["sync_error"] >= 0]
+        checks = [
+            ("energy", span_of(r"energy (\d+(?:\.\d+)?)-(\d+(?:\.\d+)?) kJ"),
+             doc_span([m["dissipated_energy"] / 1e3 for m in opt])),
+            ("y2", span_of(r"oscillation (?:after lock-up )?(\d+(?:\.\d+)?)-(\d+(?:\.\d+)?) rad/s"),
+             doc_span([m["oscillation"] for m in opt])),
+            ("lowest engine speed", (float(m.group(1)), m.group(2)),
+             (float(f"{opt[lowest]['min_engine_speed']:.1f}"), NAMES[lowest])),
+            ("RMS", span_of(r"in phase 2 (\d+(?:\.\d+)?)-(\d+(?:\.\d+)?) rad/s"),
+             doc_span([m["y1_rms"] for m in opt])),
+            ("early", span_of(r"lock-up (\d+) to (\d+) ms before"), _span(early, "{:.0f}")),
+            ("late", span_of(r"(\d+) to (\d+) ms after it"), _span(late, "{:.0f}")),
+        ]
+        if run == "optimal":
+            checks += [
+                ("standard energy", span_of(r"\(standard (\d+(?:\.\d+)?)-(\d+(?:\.\d+)?) kJ\)"),
+                 doc_span([m["dissipated_energy"] / 1e3 for m in std])),
+                ("manual y2", span_of(r"\(manual (\d+(?:\.\d+)?)-(\d+(?:\.\d+)?)\)"),
+                 doc_span([m["oscillation"] for m in man])),
+            ]
+        wrong = [c for c in checks if c[1] != c[2]]
+        assert not wrong, (run, wrong)

@@ -307,7 +307,8 @@ def test_the_project_plant_integrates_the_same_motion(veh: Vehicle) -> None:
 
 @pytest.fixture(scope="module")
 def firmware(fw_default: Built, fw_root: Path) -> StepController:
-    """The reference car's firmware C (the session's build, equal to the committed firmware/)."""
+    """The reference car's firmware C (the session's build, equal to the committed firmware/; the default
+    strategy)."""
     return CController(fw_default.path, fw_default.spec, build_dir=fw_root / "build")
 
 
@@ -318,15 +319,15 @@ def launches(veh: Vehicle, firmware: StepController) -> dict[float, LaunchResult
 
 
 @pytest.fixture(scope="module")
-def firmware_tdc(fw_tdc: Built, fw_root: Path) -> StepController:
-    """The reference car's firmware with the TDC strategy as its calibration (controller.strategy)."""
-    return CController(fw_tdc.path, fw_tdc.spec, build_dir=fw_root / "build")
+def firmware_paper(fw_paper: Built, fw_root: Path) -> StepController:
+    """The reference car's firmware with the paper's strategy as its calibration (controller.strategy)."""
+    return CController(fw_paper.path, fw_paper.spec, build_dir=fw_root / "build")
 
 
 @pytest.fixture(scope="module")
-def launches_tdc(veh: Vehicle, firmware_tdc: StepController) -> dict[float, LaunchResult]:
-    """The TDC strategy's C launched on this plant at each pedal of PEDALS."""
-    return {p: run_launch(veh, firmware_tdc, p) for p in PEDALS}
+def launches_paper(veh: Vehicle, firmware_paper: StepController) -> dict[float, LaunchResult]:
+    """The paper strategy's C launched on this plant at each pedal of PEDALS."""
+    return {p: run_launch(veh, firmware_paper, p) for p in PEDALS}
 
 
 def _clean_launch(veh: Vehicle, par: PlantParams, res: LaunchResult, pedal: float) -> None:
@@ -355,11 +356,11 @@ def test_closed_loop_launch(veh: Vehicle, par: PlantParams, launches: dict[float
 
 @pytest.mark.slow
 @pytest.mark.parametrize("pedal", PEDALS)
-def test_closed_loop_launch_of_the_tdc_strategy(veh: Vehicle, par: PlantParams,
-                                                launches_tdc: dict[float, LaunchResult], pedal: float) -> None:
-    """The TDC strategy (its friction observer reads the TDC-sampled CAN speed this plant's own CAN model
-    makes) launches cleanly on a plant the project's controller was not developed on."""
-    _clean_launch(veh, par, launches_tdc[pedal], pedal)
+def test_closed_loop_launch_of_the_paper_strategy(veh: Vehicle, par: PlantParams,
+                                                  launches_paper: dict[float, LaunchResult], pedal: float) -> None:
+    """The paper's strategy (its observer and predictor read the TDC-sampled, delayed CAN speed this plant's
+    own CAN model makes) launches cleanly on a plant the project's controller was not developed on."""
+    _clean_launch(veh, par, launches_paper[pedal], pedal)
 
 
 # --------------------------------------------------------------------------- (c) the project's plant against it
@@ -400,13 +401,13 @@ def test_the_project_plant_agrees_with_the_independent_one_in_closed_loop(
 
 
 @pytest.mark.slow
-def test_the_plants_agree_under_the_tdc_strategy(veh: Vehicle, launches_tdc: dict[float, LaunchResult],
-                                                 firmware_tdc: StepController) -> None:
-    """The same agreement with the TDC strategy's C: its friction observer takes the TDC speeds of each
-    plant's own CAN model, which agree far below the CAN lsb."""
-    ours = [launches_tdc[p] for p in PEDALS]
-    theirs = _plants_agree(veh, ours, firmware_tdc)
-    print("\nTDC strategy, independent plant / project plant: dy1/dt at lock [rad/s^2] "
+def test_the_plants_agree_under_the_paper_strategy(veh: Vehicle, launches_paper: dict[float, LaunchResult],
+                                                   firmware_paper: StepController) -> None:
+    """The same agreement with the paper strategy's C: its observer takes the TDC speeds of each plant's own
+    CAN model, which agree far below the CAN lsb."""
+    ours = [launches_paper[p] for p in PEDALS]
+    theirs = _plants_agree(veh, ours, firmware_paper)
+    print("\nthe paper's strategy, independent plant / project plant: dy1/dt at lock [rad/s^2] "
           + ", ".join(f"{round(100 * r.pedal)} %: {r.dy1_dt_lock:.1f} / {float(theirs.slip_rate_at_lock[i]):.1f}"
                       for i, r in enumerate(ours) if r.dy1_dt_lock is not None))
 

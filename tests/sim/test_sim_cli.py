@@ -14,7 +14,7 @@ from helpers.terminal import run_on_a_terminal
 from gen.cli import main
 from gen.config import load_vehicle
 from gen.sim import montecarlo as mc
-from gen.sim.report import METRIC_UNITS, STRATEGIES
+from gen.sim.report import METRIC_UNITS, STRATEGIES, other_strategy
 from gen.sim.simulate import SCENARIOS
 
 pytestmark = pytest.mark.cost(230)  # scheduling only: tests/helpers/schedule.py
@@ -232,6 +232,9 @@ def test_report_writes_the_matrix_table_and_every_figure(tmp_path: Path, capsys:
     both: the logs' own contents are tests/interop/test_logs.py's)."""
     from asammdf import MDF
 
+    veh = load_vehicle()
+    own, other = veh.controller.strategy, other_strategy(veh)
+    assert {own, other} == {"paper", "tdc"}
     out, logs = tmp_path / "report", tmp_path / "logs"
     status, text, err = run_cli(capsys, "report", "--out", str(out), "--mdf", str(logs))
     assert status == 0 and err == ""
@@ -243,9 +246,9 @@ def test_report_writes_the_matrix_table_and_every_figure(tmp_path: Path, capsys:
     assert len(rows) == len(SCENARIOS) * (len(STRATEGIES) + 1)
     links = re.findall(r"!\[[^]]*\]\(([^)]+)\)", md)
     # The five figures of each scenario for the optimal strategy under each controller.strategy: the
-    # vehicle's (paper) in figures/<scenario>/, the other's in figures/<scenario>/optimal-tdc/.
+    # vehicle's in figures/<scenario>/, the other's in figures/<scenario>/optimal-<other>/.
     assert len(links) == 2 * 5 * len(SCENARIOS)
-    assert sum("/optimal-tdc/fig4_slip_vs_optimal_trajectory.png" in x for x in links) == len(SCENARIOS)
+    assert sum(f"/optimal-{other}/fig4_slip_vs_optimal_trajectory.png" in x for x in links) == len(SCENARIOS)
     for link in links:
         assert (out / link).read_bytes().startswith(PNG_SIGNATURE), link
     nominal_figs = md.split("### `nominal_p40`", 1)[1].split("\n### ", 1)[0]
@@ -260,7 +263,7 @@ def test_report_writes_the_matrix_table_and_every_figure(tmp_path: Path, capsys:
     # One table for each controller.strategy.
     section = md.split("## Lock-up targets", 1)[1].split("\n## ", 1)[0]
     parts = section.split("\n### ")[1:]
-    assert [p.split("\n", 1)[0] for p in parts] == ["optimal (paper)", "optimal (tdc)"]
+    assert [p.split("\n", 1)[0] for p in parts] == [f"optimal ({own})", f"optimal ({other})"]
     nominal = sum(s.startswith("nominal_") for s in SCENARIOS)
     for part in parts:
         trows = [x for x in part.splitlines() if re.match(r"\| \w+ \| .+ \| (<=|>=) [-+.\de]+ \S+ \| (yes|no) \|$", x)]
@@ -268,7 +271,7 @@ def test_report_writes_the_matrix_table_and_every_figure(tmp_path: Path, capsys:
         met = sum(x.endswith("| yes |") for x in trows)
         assert f"Lock-up targets of issue 9: {met} of {len(trows)} met." in part
     names = sorted(p.name for p in logs.iterdir() if p.name != "manifest.json")  # the folder's list, see gen.output
-    assert names == sorted(f"{sc}_{st}.mf4" for sc in SCENARIOS for st in (*STRATEGIES, "optimal-tdc"))
+    assert names == sorted(f"{sc}_{st}.mf4" for sc in SCENARIOS for st in (*STRATEGIES, f"optimal-{other}"))
     with MDF(str(logs / "nominal_p40_standard.mf4")) as mdf:
         assert "nominal_p40" in mdf.header.comment and "standard" in mdf.header.comment
         assert {g.channel_group.acq_name for g in mdf.groups} == {"plant step", "controller period", "CAN frames"}
