@@ -247,24 +247,26 @@ def _simulator() -> list[str]:
         lines.append(verdict(f"1000-car Monte Carlo, {name} (yield {100 * st.yield_:.1f} %)", st.wall_s, target))
     lines.append(verdict("1000-car Monte Carlo, all three strategies", total, TARGET_MONTECARLO_S))
     checks = lockup_checks(run, mc)
-    lines += ["", *text_lines(checks)]
+    lines += ["", f"  controller.strategy = {veh.controller.strategy!r}", *text_lines(checks)]
     return lines
 
 
-@section("issue 9: the TDC strategy (controller.strategy = 'tdc') of the generated C, lock-up targets")
-def _tdc_strategy() -> list[str]:
+@section("issue 9: the other controller.strategy of the generated C (the default's is above), lock-up targets")
+def _other_strategy() -> list[str]:
     from gen.config import load_vehicle, with_overrides
     from gen.sim import montecarlo
-    from gen.sim.report import run_matrix
+    from gen.sim.report import other_strategy, run_matrix
     from gen.sim.targets import lockup_checks, text_lines
 
-    veh = with_overrides(load_vehicle(None), "controller", strategy="tdc")
+    veh = load_vehicle(None)
+    veh = with_overrides(veh, "controller", strategy=other_strategy(veh))
     start = time.perf_counter()
     run = run_matrix(veh, strategies=("optimal", "standard"))
     mc = montecarlo.run(veh, 1000, 0, strategies=("optimal",))
     wall = time.perf_counter() - start
     checks = lockup_checks(run, mc)
-    return [verdict("report matrix and 1000-car Monte Carlo, C controller", wall), "", *text_lines(checks)]
+    return [f"  controller.strategy = {veh.controller.strategy!r}",
+            verdict("report matrix and 1000-car Monte Carlo, C controller", wall), "", *text_lines(checks)]
 
 
 #: The sign-off campaign of issue 14: 20 variants x 10^5 cars x 3 strategies [launches].
