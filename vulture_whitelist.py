@@ -17,7 +17,7 @@ from gen.sim import can, hil, metrics, plant, simulate
 
 bench._default_compiled_once  # registered by the @section decorator, run by bench.run_all
 bench._default_rebuilt  # registered by @section
-bench._tdc_strategy  # registered by @section
+bench._other_strategy  # registered by @section
 bench._default_1ms  # registered by @section
 bench._firmware  # registered by @section
 bench._step_instructions  # registered by @section
