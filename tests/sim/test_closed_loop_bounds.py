@@ -2,7 +2,10 @@
 nominal launches, each against a figure derived from the equations, the design and the CAN bus, never
 from the quantity bounded.
 
-One vectorised run of the five nominal launches with the generated C is shared by the module.
+One vectorised run of the five nominal launches with the generated C of the paper's strategy
+(controller.strategy = "paper") is shared by the module: the bounds are derived for its observer and
+predictor (the ramp lag of the unknown-input observer, the one-step prediction over tau_0) and for its
+phase 3, which closes at controller.close_rate from t_s on.
 """
 
 from __future__ import annotations
@@ -25,8 +28,8 @@ NOMINAL = [f"nominal_p{round(100 * lv)}" for lv in NOMINAL_PEDALS]
 
 
 @pytest.fixture(scope="module")
-def nominal(fw_default: Built, fw_root) -> SimResult:  # type: ignore[no-untyped-def]
-    ctrl = CController(fw_default.path, fw_default.spec, build_dir=fw_root / "build")
+def nominal(fw_paper: Built, fw_root) -> SimResult:  # type: ignore[no-untyped-def]
+    ctrl = CController(fw_paper.path, fw_paper.spec, build_dir=fw_root / "build")
     return simulate(ctrl, VEH, fleet_of(VEH, [SCENARIOS[n] for n in NOMINAL]), record=True)
 
 
@@ -88,7 +91,7 @@ def prediction_bound(tr: dict[str, np.ndarray], fw: Built, phase: Phase) -> tupl
 
 
 @pytest.mark.parametrize("phase", [Phase.OPEN_LOOP, Phase.OPTIMAL])
-def test_the_predicted_engine_speed_is_within_the_can_staleness_bound(nominal: SimResult, fw_default: Built,
+def test_the_predicted_engine_speed_is_within_the_can_staleness_bound(nominal: SimResult, fw_paper: Built,
                                                                       phase: Phase) -> None:
     """|engine_speed_pred - omega_e| over phase 1 (the clutch ramping at launch.clutch_rate; the observer
     starts from the measurement with the clutch open) and over phase 2 while slipping, in every nominal
@@ -99,13 +102,13 @@ def test_the_predicted_engine_speed_is_within_the_can_staleness_bound(nominal: S
         sel = _slipping_in(tr, phase)
         assert sel.any(), name
         err = float(np.max(np.abs(tr["engine_speed_pred"] - tr["omega_e"])[sel]))
-        bound, terms = prediction_bound(tr, fw_default, phase)
+        bound, terms = prediction_bound(tr, fw_paper, phase)
         print(f"\n{name}, {phase.name}: max |omega_hat - omega_e| = {err:.2f} rad/s <= {bound:.2f} "
               + ", ".join(f"{k} {v:.2f}" for k, v in terms.items()))
         assert err <= bound, (name, err, terms)
 
 
-def test_the_sync_error_is_what_the_tracking_error_allows(nominal: SimResult, fw_default: Built) -> None:
+def test_the_sync_error_is_what_the_tracking_error_allows(nominal: SimResult, fw_paper: Built) -> None:
     """t_lock - t_s within the window a tracking error E can move the lock-up to, in every nominal launch.
 
     E = max |y1 - y1*| over phase 2 while slipping (the tracking error the loop achieved; its budget is
@@ -120,7 +123,7 @@ def test_the_sync_error_is_what_the_tracking_error_allows(nominal: SimResult, fw
       (J_s / J_e) Gamma_e = Gamma_cf at the equilibrium closes the slip within
       delta = J_s (s + sqrt(s^2 + 2 c E / J_s)) / c.
     """
-    d = fw_default.fw.design
+    d = fw_paper.fw.design
     t_cl, close, t_task = VEH.stabiliser.time_constant, VEH.controller.close_rate, VEH.controller.period
     for i, name in enumerate(NOMINAL):
         tr, m = nominal.trace.car(i), nominal.metrics.car(i)
