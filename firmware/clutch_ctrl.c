@@ -132,6 +132,7 @@ void clutch_ctrl_init(clutch_ctrl_t *c)
     c->gamma_e0 = 0;
     c->k_corr = KCORR_ONE;
     c->slip_ref = 0;
+    c->y1_last = 0;
     c->k = 0U;
     c->phase = CLUTCH_PHASE_IDLE;
     c->can_counter = (uint8_t)CAN_COUNTER_NONE;
@@ -463,6 +464,15 @@ static void activate(clutch_ctrl_t *c, int32_t gamma_e0, const clutch_cell_t *ce
     c->gentle_k = 0U;
 }
 
+/* The slip the switch compares with y10. The trajectory's first sample acts in the period after the
+ * switch, at t_0, and the slip moves on meanwhile: the TDC strategy takes it on by the change it
+ * made over the last period, y1 + (y1 - y1_last); the paper's switch reads the slip as it is. Both
+ * slips lie within the slip's range (under 2^31 in magnitude), so the sum is formed in 64 bits. */
+static inline int64_t y1_at_t0(const clutch_ctrl_t *c, int32_t tdc, int32_t y1)
+{
+    return (tdc != 0) ? ((2 * (int64_t)y1) - (int64_t)c->y1_last) : (int64_t)y1;
+}
+
 /* y1 is the paper's slip and y1_fric the friction observer's: the TDC strategy plans from the
  * latter. gamma_c_plan is the clutch torque the switch plans from, internal torque format: the
  * paper's observer's Gamma_c_hat(t - tau_0), or the TDC strategy's f_hat a_hat now. */
@@ -491,7 +501,7 @@ static void step_open_loop(clutch_ctrl_t *c, int32_t pedal, int32_t y1_paper, in
     } else if (dg >= ACT_DG_MIN) {
         /* Inside the tables' domain: the one-way switch of section 3.4. */
         clutch_interp_cell(gamma_e, dg, &cell);
-        if (y1 <= clutch_interp_y10(&cell)) {
+        if (y1_at_t0(c, tdc, y1) <= (int64_t)clutch_interp_y10(&cell)) {
             /* The trajectory starts with the next period: this one has done the
              * switch (cell, y10, k_corr) and keeps the open loop's command, so that
              * no period carries both the switch and a trajectory sample. */
@@ -751,6 +761,7 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
         step_idle(c, pedal, y1, y1_fric, omega_pred);
         break;
     }
+    c->y1_last = y1_fric; /* the next period's switch reads this period's slip */
     out->clutch_torque_cmd = output(c->clutch_cmd, CLUTCH_CLUTCH_TORQUE_CMD_RAW_MIN,
                                     CLUTCH_CLUTCH_TORQUE_CMD_RAW_MAX, OUT_TORQUE_SHIFT);
     out->engine_torque_cmd = output(c->engine_cmd, CLUTCH_ENGINE_TORQUE_CMD_RAW_MIN,

@@ -137,8 +137,10 @@ typedef struct {
     int32_t gamma_e0;      /* engine torque held in phase 2, int32_t Q21 [N m] */
     int32_t k_corr;        /* friction correction fixed at activation, int32_t Q14 [1] */
     int32_t slip_ref;      /* y1*(t) of this period (0 outside phase 2), int32_t Q19 [rad/s] */
-    uint16_t k;            /* periods since activation */
-    uint8_t phase;         /* CLUTCH_PHASE_* */
+    int32_t y1_last; /* the slip of the last period (the TDC strategy's switch: its change), int32_t
+                        Q19 [rad/s] */
+    uint16_t k;      /* periods since activation */
+    uint8_t phase;   /* CLUTCH_PHASE_* */
     uint8_t
         can_counter; /* alive counter of the last fresh frame, 0..15; CAN_COUNTER_NONE before one */
     int16_t can_speed;      /* engine_speed_can of the last fresh frame, raw interface format */

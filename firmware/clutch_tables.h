@@ -24,7 +24,7 @@
 /**
  * @brief Activation slip y10(Gamma_e0, dGamma_c): int16_t Q8, lsb 0.00390625 [rad/s].
  *
- * Largest quantisation error 0.0019 [rad/s]; axes gamma_e0, dgamma_c.
+ * Largest quantisation error 0.00186 [rad/s]; axes gamma_e0, dgamma_c.
  */
 extern const int16_t CLUTCH_Y10[9][8];
 /**
@@ -36,7 +36,7 @@ extern const int16_t CLUTCH_GAMMA_C_OPT[9][8][60];
 /**
  * @brief Optimal slip y1*(t): int16_t Q8, lsb 0.00390625 [rad/s].
  *
- * Largest quantisation error 0.00193 [rad/s]; axes gamma_e0, dgamma_c, t.
+ * Largest quantisation error 0.00194 [rad/s]; axes gamma_e0, dgamma_c, t.
  */
 extern const int16_t CLUTCH_Y1_OPT[9][8][60];
 

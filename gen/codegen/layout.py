@@ -154,6 +154,7 @@ CTRL = Struct("clutch_ctrl_t", "clutch_ctrl.h", (
     Field("gamma_e0", "int32_t", "engine torque held in phase 2", fmt="torque"),
     Field("k_corr", "int32_t", "friction correction fixed at activation", fmt="kcorr"),
     Field("slip_ref", "int32_t", "y1*(t) of this period (0 outside phase 2)", fmt="speed"),
+    Field("y1_last", "int32_t", "the slip of the last period (the TDC strategy's switch: its change)", fmt="speed"),
     Field("k", "uint16_t", "periods since activation"),
     Field("phase", "uint8_t", "CLUTCH_PHASE_*"),
     Field("can_counter", "uint8_t", "alive counter of the last fresh frame, 0..15; CAN_COUNTER_NONE before one"),

@@ -17,7 +17,7 @@ from gen.config.plausible import PLAUSIBILITY_CHOICES, range_text
 class Key:
     """One configuration key: kind, default, constraint, unit and meaning."""
 
-    kind: str  # "float", "int", "str", "floats", "axis", "choice", "float?"
+    kind: str  # "float", "int", "str", "floats", "axis", "choice", "float?", "float*" (absent: derived)
     default: Any
     unit: str
     doc: str
@@ -51,8 +51,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
                  "nonneg", length=5),
         "r": Key("float", 1.0, "SI", "weight on u = dGamma_c/dt", "pos"),
         "u_max": Key("float?", None, "N m/s", "optional actuator rate limit u >= -u_max (absent: none)", "pos"),
-        "lockup_window": Key("float", 0.0, "s", "final window of the flat lock-up, in which |y1_{k+1} - y1_k| / dt "
-                             "<= lockup_rate_ratio y10 / horizon (0: the paper's problem)", "nonneg"),
+        "lockup_window": Key("float*", None, "s", "final window of the flat lock-up, in which |y1_{k+1} - y1_k| / dt "
+                             "<= lockup_rate_ratio y10 / horizon (0: the paper's problem; absent: 0 with controller."
+                             "strategy 'paper', with 'tdc' 30 ms + can.delay + can.period, the lock-up's timing error)",
+                             "nonneg"),
         "lockup_rate_ratio": Key("float", 0.1, "1", "slip rate allowed over lockup_window, as a fraction of the "
                                  "engagement's mean y10 / horizon", "pos"),
     },
@@ -189,6 +191,8 @@ def _valid_kind_text(spec: Key) -> str:
         return f"{size}, each {_VALID[spec.check]}"
     if spec.kind == "float?":
         return f"{_VALID[spec.check]}, or absent"
+    if spec.kind == "float*":
+        return f"{_VALID[spec.check]}, or absent for the default the meaning states"
     return _VALID[spec.check]
 
 

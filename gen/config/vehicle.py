@@ -55,8 +55,10 @@ def default_vehicle_path() -> Path:
 ALL_SECTIONS: frozenset[str] = frozenset(SCHEMA)
 #: The sections `firmware` reads: not the simulator's [plant] and [standard].
 FIRMWARE_SECTIONS: frozenset[str] = ALL_SECTIONS - {"plant", "standard"}
-#: The sections `tables` reads: the model, the problem, the grid and the table format.
-TABLES_SECTIONS: frozenset[str] = frozenset({"vehicle", "driveline", "optimal", "grid", "fixedpoint"})
+#: The sections `tables` reads: the model, the problem, the grid and the table format, and the controller's
+#: strategy and the CAN timing that set the flat lock-up's default window (:func:`lockup_window`).
+TABLES_SECTIONS: frozenset[str] = frozenset({"vehicle", "driveline", "optimal", "grid", "fixedpoint", "controller",
+                                             "can"})
 
 
 def load_vehicle(path: str | Path | None = None, sections: frozenset[str] = ALL_SECTIONS) -> Vehicle:
@@ -82,6 +84,25 @@ def load_vehicle(path: str | Path | None = None, sections: frozenset[str] = ALL_
     return vehicle_from_dict(doc, where, hashlib.sha256(data).hexdigest(), p.stem, sections)
 
 
+#: Synchronisation error the TDC strategy's flat lock-up absorbs [s]: issue 9's bound on |t_lock - t_s|.
+SYNC_TOLERANCE = 0.03
+
+
+def lockup_window(raw: dict[str, dict[str, Any]]) -> float:
+    """optimal.lockup_window [s] as the file states it, or its default for the file's strategy.
+
+    The paper's strategy solves the paper's problem (0). The TDC strategy locks within tens of ms of
+    t_s, so its tables end flat over the lock-up's timing error: SYNC_TOLERANCE plus the age of the
+    freshest engine speed, can.delay + can.period (80 ms on the reference car).
+    """
+    given = raw["optimal"]["lockup_window"]
+    if given is not None:
+        return float(given)
+    if raw["controller"]["strategy"] != "tdc":
+        return 0.0
+    return SYNC_TOLERANCE + float(raw["can"]["delay"]) + float(raw["can"]["period"])
+
+
 def vehicle_from_dict(doc: dict[str, Any], where: str, sha256: str, stem: str,
                       sections: frozenset[str] = ALL_SECTIONS) -> Vehicle:
     """Validate a parsed TOML document against :data:`SCHEMA` and build a :class:`Vehicle`."""
@@ -96,7 +117,7 @@ def vehicle_from_dict(doc: dict[str, Any], where: str, sha256: str, stem: str,
             q=tuple(raw["optimal"]["q"]),
             r=raw["optimal"]["r"],
             u_max=raw["optimal"]["u_max"],
-            lockup_window=raw["optimal"]["lockup_window"],
+            lockup_window=lockup_window(raw),
             lockup_rate_ratio=raw["optimal"]["lockup_rate_ratio"],
         ),
         grid=Grid(
@@ -244,9 +265,9 @@ def _constraint(x: float, check: str, where: str, path: str) -> None:
 
 
 def _value(v: Any, spec: Key, where: str, path: str) -> Any:
-    if spec.kind == "float?" and v is None:  # absent optional key, as with_overrides passes it back
+    if spec.kind in ("float?", "float*") and v is None:  # absent key, as with_overrides passes it back
         return None
-    if spec.kind in ("float", "float?"):
+    if spec.kind in ("float", "float?", "float*"):
         return _number(v, spec, where, path)
     if spec.kind == "str":
         if not isinstance(v, str):

@@ -13,7 +13,9 @@ integer twin in :mod:`gen.twins.twin`); the simulator runs this float form as th
   the paper's observer and predictor run from there: they feed the fallback and the clutch
   torque estimate output. The gentle close reads the friction observer (without its samples).
 * At the switch the cell's dGamma_c is f_hat a - Gamma_cf with a the command through the
-  nominal actuator lag (one time base, now). From the switch on k_corr = 1 / f_hat, since the
+  nominal actuator lag (one time base, now), and the slip compared with y10 is the slip at t_0:
+  the trajectory's first sample acts in the period after the switch, so the slip is taken on by
+  the change it made over the last period, 2 y1 - y1_last. From the switch on k_corr = 1 / f_hat, since the
   samples of phase 2 go on refining f_hat; it is refreshed in each period of phase 2 that takes no
   sample (the C's periods then carry one long division at most); and the command leads the
   planned torque by the actuator lag tau_a (a first-order lag delays a ramp by tau_a),
@@ -126,6 +128,7 @@ class FrictionController(ReferenceController):
         self.gentle_time = 0.0  # time spent in the gentle close [s]
         self.gentle = False  # the gentle close may run (set at the switch)
         self.y1_now = 0.0
+        self.y1_last = 0.0  # the slip of the last period [rad/s] (the C's y1_last, 0 from init)
         # The nominal actuator lag in periods: the command's lead in phase 2, and the span of the
         # gearbox speeds [rad/s] the gentle close differentiates (at least one period).
         self.lag_steps = round(self.friction.sched.act_lag / design.period)
@@ -156,6 +159,7 @@ class FrictionController(ReferenceController):
             self.follow_friction()  # in the period of the sample that moved f_hat, and every other
         self.y1_now = o.omega - gearbox_speed
         out = super().step(pedal, engine_speed_can, engine_torque_can, gearbox_speed, engine_frame_counter)
+        self.y1_last = self.y1_now
         if s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
             out["engine_speed_pred"] = o.omega  # the estimate the slip of these phases is made of
         return out
@@ -177,6 +181,11 @@ class FrictionController(ReferenceController):
     def switch_torque(self) -> float:
         """The cell is planned from f_hat a [N m], the clutch torque now (one time base)."""
         return self.friction.f * self.friction.a
+
+    def switch_slip(self, y1: float) -> float:
+        """The slip [rad/s] at t_0: the trajectory's first sample acts in the period after the switch, by
+        which the slip has moved on as it did over the last period."""
+        return 2.0 * y1 - self.y1_last
 
     def _open_loop(self, pedal: float, y1: float) -> None:
         was = self.state.phase

@@ -245,6 +245,10 @@ class ReferenceController:
         """The clutch torque estimate the switch plans from [N m]: the observer's Gamma_c_hat."""
         return self.state.obs.gamma_c_hat
 
+    def switch_slip(self, y1: float) -> float:
+        """The slip [rad/s] the switch compares with y10: the paper's, as it is."""
+        return y1
+
     def _open_loop(self, pedal: float, y1: float) -> None:
         s, d = self.state, self.d
         gamma_e = self.launch(pedal, d.launch_engine)
@@ -260,7 +264,7 @@ class ReferenceController:
             self._fallback(pedal, y1)
         elif dg >= self.veh.grid.dgamma_c.min:
             cell = self.interp.cell(gamma_e, dg)
-            if y1 <= self.interp.y10(cell):
+            if self.switch_slip(y1) <= self.interp.y10(cell):
                 s.cell = cell
                 s.gamma_e0 = gamma_e
                 est = self.switch_torque()

@@ -56,6 +56,7 @@ class Ctrl:
     gamma_e0: int = 0
     k_corr: int = 0
     slip_ref: int = 0
+    y1_last: int = 0
     k: int = 0
     phase: int = Phase.IDLE
     can_counter: int = 0

@@ -290,7 +290,7 @@ class Twin:
             self._fallback(s, pedal, y1, omega_pred)
         elif dg >= c["ACT_DG_MIN"]:
             cell = self.interp_cell(gamma_e, dg)
-            if y1 <= self.interp_y10(cell):
+            if (2 * y1 - s.y1_last if tdc else y1) <= self.interp_y10(cell):  # y1_at_t0
                 s.cell = cell
                 s.gamma_e0 = gamma_e
                 s.k_corr = self.tdc.k_corr_inv(self.tdc.fric_f(s)) if tdc else self.k_corr_of(s.clutch_cmd, gamma_c_hat)
@@ -405,6 +405,7 @@ class Twin:
             self._aborted(s)
         else:
             self._idle(s, pedal, y1, y1_fric, omega_pred)
+        s.y1_last = y1_fric
         if self.tdc.fric_phase(s):
             omega_pred = sat(s.fric.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
         ts, ss = c["OUT_TORQUE_SHIFT"], c["OUT_SPEED_SHIFT"]

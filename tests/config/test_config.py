@@ -206,6 +206,24 @@ def test_overrides_round_trip_an_absent_optional_key() -> None:
     assert limited.optimal.u_max == 100.0
 
 
+def test_the_flat_lockup_window_defaults_by_strategy_and_the_can_timing(tmp_path: Path) -> None:
+    """optimal.lockup_window absent: 0 (the paper's problem) with controller.strategy "paper", and 30 ms plus
+    can.delay plus can.period with "tdc" (docs/model-and-problem.md); stated, the file's value with either.
+    with_overrides derives it again from the overridden keys."""
+    veh = load_vehicle(None)
+    assert veh.controller.strategy == "tdc" and veh.raw["optimal"]["lockup_window"] is None  # the file is silent
+    assert veh.optimal.lockup_window == pytest.approx(0.030 + veh.can.delay + veh.can.period, abs=1e-15)
+    assert veh.optimal.window_steps == 8  # 80 ms at dt = 10 ms
+    assert with_overrides(veh, "controller", strategy="paper").optimal.lockup_window == 0.0
+    assert with_overrides(veh, "can", delay=0.06).optimal.lockup_window == pytest.approx(0.10, abs=1e-15)
+    f = tmp_path / "stated.toml"
+    for strategy in ("paper", "tdc"):
+        f.write_text(f'[optimal]\nlockup_window = 0.05\n[controller]\nstrategy = "{strategy}"\n', encoding="utf-8")
+        assert load_vehicle(f).optimal.lockup_window == 0.05
+    f.write_text("[optimal]\nlockup_window = 0.0\n", encoding="utf-8")
+    assert load_vehicle(f).optimal.window_steps == 0  # the paper's problem with the TDC strategy
+
+
 def test_overrides_are_validated() -> None:
     with pytest.raises(UserError, match=r"optimal\.dt"):
         with_overrides(load_vehicle(None), "optimal", dt=-1.0)

@@ -36,7 +36,7 @@ def test_every_physical_key_has_a_plausible_range_and_the_table_shows_it() -> No
     for section, keys in SCHEMA.items():
         for key, spec in keys.items():
             path = f"{section}.{key}"
-            if spec.kind in ("float", "float?", "floats", "axis") and path not in NOT_PHYSICAL:
+            if spec.kind in ("float", "float?", "float*", "floats", "axis") and path not in NOT_PHYSICAL:
                 assert path in PLAUSIBLE, f"{path} [{spec.unit}] has no plausible range"
                 lo, hi = PLAUSIBLE[path]
                 row = next(r for r in table.splitlines() if r.startswith(f"| `[{section}]` | `{key}` |"))

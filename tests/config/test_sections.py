@@ -24,7 +24,8 @@ REPO = Path(__file__).resolve().parents[2]
 def _python_type(key: Key) -> Any:
     """The type a value of this kind has once validated (see the kinds in gen/config/schema.py)."""
     simple: dict[str, Any] = {"float": float, "int": int, "str": str, "axis": Axis,
-                              "floats": tuple[float, ...], "float?": float | None}
+                              "floats": tuple[float, ...], "float?": float | None,
+                              "float*": float}  # absent: derived from the other keys when the vehicle is built
     if key.kind == "choice":
         return Literal[key.choices]  # type: ignore[valid-type]
     return simple[key.kind]
@@ -67,6 +68,8 @@ def test_loaded_values_have_the_declared_types() -> None:
                 assert isinstance(value, tuple) and all(type(x) is float for x in value), f"{section}.{name}"
             elif key.kind == "choice":
                 assert value in key.choices and type(value) is type(key.choices[0]), f"{section}.{name}"
+            elif key.kind == "float*":
+                assert type(value) is float, f"{section}.{name}"
             elif key.kind == "float?":
                 assert value is None or type(value) is float, f"{section}.{name}"
             elif key.kind == "float":

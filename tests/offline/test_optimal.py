@@ -244,10 +244,11 @@ def test_flat_lockup_bounds_the_planned_slip_rate_at_every_grid_point(flat: Grid
 
 
 def test_flat_lockup_binds_and_the_paper_problem_is_a_zero_window(grid: Grid, flat: Grid) -> None:
-    """lockup_window = 0 (the default) is the paper's problem: its optimum approaches y1 = 0 faster than the
-    window's bound at the largest offset (so the bound binds there), and the homogeneity in dGamma_c holds
-    for both."""
-    paper, grid = grid, flat
+    """lockup_window = 0 (the default with the paper's strategy) is the paper's problem: its optimum approaches
+    y1 = 0 faster than the window's bound at the largest offset (so the bound binds there), and the
+    homogeneity in dGamma_c holds for both."""
+    paper = solve_grid(with_overrides(grid.veh, "controller", strategy="paper"))
+    grid = flat
     assert paper.spec.window_steps == 0
     o = grid.veh.optimal
     W = grid.spec.window_steps

@@ -23,8 +23,9 @@ from gen.offline.model import discretise_zoh, equilibrium, gamma_cf, initial_sta
 from gen.offline.optimal import EngagementQP
 from gen.offline.tables import problem_spec
 
-#: The reference file as it stands: it names no lock-up key, and the default window is 0, the paper's problem.
-VEH = load_vehicle()
+#: The reference file with the paper's strategy: it names no lock-up key, so its window is 0, the paper's
+#: problem (the default strategy's window is WINDOW's, tests/config/test_config.py).
+VEH = with_overrides(load_vehicle(), "controller", strategy="paper")
 #: The window of docs/model-and-problem.md: 80 ms at the default ratio.
 WINDOW = with_overrides(VEH, "optimal", lockup_window=0.08)
 #: A stronger flat lock-up: |slip rate| <= 0.05 y10 / T over the last 100 ms.

@@ -307,3 +307,37 @@ def test_tdc_launch_starts_on_the_friction_observers_slip(fw_tdc: Built) -> None
     assert y1_paper <= _c(b, "LOCK_SLIP") < q(5.0, fs)  # the two slips are on either side of lock_slip
     _, out = step_both(b, s, inp)
     assert out["phase"] == _phase(b, "open_loop")
+
+
+@pytest.mark.parametrize("delta,switched", [(0, True), (1, False)])
+def test_tdc_switch_judges_the_slip_one_period_on(fw_tdc: Built, delta: int, switched: bool) -> None:
+    """The TDC strategy's switch: the trajectory's first sample acts in the next period (t_0), so the slip
+    compared with y10 is the slip taken on by the change it made over the last period, y1 + (y1 - y1_last).
+    The slip now is 3 rad/s above y10, where a switch on the slip as it is would wait; its extrapolation
+    on y10 (delta = 0) switches, one internal lsb above (delta = 1) does not."""
+    b = fw_tdc
+    tw = b.twin
+    fs = b.spec["fmt"]["speed"]["frac"]
+    scale = _c(b, "IN_SPEED_SCALE")
+    s, inp = _launch_state(b, q(0.6, 15), clutch=80.0, gamma_c_hat=0.0, w=180.0)
+    s.strategy = _c(b, "STRATEGY_TDC")
+    s.fric.omega_hat = s.obs.omega_hat
+    s.fric.a_hat = s.clutch_cmd
+    s.fric.f_hat = q(1.0, 14)
+    s.can_counter = 3
+    s.can_speed = s.fric_value = inp["engine_speed_can"]
+    inp["engine_frame_counter"] = 3  # the frame already taken: no sample
+    t = copy.deepcopy(s)
+    tw.fr.propagate(t.fric, t.clutch_cmd, tw.tdc.can_torque(t))  # the period's friction observer
+    gamma_e = tw.launch_lookup(inp["pedal"], "engine")
+    dg = tw.tdc.fric_torque(t) - cf_gain(gamma_e, tw.c["CF_RATIO"], tw.c["CF_RATIO_SHIFT"])
+    assert dg >= _c(b, "ACT_DG_MIN")
+    y10 = tw.interp_y10(tw.interp_cell(gamma_e, dg))
+    omega_fric = sat(t.fric.omega_hat, _c(b, "SPEED_STATE_MIN"), _c(b, "SPEED_STATE_MAX"))
+    inp["gearbox_speed"] = (omega_fric - y10 - q(3.0, fs)) // scale
+    y1 = omega_fric - inp["gearbox_speed"] * scale
+    assert y1 > y10 + q(2.9, fs)
+    s.y1_last = 2 * y1 - (y10 + delta)
+    s2, out = step_both(b, s, inp)
+    assert (out["phase"] == _phase(b, "optimal")) == switched
+    assert s2.y1_last == y1  # the next period reads this one's slip
