@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from gen.codegen.layout import Phase
+from gen.config import SYNC_TOLERANCE
 
 if TYPE_CHECKING:  # report.py renders these checks: no import cycle at run time
     from gen.sim.montecarlo import MonteCarlo
@@ -34,8 +35,9 @@ STRATEGY, BASELINE = "optimal", "standard"
 #: Scenario name prefix of the nominal launches.
 NOMINAL = "nominal_"
 
-#: Nominal launches: |dy1/dt at lock| [rad/s^2], |sync error| [s], RMS(y1 - y1*) [rad/s].
-NOMINAL_SLIP_RATE, NOMINAL_SYNC, NOMINAL_RMS = 20.0, 0.030, 1.5
+#: Nominal launches: |dy1/dt at lock| [rad/s^2], |sync error| [s] (issue 9's 30 ms, which the TDC strategy's
+#: flat lock-up is sized to absorb), RMS(y1 - y1*) [rad/s].
+NOMINAL_SLIP_RATE, NOMINAL_SYNC, NOMINAL_RMS = 20.0, SYNC_TOLERANCE, 1.5
 #: Nominal launches, as fractions of the standard strategy's: peak jerk, slip time [1].
 NOMINAL_JERK_RATIO, NOMINAL_SLIP_TIME_RATIO = 0.3, 0.75
 #: Robustness scenarios: |dy1/dt at lock| [rad/s^2]; peak jerk at most the standard's (ratio 1).

@@ -210,23 +210,29 @@ def test_open_loop_gives_up_after_its_timeout(fw_paper: Built, before: int, fall
     assert out["phase"] == _phase(b, "fallback" if fallback else "open_loop")
 
 
+def _tdc_without_a_sample(b: Built, s: Ctrl, inp: dict[str, int]) -> None:
+    """s runs the TDC strategy, its friction observer at the paper's speed estimate, and inp carries the engine
+    frame s has already taken (the friction observer takes no sample)."""
+    s.strategy = _c(b, "STRATEGY_TDC")
+    s.fric.omega_hat = s.obs.omega_hat
+    s.can_counter = 3
+    s.can_speed = s.fric_value = inp["engine_speed_can"]
+    inp["engine_frame_counter"] = 3
+
+
 def _planning_state(b: Built, f_hat: int, k: int) -> tuple[Ctrl, dict[str, int]]:
     """A TDC launch k periods into phase 2 with the friction estimate f_hat (Q14), k_corr at a marker value,
     and an input whose engine frame is the one already taken (no sample)."""
     tw = b.twin
     ft = b.spec["fmt"]["torque"]["frac"]
     s, inp = _launch_state(b, q(0.6, 15), clutch=80.0, gamma_c_hat=80.0, w=180.0)
-    s.strategy = _c(b, "STRATEGY_TDC")
+    _tdc_without_a_sample(b, s, inp)
     s.phase = _phase(b, "optimal")
     s.k = k
     s.gamma_e0 = s.engine_cmd
     s.cell = tw.interp_cell(s.engine_cmd, q(20.0, ft))
     s.fric.f_hat = f_hat
-    s.fric.omega_hat = s.obs.omega_hat
-    s.can_counter = 3
-    s.can_speed = s.fric_value = inp["engine_speed_can"]
     s.k_corr = 12345
-    inp["engine_frame_counter"] = 3
     return s, inp
 
 
@@ -320,13 +326,9 @@ def test_tdc_switch_judges_the_slip_one_period_on(fw_tdc: Built, delta: int, swi
     fs = b.spec["fmt"]["speed"]["frac"]
     scale = _c(b, "IN_SPEED_SCALE")
     s, inp = _launch_state(b, q(0.6, 15), clutch=80.0, gamma_c_hat=0.0, w=180.0)
-    s.strategy = _c(b, "STRATEGY_TDC")
-    s.fric.omega_hat = s.obs.omega_hat
+    _tdc_without_a_sample(b, s, inp)
     s.fric.a_hat = s.clutch_cmd
     s.fric.f_hat = q(1.0, 14)
-    s.can_counter = 3
-    s.can_speed = s.fric_value = inp["engine_speed_can"]
-    inp["engine_frame_counter"] = 3  # the frame already taken: no sample
     t = copy.deepcopy(s)
     tw.fr.propagate(t.fric, t.clutch_cmd, tw.tdc.can_torque(t))  # the period's friction observer
     gamma_e = tw.launch_lookup(inp["pedal"], "engine")
