@@ -99,6 +99,8 @@
 #define LOCK_STEP ((int32_t)52429)
 /** slip J_s a_lock^2 / (2 close_rate) under which the gentle close hands over to phase 3's, Q19 */
 #define GENTLE_SLIP ((int32_t)86283)
+/** the slip the estimate can hide: the engine speed samples' error level b = 2 rad/s, Q19 */
+#define GENTLE_HIDDEN ((int32_t)1048576)
 /** J_s / (2 T) [N m per rad/s], Q21 */
 #define GENTLE_K ((int32_t)25884848)
 /** bound of the slip rate per period, Q19 */
@@ -133,6 +135,7 @@ void clutch_ctrl_init(clutch_ctrl_t *c)
     c->k_corr = KCORR_ONE;
     c->slip_ref = 0;
     c->y1_last = 0;
+    c->torque_last = 0;
     c->k = 0U;
     c->phase = CLUTCH_PHASE_IDLE;
     c->can_counter = (uint8_t)CAN_COUNTER_NONE;
@@ -326,17 +329,26 @@ static int32_t input(int16_t raw, int16_t lo, int16_t hi, int32_t scale)
     return cf_sat32((int64_t)raw, (int32_t)lo, (int32_t)hi) * scale;
 }
 
-/* The engine torque estimate of the last fresh frame, internal format. */
-static int32_t can_torque(const clutch_ctrl_t *c)
+/* A raw engine torque estimate, internal format. */
+static int32_t torque_in(int16_t raw)
 {
-    return input(c->can_torque, CLUTCH_ENGINE_TORQUE_CAN_RAW_MIN, CLUTCH_ENGINE_TORQUE_CAN_RAW_MAX,
+    return input(raw, CLUTCH_ENGINE_TORQUE_CAN_RAW_MIN, CLUTCH_ENGINE_TORQUE_CAN_RAW_MAX,
                  IN_TORQUE_SCALE);
 }
 
-/* The lock ramp of one period, J_s (A^2 - V^2) / (2 T y): A = a_lock T and V = v T are the lock
- * rate and the slip's rate per period, int32_t Q19 [rad/s]; a torque step int32_t Q21 [N m] within
- * +-GENTLE_STEP_MAX. A slip rising faster than a_lock (V > 0, |V| > A) cannot lock at a_lock: the
- * ramp closes by |A^2 - V^2|. */
+/* The engine torque estimate of the last fresh frame, internal format. */
+static int32_t can_torque(const clutch_ctrl_t *c)
+{
+    return torque_in(c->can_torque);
+}
+
+/* The lock ramp of one period, J_s (A^2 - V^2) / (2 T y_plan): A = a_lock T and V = v T are the
+ * lock rate and the slip's rate per period, int32_t Q19 [rad/s]; a torque step int32_t Q21 [N m]
+ * within +-GENTLE_STEP_MAX. y_plan is the slip within +-GENTLE_HIDDEN of the estimate y that locks
+ * hardest under the ramp: y + b while |V| <= A (the ramp closes: the largest slip), y - b when the
+ * slip falls faster (the ramp opens: the smallest), never under GENTLE_SLIP + 1, the least slip the
+ * gentle close plans for. A slip rising faster than a_lock (V > 0, |V| > A) cannot lock at a_lock:
+ * the ramp closes by |A^2 - V^2|. */
 static int32_t lock_step(const clutch_ctrl_t *c, int32_t y)
 {
     uint32_t oldest = ((uint32_t)c->gearbox_head < CLUTCH_RATE_N) ? (uint32_t)c->gearbox_head : 0U;
@@ -355,44 +367,55 @@ static int32_t lock_step(const clutch_ctrl_t *c, int32_t y)
     /* A^2 - V^2 in Q38, below 2^51 in magnitude. */
     int64_t num = cf_mul(LOCK_STEP, LOCK_STEP) - cf_mul(v, v);
     uint64_t mag = (uint64_t)((num >= 0) ? num : -num);
-    /* |A^2 - V^2| back to Q19, times J_s / (2 T) Q21: the dividend, Q40; over y Q19, Q21. */
+    /* The slip may lie GENTLE_HIDDEN (b, the engine speed samples' error level) either side of y.
+     */
+    int64_t hidden = (num >= 0) ? (int64_t)GENTLE_HIDDEN : -(int64_t)GENTLE_HIDDEN;
+    int32_t y_plan = cf_sat32((int64_t)y + hidden, GENTLE_SLIP + 1, INT32_MAX);
+    /* |A^2 - V^2| back to Q19, times J_s / (2 T) Q21: the dividend, Q40; over y_plan Q19, Q21. */
     int64_t rem = cf_shr_rnd((int64_t)mag, GENTLE_SHIFT) * GENTLE_K; /* in 0 .. 2^57 */
-    /* y < 2^31 is the slip's range; GENTLE_BITS quotient bits hold GENTLE_STEP_MAX, where it
-     * saturates */
-    uint32_t q = cf_udiv64_sat((uint64_t)rem, (uint32_t)y, GENTLE_BITS);
+    /* 0 < y_plan < 2^31; GENTLE_BITS quotient bits hold GENTLE_STEP_MAX, where it saturates */
+    uint32_t q = cf_udiv64_sat((uint64_t)rem, (uint32_t)y_plan, GENTLE_BITS);
     int32_t step = ((uint32_t)GENTLE_STEP_MAX < q) ? GENTLE_STEP_MAX : (int32_t)q;
     return ((num >= 0) || (v > 0)) ? step : -step;
 }
 
-/* The TDC strategy's gentle close after the horizon, while the slip is above GENTLE_SLIP and for at
- * most GENTLE_STEPS periods: the clutch torque moves by lock_step(). Opening stops at cf
- * Gamma_e_bar / f_hat (Gamma_cf through k_corr = 1 / f_hat of the last optimal period): should the
- * clutch already be stuck, a capacity above the torque a locked driveline carries keeps it stuck. 1
- * when it ran. */
+/* The torque a locked driveline carries, cf Gamma_e_bar through k_corr Q14: the gain of the torque
+ * int32_t Q21 [N m] times k_corr, back to Q21. */
+static int64_t carried_torque(int32_t gamma_e_bar, int32_t k_corr)
+{
+    return cf_shr_rnd(cf_mul((int32_t)cf_gain(gamma_e_bar, CF_RATIO, CF_RATIO_SHIFT), k_corr), 14U);
+}
+
+/* The TDC strategy's gentle close after the horizon, while the slip the estimate can hide, y1 +
+ * GENTLE_HIDDEN, is above GENTLE_SLIP and for at most GENTLE_STEPS periods: the clutch torque moves
+ * by lock_step() and follows the change of the torque a locked driveline carries, cf Gamma_e_bar /
+ * f_hat (Gamma_cf through k_corr = 1 / f_hat of the last optimal period), since the last period:
+ * the engine torque this phase raises toward the request would otherwise slip a clutch locked at a
+ * gentle ramp. Opening stops at that torque: should the clutch already be stuck, a capacity above
+ * it keeps it stuck. 1 when it ran. */
 static int32_t gentle_close(clutch_ctrl_t *c, int32_t pedal, const launch_pos_t *lp,
                             int32_t y1_fric)
 {
     int32_t ran = 0;
     int32_t request = 0;
     int32_t k_corr;
+    int64_t carried;
     int32_t hold;
     if ((is_tdc(c) != 0) && (c->gentle != 0U) &&
         ((c->phase == CLUTCH_PHASE_OPTIMAL) || (c->phase == CLUTCH_PHASE_LOCKED)) &&
-        (y1_fric > GENTLE_SLIP) && ((uint32_t)c->gentle_k < GENTLE_STEPS) &&
-        ((uint32_t)c->gearbox_n >= CLUTCH_RATE_N)) {
+        (((int64_t)y1_fric + GENTLE_HIDDEN) > (int64_t)GENTLE_SLIP) &&
+        ((uint32_t)c->gentle_k < GENTLE_STEPS) && ((uint32_t)c->gearbox_n >= CLUTCH_RATE_N)) {
         k_corr = cf_sat32((int64_t)c->k_corr, clutch_cal.kcorr_min, clutch_cal.kcorr_max);
-        /* cf Gamma_e_bar (a gain of the torque) times k_corr Q14, back to Q21. */
-        hold = cf_sat32(
-            cf_shr_rnd(cf_mul((int32_t)cf_gain(can_torque(c), CF_RATIO, CF_RATIO_SHIFT), k_corr),
-                       14U),
-            0, c->clutch_cmd);
+        carried = carried_torque(can_torque(c), k_corr);
+        hold = cf_sat32(carried, 0, c->clutch_cmd);
         if (pedal >= clutch_cal.pedal_on) {
             request = launch_at(lp, clutch_cal.launch_engine);
         }
         c->gentle_k = (uint16_t)(c->gentle_k + 1U);
         c->phase = CLUTCH_PHASE_LOCKED;
-        c->clutch_cmd =
-            cf_sat32((int64_t)c->clutch_cmd + lock_step(c, y1_fric), hold, clutch_cal.clamp_torque);
+        c->clutch_cmd = cf_sat32((int64_t)c->clutch_cmd + lock_step(c, y1_fric) +
+                                     (carried - carried_torque(torque_in(c->torque_last), k_corr)),
+                                 hold, clutch_cal.clamp_torque);
         c->engine_cmd = toward(c->engine_cmd, request, clutch_cal.clutch_step);
         ran = 1;
     }
@@ -761,7 +784,8 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
         step_idle(c, pedal, y1, y1_fric, omega_pred);
         break;
     }
-    c->y1_last = y1_fric; /* the next period's switch reads this period's slip */
+    c->y1_last = y1_fric;           /* the next period's switch reads this period's slip */
+    c->torque_last = c->can_torque; /* and the next gentle close this period's engine torque */
     out->clutch_torque_cmd = output(c->clutch_cmd, CLUTCH_CLUTCH_TORQUE_CMD_RAW_MIN,
                                     CLUTCH_CLUTCH_TORQUE_CMD_RAW_MAX, OUT_TORQUE_SHIFT);
     out->engine_torque_cmd = output(c->engine_cmd, CLUTCH_ENGINE_TORQUE_CMD_RAW_MIN,

@@ -143,9 +143,11 @@ typedef struct {
     uint8_t phase;   /* CLUTCH_PHASE_* */
     uint8_t
         can_counter; /* alive counter of the last fresh frame, 0..15; CAN_COUNTER_NONE before one */
-    int16_t can_speed;      /* engine_speed_can of the last fresh frame, raw interface format */
-    int16_t can_torque;     /* engine_torque_can of the last fresh frame, raw interface format */
-    uint16_t can_age;       /* periods since the last fresh frame, saturating at 65535 */
+    int16_t can_speed;  /* engine_speed_can of the last fresh frame, raw interface format */
+    int16_t can_torque; /* engine_torque_can of the last fresh frame, raw interface format */
+    int16_t
+        torque_last;  /* can_torque of the last period, raw (the gentle close follows its change) */
+    uint16_t can_age; /* periods since the last fresh frame, saturating at 65535 */
     uint16_t can_lost;      /* frames lost (alive counter skips) since init, saturating at 65535 */
     clutch_friction_t fric; /* TDC friction observer, at t (strategy tdc) */
     int16_t gearbox[CLUTCH_RATE_N]; /* gearbox speeds of the last LAG_STEPS + 1 periods, raw

@@ -138,6 +138,8 @@ def tdc_consts(b: Builder, d: ControllerDesign, fs: int, ft: int) -> None:
           f"the lock slip rate a_lock = {LOCK_RATE:g} rad/s^2 times T: per period, Q{fs}")
     c.add("GENTLE_SLIP", q(d.J_s * LOCK_RATE**2 / (2.0 * d.close_rate), fs), "int32_t",
           f"slip J_s a_lock^2 / (2 close_rate) under which the gentle close hands over to phase 3's, Q{fs}")
+    c.add("GENTLE_HIDDEN", q(d.observer.b, fs), "int32_t",
+          f"the slip the estimate can hide: the engine speed samples' error level b = {d.observer.b:g} rad/s, Q{fs}")
     c.add("GENTLE_K", q(d.J_s / (2.0 * T), ft), "int32_t", f"J_s / (2 T) [N m per rad/s], Q{ft}")
     c.add("GENTLE_V_MAX", q(V_MAX, fs), "int32_t", f"bound of the slip rate per period, Q{fs}")
     _k_corr_inv(b)
@@ -156,9 +158,10 @@ def tdc_consts(b: Builder, d: ControllerDesign, fs: int, ft: int) -> None:
     r.add("ctrl", "gentle_num", "int64_t", 2 * fs, "rad/s", -vmax * vmax, vmax * vmax, "a_lock^2 - v^2, per period^2")
     r.product("ctrl", "gentle_dividend", (0, v_sq + 1), (0, c.items["GENTLE_K"]["value"]), fs + ft, "N m",
               "|a_lock^2 - v^2| back to Q fs, times J_s / (2 T)")
-    y_max = c.items["SPEED_STATE_MAX"]["value"] + sm_if  # the slip's bound: the estimate less the gearbox speed
+    # The planned slip's bound: the estimate less the gearbox speed, plus the slip the estimate can hide.
+    y_max = c.items["SPEED_STATE_MAX"]["value"] + sm_if + c.items["GENTLE_HIDDEN"]["value"]
     r.product("ctrl", "gentle_part", (1, y_max), (1, 2**bits), fs + ft, "N m",
-              f"the slip times 2^{bits}, the division's saturation test")
+              f"the planned slip times 2^{bits}, the division's saturation test")
 
 
 def _k_corr_inv(b: Builder) -> None:

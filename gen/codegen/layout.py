@@ -160,6 +160,7 @@ CTRL = Struct("clutch_ctrl_t", "clutch_ctrl.h", (
     Field("can_counter", "uint8_t", "alive counter of the last fresh frame, 0..15; CAN_COUNTER_NONE before one"),
     Field("can_speed", "int16_t", "engine_speed_can of the last fresh frame, raw interface format"),
     Field("can_torque", "int16_t", "engine_torque_can of the last fresh frame, raw interface format"),
+    Field("torque_last", "int16_t", "can_torque of the last period, raw (the gentle close follows its change)"),
     Field("can_age", "uint16_t", "periods since the last fresh frame, saturating at 65535"),
     Field("can_lost", "uint16_t", "frames lost (alive counter skips) since init, saturating at 65535"),
     Field("fric", "clutch_friction_t", "TDC friction observer, at t (strategy tdc)"),

@@ -360,8 +360,9 @@ SHARED_CONSTS = (
 CTRL_CONSTS = (
     "IN_SPEED_SCALE", "IN_TORQUE_SCALE", "OUT_TORQUE_SHIFT", "OUT_SPEED_SHIFT",
     "ENGINE_CMD_MAX", "ACT_DG_MIN", "KCORR_ONE", "FALLBACK_RATIO_SHIFT", "CAN_COUNTER_MASK", "CAN_COUNTER_NONE",
-    "STRATEGY_PAPER", "STRATEGY_TDC", "LAG_STEPS", "GENTLE_STEPS", "LOCK_STEP", "GENTLE_SLIP", "GENTLE_K",
-    "GENTLE_V_MAX", "GENTLE_BITS", "GENTLE_STEP_MAX", "GENTLE_SHIFT", "RATE_INV", "RATE_INV_SHIFT", "KCORR_INV_NUM",
+    "STRATEGY_PAPER", "STRATEGY_TDC", "LAG_STEPS", "GENTLE_STEPS", "LOCK_STEP", "GENTLE_SLIP", "GENTLE_HIDDEN",
+    "GENTLE_K", "GENTLE_V_MAX", "GENTLE_BITS", "GENTLE_STEP_MAX", "GENTLE_SHIFT", "RATE_INV", "RATE_INV_SHIFT",
+    "KCORR_INV_NUM",
 )
 
 
@@ -376,6 +377,7 @@ KEY_OF = (
     ("STALL", "controller.stall_guard"), ("LAUNCH", "launch"), ("KCORR", "stabiliser.k_corr_max"),
     ("CLAMP", "controller.clamp_torque"), ("LOCK_SLIP", "controller.lock_slip"), ("PEDAL_ON", "controller.pedal_on"),
     ("OPEN_LOOP", "controller.open_loop_timeout"), ("FRIC_", "plant.actuator_lag"),
+    ("GENTLE_HIDDEN", "observer.speed_noise"),
     ("GENTLE", "controller.close_rate"), ("LAG_STEPS", "plant.actuator_lag"), ("RATE_INV", "plant.actuator_lag"),
     ("LOCK_STEP", "controller.period"), ("STRATEGY", "controller.strategy"), ("friction.", "controller.speed_max"),
     ("CAN_TIMEOUT", "can.timeout"),

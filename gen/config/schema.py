@@ -115,7 +115,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "observer": {
         "torque_error": Key("float", 10.0, "N m", "engine torque estimation error level (part of a)", "pos"),
         "u_max": Key("float", 1000.0, "N m/s", "bound on the clutch torque rate, the unknown input (part of a)", "pos"),
-        "speed_noise": Key("float", 2.0, "rad/s", "engine speed sampling noise level b", "pos"),
+        "speed_noise": Key("float", 2.0, "rad/s", "engine speed sampling noise level b (also the slip the TDC "
+                           "strategy's gentle close plans for beyond its estimate)", "pos"),
         "lambda_max": Key("float", 60.0, "rad/s", "largest |lambda| allowed for the observer's double pole", "pos"),
     },
     "stabiliser": {

@@ -20,16 +20,21 @@ integer twin in :mod:`gen.twins.twin`); the simulator runs this float form as th
   sample (the C's periods then carry one long division at most); and the command leads the
   planned torque by the actuator lag tau_a (a first-order lag delays a ramp by tau_a),
   while the slip is compared with y1* of the present period.
-* After the horizon, while the estimated slip is above y_g = J_s a_lock^2 / (2 r_close)
-  (under it the paper's close, which on the gentle ramp's own path locks at no more than
-  sqrt(2) a_lock),
-  the clutch torque moves at the ramp r that locks at the slip rate a_lock = LOCK_RATE.
+* After the horizon, while the slip the estimate can hide, y + b, is above
+  y_g = J_s a_lock^2 / (2 r_close) (under it the paper's close, which on the gentle ramp's own
+  path locks at no more than sqrt(2) a_lock), the clutch torque moves at the ramp r that locks
+  at the slip rate a_lock = LOCK_RATE. b is the engine speed samples' error level
+  (``observer.speed_noise``): the gearbox speed is measured here, so the slip estimate is no
+  better than the engine speed's.
   In the slow model J_s y1'' = -r, so from a slip y with rate v the slip rate falls
   linearly to -a_lock over t = 2 y / (a_lock - v), which takes r = J_s (a_lock^2 - v^2) / (2 y)
-  (:func:`lock_ramp`). r is negative (the clutch opens) when the slip already falls faster
-  than a_lock, but never below cf Gamma_e_bar k_corr (k_corr = 1 / f_hat of the last optimal
-  period), the torque a locked driveline carries, and is bounded by +-r_close. v is
-  the observer's engine acceleration (Gamma_e_bar - f_hat a) / J_e minus the gearbox speed's
+  (:func:`lock_ramp`). The ramp is planned for the slip within +-b that locks hardest under
+  it: y + b while |v| <= a_lock, max(y - b, y_g) when the slip falls faster (then r is
+  negative, the clutch opens). It never opens below cf Gamma_e_bar k_corr (k_corr = 1 / f_hat
+  of the last optimal period), the torque a locked driveline carries, and follows that torque's
+  change from one period to the next (the phase raises the engine torque toward the driver's
+  request, which would slip a clutch locked at a gentle ramp); the ramp is bounded by +-r_close.
+  v is the observer's engine acceleration (Gamma_e_bar - f_hat a) / J_e minus the gearbox speed's
   change over the last tau_a (centred tau_a / 2 back: the two halves of v are not of quite
   the same instant). At most GENTLE_MAX, then the paper's close.
 """
@@ -129,6 +134,7 @@ class FrictionController(ReferenceController):
         self.gentle = False  # the gentle close may run (set at the switch)
         self.y1_now = 0.0
         self.y1_last = 0.0  # the slip of the last period [rad/s] (the C's y1_last, 0 from init)
+        self.torque_last = 0.0  # the last period's CAN engine torque [N m] (the C's torque_last, 0 from init)
         # The nominal actuator lag in periods: the command's lead in phase 2, and the span of the
         # gearbox speeds [rad/s] the gentle close differentiates (at least one period).
         self.lag_steps = round(self.friction.sched.act_lag / design.period)
@@ -160,6 +166,7 @@ class FrictionController(ReferenceController):
         self.y1_now = o.omega - gearbox_speed
         out = super().step(pedal, engine_speed_can, engine_torque_can, gearbox_speed, engine_frame_counter)
         self.y1_last = self.y1_now
+        self.torque_last = s.can_torque
         if s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
             out["engine_speed_pred"] = o.omega  # the estimate the slip of these phases is made of
         return out
@@ -212,19 +219,26 @@ class FrictionController(ReferenceController):
     def _locked(self, pedal: float) -> None:
         s, d = self.state, self.d
         y_gentle = d.J_s * LOCK_RATE ** 2 / (2.0 * d.close_rate)  # [rad/s]
-        if self.gentle and s.phase in (Phase.OPTIMAL, Phase.LOCKED) and self.y1_now > y_gentle \
+        hidden = d.observer.b  # the slip [rad/s] the estimate can hide: the engine speed samples' error level
+        if self.gentle and s.phase in (Phase.OPTIMAL, Phase.LOCKED) and self.y1_now + hidden > y_gentle \
                 and self.gentle_time < GENTLE_MAX - 1e-9 and len(self.gearbox_hist) > self.rate_steps:
             o = self.friction
             gearbox_rate = (self.gearbox_hist[-1] - self.gearbox_hist[0]) / (self.rate_steps * d.period)
             slip_rate = (s.can_torque - o.f * o.a) / d.J_e - gearbox_rate  # [rad/s^2]
-            rate = min(max(lock_ramp(self.y1_now, slip_rate, d.J_s), -d.close_rate), d.close_rate)
+            # The ramp locks every slip the estimate can hide at no more than a_lock: the largest, y + b,
+            # while the slip's rate is under a_lock; the smallest, y - b, when it falls faster (the ramp opens).
+            y_plan = self.y1_now + hidden if abs(slip_rate) <= LOCK_RATE else max(self.y1_now - hidden, y_gentle)
+            rate = min(max(lock_ramp(y_plan, slip_rate, d.J_s), -d.close_rate), d.close_rate)
             # Opening stops at the torque a locked driveline carries, Gamma_cf = cf Gamma_e_bar through
             # k_corr = 1 / f_hat of the last optimal period: the estimate runs on the model alone here,
-            # and should the clutch already be stuck, a capacity above that keeps it stuck.
-            floor = min(s.clutch_cmd, d.cf_ratio * s.can_torque * s.k_corr)
+            # and should the clutch already be stuck, a capacity above that keeps it stuck. The clutch also
+            # follows that torque's change with the engine torque, which this phase raises toward the request.
+            carried = d.cf_ratio * s.can_torque * s.k_corr
+            follow = carried - d.cf_ratio * self.torque_last * s.k_corr
+            floor = min(s.clutch_cmd, carried)
             self.gentle_time += d.period
             s.phase = Phase.LOCKED
-            s.clutch_cmd = min(max(s.clutch_cmd + rate * d.period, floor, 0.0), d.clamp_torque)
+            s.clutch_cmd = min(max(s.clutch_cmd + rate * d.period + follow, floor, 0.0), d.clamp_torque)
             request = self.launch(pedal, d.launch_engine) if pedal >= d.pedal_on else 0.0
             s.engine_cmd = toward(s.engine_cmd, request, d.clutch_rate * d.period)
             return

@@ -185,9 +185,18 @@ class TdcTwin:
         a = sat(s.fric.a_hat, 0, c["TORQUE_STATE_MAX"])
         return sat(shr_rnd(self.fric_f(s) * a, 14), c["TORQUE_STATE_MIN"], c["TORQUE_STATE_MAX"])
 
+    def torque_in(self, raw: int) -> int:
+        """Twin of torque_in."""
+        return self.t._input("engine_torque_can", raw) * self.t.c["IN_TORQUE_SCALE"]
+
     def can_torque(self, s: Ctrl) -> int:
         """Twin of can_torque."""
-        return self.t._input("engine_torque_can", s.can_torque) * self.t.c["IN_TORQUE_SCALE"]
+        return self.torque_in(s.can_torque)
+
+    def carried_torque(self, gamma_e_bar: int, k_corr: int) -> int:
+        """Twin of carried_torque: cf Gamma_e_bar k_corr."""
+        c = self.t.c
+        return shr_rnd(fixed.cf_gain(gamma_e_bar, c["CF_RATIO"], c["CF_RATIO_SHIFT"]) * k_corr, 14)
 
     def lock_step(self, s: Ctrl, y: int) -> int:
         """Twin of lock_step: the gentle close's torque step of one period."""
@@ -199,14 +208,15 @@ class TdcTwin:
         v_model = fixed.cf_gain(self.can_torque(s) - self.fric_torque(s), c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"])
         v = sat(v_model - fixed.cf_gain(dg, c["RATE_INV"], c["RATE_INV_SHIFT"]), -c["GENTLE_V_MAX"], c["GENTLE_V_MAX"])
         num = c["LOCK_STEP"] * c["LOCK_STEP"] - v * v
+        y_plan = sat(y + (c["GENTLE_HIDDEN"] if num >= 0 else -c["GENTLE_HIDDEN"]), c["GENTLE_SLIP"] + 1, 2**31 - 1)
         rem = shr_rnd(abs(num), c["GENTLE_SHIFT"]) * c["GENTLE_K"]
         see = self.t.fr.see
         see("gentle_v", v)
         see("gentle_num", num)
         see("gentle_dividend", rem)
         bits, top = c["GENTLE_BITS"], c["GENTLE_STEP_MAX"]
-        see("gentle_part", y << bits)
-        q = fixed.cf_udiv64_sat(rem, y, bits)
+        see("gentle_part", y_plan << bits)
+        q = fixed.cf_udiv64_sat(rem, y_plan, bits)
         step = min(q, top)
         return step if num >= 0 or v > 0 else -step
 
@@ -214,15 +224,17 @@ class TdcTwin:
         """Twin of gentle_close: True when it ran."""
         c = self.t.c
         if not (self.is_tdc(s) and s.gentle != 0 and s.phase in (Phase.OPTIMAL, Phase.LOCKED)
-                and y1_fric > c["GENTLE_SLIP"] and s.gentle_k < c["GENTLE_STEPS"] and s.gearbox_n >= self.t.rate_n):
+                and y1_fric + c["GENTLE_HIDDEN"] > c["GENTLE_SLIP"] and s.gentle_k < c["GENTLE_STEPS"]
+                and s.gearbox_n >= self.t.rate_n):
             return False
         k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])
-        gcf = fixed.cf_gain(self.can_torque(s), c["CF_RATIO"], c["CF_RATIO_SHIFT"])
-        hold = sat(shr_rnd(gcf * k_corr, 14), 0, s.clutch_cmd)
+        carried = self.carried_torque(self.can_torque(s), k_corr)
+        hold = sat(carried, 0, s.clutch_cmd)
         request = self.t.launch_lookup(pedal, "engine") if pedal >= c["PEDAL_ON"] else 0
         s.gentle_k = (s.gentle_k + 1) & 0xFFFF
         s.phase = Phase.LOCKED
-        s.clutch_cmd = sat(s.clutch_cmd + self.lock_step(s, y1_fric), hold, c["CLAMP_TORQUE"])
+        follow = carried - self.carried_torque(self.torque_in(s.torque_last), k_corr)
+        s.clutch_cmd = sat(s.clutch_cmd + self.lock_step(s, y1_fric) + follow, hold, c["CLAMP_TORQUE"])
         s.engine_cmd = self.t.toward(s.engine_cmd, request, c["CLUTCH_STEP"])
         return True
 

@@ -62,6 +62,7 @@ class Ctrl:
     can_counter: int = 0
     can_speed: int = 0
     can_torque: int = 0
+    torque_last: int = 0
     can_age: int = 0
     can_lost: int = 0
     fric: Friction = field(default_factory=Friction)

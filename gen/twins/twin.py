@@ -406,6 +406,7 @@ class Twin:
         else:
             self._idle(s, pedal, y1, y1_fric, omega_pred)
         s.y1_last = y1_fric
+        s.torque_last = s.can_torque
         if self.tdc.fric_phase(s):
             omega_pred = sat(s.fric.omega_hat, c["SPEED_STATE_MIN"], c["SPEED_STATE_MAX"])
         ts, ss = c["OUT_TORQUE_SHIFT"], c["OUT_SPEED_SHIFT"]

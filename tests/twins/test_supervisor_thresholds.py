@@ -343,3 +343,101 @@ def test_tdc_switch_judges_the_slip_one_period_on(fw_tdc: Built, delta: int, swi
     s2, out = step_both(b, s, inp)
     assert (out["phase"] == _phase(b, "optimal")) == switched
     assert s2.y1_last == y1  # the next period reads this one's slip
+
+
+def _gentle_state(b: Built, y1: float, slip_rate: float = 0.0, follow: float = 0.0) -> tuple[Ctrl, dict[str, int], int]:
+    """A TDC launch in its gentle close (phase 3, one period in): the clutch at 80 N m = f_hat a_hat with f_hat = 1,
+    the engine torque estimate below that by J_e ``slip_rate`` [rad/s^2] (the model's slip rate, the gearbox
+    speed held), the last period's engine torque ``follow`` [N m] below this one's, and an input whose gearbox
+    speed puts the friction observer's slip exactly on ``y1`` [rad/s] after the period's propagation. Returns the
+    state, the input and that slip (internal format)."""
+    tw = b.twin
+    c = tw.c
+    fs, ft = b.spec["fmt"]["speed"]["frac"], b.spec["fmt"]["torque"]["frac"]
+    t_scale, s_scale = c["IN_TORQUE_SCALE"], c["IN_SPEED_SCALE"]
+    s, inp = _launch_state(b, q(0.6, 15), clutch=80.0, gamma_c_hat=80.0, w=180.0)
+    _tdc_without_a_sample(b, s, inp)
+    J_e = b.fw.vehicle.driveline.J_e
+    a_raw = round(q(80.0, ft) / t_scale)
+    s.clutch_cmd = s.fric.a_hat = a_raw * t_scale  # the command through the lag: a_hat stays where it is
+    s.fric.f_hat = q(1.0, 14)
+    s.can_torque = a_raw + round(q(J_e * slip_rate, ft) / t_scale)
+    s.torque_last = s.can_torque - round(q(follow, ft) / t_scale)
+    s.phase, s.gentle, s.gentle_k, s.k = _phase(b, "locked"), 1, 1, _c(b, "HORIZON_STEPS") + 1
+    s.k_corr = _c(b, "KCORR_ONE")
+    t = copy.deepcopy(s)
+    tw.fr.propagate(t.fric, t.clutch_cmd, tw.tdc.can_torque(t))  # the period's friction observer
+    omega_fric = sat(t.fric.omega_hat, _c(b, "SPEED_STATE_MIN"), _c(b, "SPEED_STATE_MAX"))
+    target = q(y1, fs)
+    s.fric.omega_hat -= (omega_fric - target) % s_scale  # propagation moves omega_hat by a fixed increment
+    gearbox_raw = (omega_fric - (omega_fric - target) % s_scale - target) // s_scale
+    s.gearbox = [gearbox_raw] * len(s.gearbox)  # the gearbox speed held: its rate is zero
+    s.gearbox_n = len(s.gearbox)
+    inp["gearbox_speed"] = gearbox_raw
+    return s, inp, target
+
+
+@pytest.mark.parametrize("delta,gentle", [(1, True), (0, False)])
+def test_tdc_gentle_close_runs_while_the_slip_the_estimate_can_hide_is_above_its_handover(
+        fw_tdc: Built, delta: int, gentle: bool) -> None:
+    """The gentle close runs while y1 + b > GENTLE_SLIP, b the engine speed samples' error level
+    (observer.speed_noise): the slip may lie b above the estimate. One lsb above that threshold it runs, on it the
+    paper's close takes over (the clutch then closes by CLOSE_STEP). The estimate there is under zero, where a
+    close on the estimate alone would have handed over long before."""
+    b = fw_tdc
+    s, inp, _ = _gentle_state(b, 0.0)
+    fs = b.spec["fmt"]["speed"]["frac"]
+    hidden = q(b.fw.vehicle.observer.speed_noise, fs)
+    assert _c(b, "GENTLE_HIDDEN") == hidden
+    s, inp, y1 = _gentle_state(b, (_c(b, "GENTLE_SLIP") - hidden + delta) / 2**fs)
+    assert y1 == _c(b, "GENTLE_SLIP") - hidden + delta < 0
+    s2, _ = step_both(b, s, inp)
+    assert (s2.gentle == 1 and s2.gentle_k == s.gentle_k + 1) == gentle
+    if not gentle:
+        assert s2.clutch_cmd == min(s.clutch_cmd + _c(b, "CLOSE_STEP"), _c(b, "CLAMP_TORQUE"))
+
+
+def _ramp_exact(b: Built, y_plan: float, slip_rate: float) -> float:
+    """The lock ramp's torque step of one period [N m], J_s (a_lock^2 - v^2) T / (2 y_plan), from the vehicle file."""
+    p = b.fw.vehicle.driveline
+    J_s = p.J_e * (p.J_g + p.J_v) / (p.J_e + p.J_g + p.J_v)
+    T = b.fw.vehicle.controller.period
+    return J_s * (20.0**2 - slip_rate**2) * T / (2.0 * y_plan)
+
+
+@pytest.mark.parametrize("y1,slip_rate", [(3.0, 0.0), (5.0, -60.0)])
+def test_tdc_gentle_ramp_plans_for_the_slip_that_locks_hardest(fw_tdc: Built, y1: float, slip_rate: float) -> None:
+    """While the slip's rate is under a_lock = 20 rad/s^2 the ramp closes for the largest slip the estimate can
+    hide, y1 + b; when the slip falls faster it opens for the smallest, y1 - b (the slow model's lock rate
+    sqrt(v^2 + 2 r y / J_s) is then largest at the smallest y). The step is that of the exact formula within the
+    lock ramp's division (a relative 2^-9) and a few lsb, and far from the ramp for the estimate itself."""
+    b = fw_tdc
+    ft = b.spec["fmt"]["torque"]["frac"]
+    hidden = b.fw.vehicle.observer.speed_noise
+    s, inp, _ = _gentle_state(b, y1, slip_rate=slip_rate)
+    s2, _ = step_both(b, s, inp)
+    step = (s2.clutch_cmd - s.clutch_cmd) / 2**ft
+    y_plan = y1 + hidden if abs(slip_rate) <= 20.0 else y1 - hidden
+    exact = _ramp_exact(b, y_plan, slip_rate)
+    assert step == pytest.approx(exact, rel=2**-8, abs=4 * 2**-ft)
+    assert abs(_ramp_exact(b, y1, slip_rate) - exact) > 0.2 * abs(exact)  # the test tells the two plans apart
+
+
+def test_tdc_gentle_close_follows_the_engine_torque_a_locked_driveline_carries(fw_tdc: Built) -> None:
+    """The engine torque rising by dGamma_e over a period raises the gentle close's command by cf k_corr dGamma_e
+    (cf = (J_g + J_v) / J_total, k_corr = 1 here) on top of its ramp: the torque a locked driveline carries, which
+    phase 3 raises toward the driver's request. Two states that differ only in the last period's torque."""
+    b = fw_tdc
+    ft = b.spec["fmt"]["torque"]["frac"]
+    p = b.fw.vehicle.driveline
+    cf = (p.J_g + p.J_v) / (p.J_e + p.J_g + p.J_v)
+    s0, inp0, _ = _gentle_state(b, 3.0)
+    s1, inp1, _ = _gentle_state(b, 3.0, follow=10.0)
+    d_gamma = (s1.can_torque - s1.torque_last) * b.twin.c["IN_TORQUE_SCALE"] / 2**ft
+    assert d_gamma == pytest.approx(10.0, abs=0.01)
+    a0, _ = step_both(b, s0, inp0)
+    a1, _ = step_both(b, s1, inp1)
+    assert a0.torque_last == s0.can_torque  # the next period reads this one's torque
+    # CF_RATIO's quantisation (Q31: far under a relative 2^-10) and two roundings of cf k_corr Gamma_e
+    tol = cf * d_gamma * 2**-10 + 2 * 2**-ft
+    assert (a1.clutch_cmd - a0.clutch_cmd) / 2**ft == pytest.approx(cf * d_gamma, abs=tol)
