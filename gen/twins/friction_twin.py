@@ -208,7 +208,8 @@ class TdcTwin:
         v_model = fixed.cf_gain(self.can_torque(s) - self.fric_torque(s), c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"])
         v = sat(v_model - fixed.cf_gain(dg, c["RATE_INV"], c["RATE_INV_SHIFT"]), -c["GENTLE_V_MAX"], c["GENTLE_V_MAX"])
         num = c["LOCK_STEP"] * c["LOCK_STEP"] - v * v
-        y_plan = sat(y + (c["GENTLE_HIDDEN"] if num >= 0 else -c["GENTLE_HIDDEN"]), c["GENTLE_SLIP"] + 1, 2**31 - 1)
+        hidden = (c["GENTLE_HIDDEN"] if num >= 0 else -c["GENTLE_HIDDEN"])
+        y_plan = sat(y + hidden, c["GENTLE_SLIP"] + 1, fixed.INT32_MAX)
         rem = shr_rnd(abs(num), c["GENTLE_SHIFT"]) * c["GENTLE_K"]
         see = self.t.fr.see
         see("gentle_v", v)

@@ -385,7 +385,6 @@ def test_tdc_gentle_close_runs_while_the_slip_the_estimate_can_hide_is_above_its
     paper's close takes over (the clutch then closes by CLOSE_STEP). The estimate there is under zero, where a
     close on the estimate alone would have handed over long before."""
     b = fw_tdc
-    s, inp, _ = _gentle_state(b, 0.0)
     fs = b.spec["fmt"]["speed"]["frac"]
     hidden = q(b.fw.vehicle.observer.speed_noise, fs)
     assert _c(b, "GENTLE_HIDDEN") == hidden
