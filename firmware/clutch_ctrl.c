@@ -105,6 +105,10 @@
 #define GENTLE_K ((int32_t)25884848)
 /** bound of the slip rate per period, Q19 */
 #define GENTLE_V_MAX ((int32_t)33554432)
+/** low bits of 2 y_plan (Q19) dropped before its division by the periods left: under a_lock / 64 */
+#define GENTLE_NEED_SHIFT (9U)
+/** quotient bits of that division: with the shift, it saturates past 2 GENTLE_V_MAX */
+#define GENTLE_NEED_BITS (18U)
 /** quotient bits of the lock ramp's long division: CLOSE_STEP fits */
 #define GENTLE_BITS (21U)
 /** bound of the lock ramp's step: the close rate 150 N m/s of the vehicle file, per period, Q21 */
@@ -347,9 +351,12 @@ static int32_t can_torque(const clutch_ctrl_t *c)
  * within +-GENTLE_STEP_MAX. y_plan is the slip within +-GENTLE_HIDDEN of the estimate y that locks
  * hardest under the ramp: y + b while |V| <= A (the ramp closes: the largest slip), y - b when the
  * slip falls faster (the ramp opens: the smallest), never under GENTLE_SLIP + 1, the least slip the
- * gentle close plans for. A slip rising faster than a_lock (V > 0, |V| > A) cannot lock at a_lock:
- * the ramp closes by |A^2 - V^2|. */
-static int32_t lock_step(const clutch_ctrl_t *c, int32_t y)
+ * gentle close plans for. From (y_plan, V) the ramp reaches zero slip at the rate -A after 2 y_plan
+ * / (A - V) periods: when a_lock would take more than the `left` periods the gentle close has
+ * (GENTLE_STEPS in all), A is raised to 2 y_plan / left + V, the gentlest lock within them, at most
+ * GENTLE_V_MAX (the step saturates there). A slip rising faster than A (V > 0, |V| > A) cannot lock
+ * at A: the ramp closes by |A^2 - V^2|. */
+static int32_t lock_step(const clutch_ctrl_t *c, int32_t y, uint32_t left)
 {
     uint32_t oldest = ((uint32_t)c->gearbox_head < CLUTCH_RATE_N) ? (uint32_t)c->gearbox_head : 0U;
     uint32_t newest = (oldest == 0U) ? (CLUTCH_RATE_N - 1U) : (oldest - 1U);
@@ -364,13 +371,25 @@ static int32_t lock_step(const clutch_ctrl_t *c, int32_t y)
     int64_t v_model = cf_gain(can_torque(c) - fric_torque(c), FRIC_T_JE, FRIC_T_JE_SHIFT);
     int32_t v =
         cf_sat32(v_model - cf_gain(dg, RATE_INV, RATE_INV_SHIFT), -GENTLE_V_MAX, GENTLE_V_MAX);
-    /* A^2 - V^2 in Q38, below 2^51 in magnitude. */
-    int64_t num = cf_mul(LOCK_STEP, LOCK_STEP) - cf_mul(v, v);
-    uint64_t mag = (uint64_t)((num >= 0) ? num : -num);
     /* The slip may lie GENTLE_HIDDEN (b, the engine speed samples' error level) either side of y.
      */
-    int64_t hidden = (num >= 0) ? (int64_t)GENTLE_HIDDEN : -(int64_t)GENTLE_HIDDEN;
+    int64_t hidden =
+        ((v >= -LOCK_STEP) && (v <= LOCK_STEP)) ? (int64_t)GENTLE_HIDDEN : -(int64_t)GENTLE_HIDDEN;
     int32_t y_plan = cf_sat32((int64_t)y + hidden, GENTLE_SLIP + 1, INT32_MAX);
+    /* 2 y_plan < 2^32 over the periods left (at least 1), Q19 per period. The dividend drops
+     * GENTLE_NEED_SHIFT low bits so that a divisor up to GENTLE_STEPS leaves GENTLE_NEED_BITS
+     * quotient bits; shifted back, the quotient saturates past 2 GENTLE_V_MAX, where a_plan does
+     * whatever v. */
+    uint32_t span = (left > 1U) ? left : 1U;
+    uint32_t need =
+        cf_udiv_sat(((uint32_t)y_plan * 2U) >> GENTLE_NEED_SHIFT, span, GENTLE_NEED_BITS)
+        << GENTLE_NEED_SHIFT;
+    int32_t a_plan = cf_sat32((int64_t)need + v, LOCK_STEP, GENTLE_V_MAX);
+    /* A^2 - V^2 = (A - V) (A + V) in Q38, below 2^51 in magnitude: one product (the Cortex-M0's
+     * 64-bit products are library calls); A and |V| are at most GENTLE_V_MAX, so both factors fit
+     * 32 bits. */
+    int64_t num = cf_mul(a_plan - v, a_plan + v);
+    uint64_t mag = (uint64_t)((num >= 0) ? num : -num);
     /* |A^2 - V^2| back to Q19, times J_s / (2 T) Q21: the dividend, Q40; over y_plan Q19, Q21. */
     int64_t rem = cf_shr_rnd((int64_t)mag, GENTLE_SHIFT) * GENTLE_K; /* in 0 .. 2^57 */
     /* 0 < y_plan < 2^31; GENTLE_BITS quotient bits hold GENTLE_STEP_MAX, where it saturates */
@@ -401,6 +420,7 @@ static int32_t gentle_close(clutch_ctrl_t *c, int32_t pedal, const launch_pos_t 
     int32_t k_corr;
     int64_t carried;
     int32_t hold;
+    uint32_t left;
     if ((is_tdc(c) != 0) && (c->gentle != 0U) &&
         ((c->phase == CLUTCH_PHASE_OPTIMAL) || (c->phase == CLUTCH_PHASE_LOCKED)) &&
         (((int64_t)y1_fric + GENTLE_HIDDEN) > (int64_t)GENTLE_SLIP) &&
@@ -411,9 +431,11 @@ static int32_t gentle_close(clutch_ctrl_t *c, int32_t pedal, const launch_pos_t 
         if (pedal >= clutch_cal.pedal_on) {
             request = launch_at(lp, clutch_cal.launch_engine);
         }
+        left = GENTLE_STEPS -
+               (uint32_t)c->gentle_k; /* periods of the gentle close left, this one included */
         c->gentle_k = (uint16_t)(c->gentle_k + 1U);
         c->phase = CLUTCH_PHASE_LOCKED;
-        c->clutch_cmd = cf_sat32((int64_t)c->clutch_cmd + lock_step(c, y1_fric) +
+        c->clutch_cmd = cf_sat32((int64_t)c->clutch_cmd + lock_step(c, y1_fric, left) +
                                      (carried - carried_torque(torque_in(c->torque_last), k_corr)),
                                  hold, clutch_cal.clamp_torque);
         c->engine_cmd = toward(c->engine_cmd, request, clutch_cal.clutch_step);

@@ -122,6 +122,8 @@ STRATEGIES = ("paper", "tdc")
 #: Largest |slip rate| the gentle close computes with, per period [rad/s]: 64 rad/s a period is 12,800
 #: rad/s^2 at 5 ms, past any driveline; beyond it the lock ramp saturates at the close rate either way.
 V_MAX = 64.0
+#: The gentle close computes the lock rate that locks within its time left to LOCK_RATE / NEED_PARTS [1].
+NEED_PARTS = 64
 
 
 def tdc_consts(b: Builder, d: ControllerDesign, fs: int, ft: int) -> None:
@@ -142,6 +144,16 @@ def tdc_consts(b: Builder, d: ControllerDesign, fs: int, ft: int) -> None:
           f"the slip the estimate can hide: the engine speed samples' error level b = {d.observer.b:g} rad/s, Q{fs}")
     c.add("GENTLE_K", q(d.J_s / (2.0 * T), ft), "int32_t", f"J_s / (2 T) [N m per rad/s], Q{ft}")
     c.add("GENTLE_V_MAX", q(V_MAX, fs), "int32_t", f"bound of the slip rate per period, Q{fs}")
+    # 2 y_plan over the periods left saturates past 2 GENTLE_V_MAX. It is needed to a 64th of the lock
+    # rate (1.6 %, a lock rate's error of a_lock / 64): the dividend drops the low bits under that, and more if
+    # cf_udiv_sat's divisor up to GENTLE_STEPS leaves fewer than the quotient's bits (31 - bits(GENTLE_STEPS)).
+    need_bits = (2 * c.items["GENTLE_V_MAX"]["value"]).bit_length()
+    room = 31 - c.items["GENTLE_STEPS"]["value"].bit_length()
+    fine = max(0, (c.items["LOCK_STEP"]["value"] // NEED_PARTS).bit_length() - 1)
+    c.add("GENTLE_NEED_SHIFT", max(fine, need_bits - room), "uint32_t",
+          f"low bits of 2 y_plan (Q{fs}) dropped before its division by the periods left: under a_lock / {NEED_PARTS}")
+    c.add("GENTLE_NEED_BITS", need_bits - c.items["GENTLE_NEED_SHIFT"]["value"], "uint32_t",
+          "quotient bits of that division: with the shift, it saturates past 2 GENTLE_V_MAX")
     _k_corr_inv(b)
     close = c.items["CLOSE_STEP"]["value"]
     bits = close.bit_length()
@@ -155,11 +167,13 @@ def tdc_consts(b: Builder, d: ControllerDesign, fs: int, ft: int) -> None:
     vmax = c.items["GENTLE_V_MAX"]["value"]
     v_sq = (vmax * vmax) >> fs
     r.add("ctrl", "gentle_v", "int32_t", fs, "rad/s", -vmax, vmax, "slip rate per period, clamped")
+    # The planned slip's bound: the estimate less the gearbox speed, plus the slip the estimate can hide.
+    y_max = c.items["SPEED_STATE_MAX"]["value"] + sm_if + c.items["GENTLE_HIDDEN"]["value"]
+    r.add("ctrl", "gentle_need", "int64_t", fs, "rad/s", -vmax, 2 * y_max + vmax,
+          "2 y_plan over the periods left plus v: the lock rate per period that locks within them")
     r.add("ctrl", "gentle_num", "int64_t", 2 * fs, "rad/s", -vmax * vmax, vmax * vmax, "a_lock^2 - v^2, per period^2")
     r.product("ctrl", "gentle_dividend", (0, v_sq + 1), (0, c.items["GENTLE_K"]["value"]), fs + ft, "N m",
               "|a_lock^2 - v^2| back to Q fs, times J_s / (2 T)")
-    # The planned slip's bound: the estimate less the gearbox speed, plus the slip the estimate can hide.
-    y_max = c.items["SPEED_STATE_MAX"]["value"] + sm_if + c.items["GENTLE_HIDDEN"]["value"]
     r.product("ctrl", "gentle_part", (1, y_max), (1, 2**bits), fs + ft, "N m",
               f"the planned slip times 2^{bits}, the division's saturation test")
 

@@ -228,7 +228,11 @@ class FrictionController(ReferenceController):
             # The ramp locks every slip the estimate can hide at no more than a_lock: the largest, y + b,
             # while the slip's rate is under a_lock; the smallest, y - b, when it falls faster (the ramp opens).
             y_plan = self.y1_now + hidden if abs(slip_rate) <= LOCK_RATE else max(self.y1_now - hidden, y_gentle)
-            rate = min(max(lock_ramp(y_plan, slip_rate, d.J_s), -d.close_rate), d.close_rate)
+            # From (y, v) the ramp locks at -a after 2 y / (a - v): when a_lock would take longer than the
+            # gentle close has left, the gentlest lock within it, a = 2 y / left + v.
+            left = max(GENTLE_MAX - self.gentle_time, d.period)  # [s], this period included
+            lock_rate = max(LOCK_RATE, 2.0 * y_plan / left + slip_rate)
+            rate = min(max(lock_ramp(y_plan, slip_rate, d.J_s, lock_rate), -d.close_rate), d.close_rate)
             # Opening stops at the torque a locked driveline carries, Gamma_cf = cf Gamma_e_bar through
             # k_corr = 1 / f_hat of the last optimal period: the estimate runs on the model alone here,
             # and should the clutch already be stuck, a capacity above that keeps it stuck. The clutch also

@@ -198,8 +198,8 @@ class TdcTwin:
         c = self.t.c
         return shr_rnd(fixed.cf_gain(gamma_e_bar, c["CF_RATIO"], c["CF_RATIO_SHIFT"]) * k_corr, 14)
 
-    def lock_step(self, s: Ctrl, y: int) -> int:
-        """Twin of lock_step: the gentle close's torque step of one period."""
+    def lock_step(self, s: Ctrl, y: int, left: int) -> int:
+        """Twin of lock_step: the gentle close's torque step of one period, ``left`` periods of it left."""
         c = self.t.c
         oldest = s.gearbox_head if s.gearbox_head < self.t.rate_n else 0
         newest = self.t.rate_n - 1 if oldest == 0 else oldest - 1
@@ -207,12 +207,17 @@ class TdcTwin:
               - self.t._input("gearbox_speed", s.gearbox[oldest])) * c["IN_SPEED_SCALE"]
         v_model = fixed.cf_gain(self.can_torque(s) - self.fric_torque(s), c["FRIC_T_JE"], c["FRIC_T_JE_SHIFT"])
         v = sat(v_model - fixed.cf_gain(dg, c["RATE_INV"], c["RATE_INV_SHIFT"]), -c["GENTLE_V_MAX"], c["GENTLE_V_MAX"])
-        num = c["LOCK_STEP"] * c["LOCK_STEP"] - v * v
-        hidden = (c["GENTLE_HIDDEN"] if num >= 0 else -c["GENTLE_HIDDEN"])
+        hidden = (c["GENTLE_HIDDEN"] if -c["LOCK_STEP"] <= v <= c["LOCK_STEP"] else -c["GENTLE_HIDDEN"])
         y_plan = sat(y + hidden, c["GENTLE_SLIP"] + 1, fixed.INT32_MAX)
+        # the lock rate per period that locks y_plan in the periods left
+        shift = c["GENTLE_NEED_SHIFT"]
+        need = (fixed.cf_udiv_sat((2 * y_plan) >> shift, max(left, 1), c["GENTLE_NEED_BITS"]) << shift) + v
+        a_plan = sat(need, c["LOCK_STEP"], c["GENTLE_V_MAX"])
+        num = a_plan * a_plan - v * v
         rem = shr_rnd(abs(num), c["GENTLE_SHIFT"]) * c["GENTLE_K"]
         see = self.t.fr.see
         see("gentle_v", v)
+        see("gentle_need", need)
         see("gentle_num", num)
         see("gentle_dividend", rem)
         bits, top = c["GENTLE_BITS"], c["GENTLE_STEP_MAX"]
@@ -232,10 +237,11 @@ class TdcTwin:
         carried = self.carried_torque(self.can_torque(s), k_corr)
         hold = sat(carried, 0, s.clutch_cmd)
         request = self.t.launch_lookup(pedal, "engine") if pedal >= c["PEDAL_ON"] else 0
+        left = c["GENTLE_STEPS"] - s.gentle_k
         s.gentle_k = (s.gentle_k + 1) & 0xFFFF
         s.phase = Phase.LOCKED
         follow = carried - self.carried_torque(self.torque_in(s.torque_last), k_corr)
-        s.clutch_cmd = sat(s.clutch_cmd + self.lock_step(s, y1_fric) + follow, hold, c["CLAMP_TORQUE"])
+        s.clutch_cmd = sat(s.clutch_cmd + self.lock_step(s, y1_fric, left) + follow, hold, c["CLAMP_TORQUE"])
         s.engine_cmd = self.t.toward(s.engine_cmd, request, c["CLUTCH_STEP"])
         return True
 

@@ -440,3 +440,29 @@ def test_tdc_gentle_close_follows_the_engine_torque_a_locked_driveline_carries(f
     # CF_RATIO's quantisation (Q31: far under a relative 2^-10) and two roundings of cf k_corr Gamma_e
     tol = cf * d_gamma * 2**-10 + 2 * 2**-ft
     assert (a1.clutch_cmd - a0.clutch_cmd) / 2**ft == pytest.approx(cf * d_gamma, abs=tol)
+
+
+@pytest.mark.parametrize("slip_rate", [0.0, -10.0])
+def test_tdc_gentle_ramp_locks_within_the_time_the_gentle_close_has_left(fw_tdc: Built, slip_rate: float) -> None:
+    """With 0.2 s of the gentle close left and y_plan = y1 + b = 5 rad/s, a ramp locking at a_lock = 20 rad/s^2
+    would take 2 y_plan / (a_lock - v) = 0.5 s (0.33 s falling at 10 rad/s^2): the ramp locks instead at
+    a = 2 y_plan / T_left + v, the gentlest rate that reaches zero slip within the time left (the slow model's
+    slip rate falls linearly from v to -a, averaging (v - a) / 2). Its step J_s (a^2 - v^2) T / (2 y_plan) is
+    the exact formula's within the division's and the lock rate's resolutions (2^-9 and a_lock / 64), and
+    far above a_lock's."""
+    b = fw_tdc
+    ft = b.spec["fmt"]["torque"]["frac"]
+    T = b.fw.vehicle.controller.period
+    y1, t_left = 3.0, 0.2
+    y_plan = y1 + b.fw.vehicle.observer.speed_noise
+    s, inp, _ = _gentle_state(b, y1, slip_rate=slip_rate)
+    n = round(t_left / T)
+    s.gentle_k = _c(b, "GENTLE_STEPS") - n
+    s2, _ = step_both(b, s, inp)
+    assert s2.gentle_k == s.gentle_k + 1 and s2.gentle == 1
+    step = (s2.clutch_cmd - s.clutch_cmd) / 2**ft
+    a = 2.0 * y_plan / (n * T) + slip_rate
+    assert a > 20.0 and (a - slip_rate) * t_left / 2.0 == pytest.approx(y_plan)
+    exact = _ramp_exact(b, y_plan, slip_rate) * (a**2 - slip_rate**2) / (20.0**2 - slip_rate**2)
+    assert step == pytest.approx(exact, rel=2**-7, abs=4 * 2**-ft)
+    assert step > 1.5 * _ramp_exact(b, y_plan, slip_rate)  # a_lock's ramp would lock after the time left
