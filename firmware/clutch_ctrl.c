@@ -304,11 +304,14 @@ static int32_t is_tdc(const clutch_ctrl_t *c)
     return (c->strategy == (uint8_t)STRATEGY_TDC) ? 1 : 0;
 }
 
-/* 1 in the phases where the TDC strategy's (tdc != 0) slip is the friction observer's: open loop
- * and optimal. */
-static int32_t fric_phase(int32_t tdc, uint8_t phase)
+/* 1 in the phases where the TDC strategy's (tdc != 0) slip is the friction observer's: open loop,
+ * optimal and the gentle close (locked with gentle set), the phases in which that observer takes
+ * the samples. */
+static int32_t fric_phase(const clutch_ctrl_t *c, int32_t tdc)
 {
-    return ((tdc != 0) && ((phase == CLUTCH_PHASE_OPEN_LOOP) || (phase == CLUTCH_PHASE_OPTIMAL)))
+    uint8_t phase = c->phase;
+    return ((tdc != 0) && ((phase == CLUTCH_PHASE_OPEN_LOOP) || (phase == CLUTCH_PHASE_OPTIMAL) ||
+                           ((phase == CLUTCH_PHASE_LOCKED) && (c->gentle != 0U))))
                ? 1
                : 0;
 }
@@ -657,10 +660,16 @@ static int32_t open_and_idle(const clutch_ctrl_t *c)
 static void tdc_period(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, int32_t open_idle)
 {
     uint32_t moved = frames_moved(c, in);
-    /* Phase 2 before the horizon's end: the period that reaches it starts the gentle close, which
-     * reads the model alone (and carries the lock ramp's long division). */
+    /* Phase 2 before the horizon's end: the period that reaches it starts the gentle close, whose
+     * samples move the speed alone (that period carries the lock ramp's long division, not
+     * f_hat's). */
     uint8_t planning =
         ((c->phase == CLUTCH_PHASE_OPTIMAL) && ((uint32_t)c->k < HORIZON_STEPS)) ? 1U : 0U;
+    /* The gentle close after the horizon: its samples set the speed alone, f_hat held. */
+    uint8_t closing = ((planning == 0U) && (c->gentle != 0U) &&
+                       ((c->phase == CLUTCH_PHASE_OPTIMAL) || (c->phase == CLUTCH_PHASE_LOCKED)))
+                          ? 1U
+                          : 0U;
     int16_t value =
         (int16_t)cf_sat32((int64_t)in->engine_speed_can, CLUTCH_ENGINE_SPEED_CAN_RAW_MIN,
                           CLUTCH_ENGINE_SPEED_CAN_RAW_MAX);
@@ -676,7 +685,13 @@ static void tdc_period(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, int32_t ope
     c->gearbox_head = (uint8_t)next;
     c->gearbox_n = (uint8_t)held;
     if ((open_idle == 0) && (counted != 0U) && (moved == 1U) && (value != c->fric_value) &&
-        ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (planning != 0U))) {
+        ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (planning != 0U) || (closing != 0U))) {
+        if (closing != 0U) {
+            /* A new interval: the sample takes the speed at its instant and says nothing of f, so
+             * that the estimate stays within the samples' error of the engine speed instead of
+             * drifting with f_hat. */
+            clutch_friction_skip(&c->fric);
+        }
         /* The period, then the sample, in one pass. */
         clutch_friction_propagate_sample(&c->fric, c->clutch_cmd, gamma_e_bar,
                                          (int32_t)value * IN_SPEED_SCALE);
@@ -690,7 +705,7 @@ static void tdc_period(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, int32_t ope
             clutch_friction_skip(&c->fric);
             c->fric_value = value;
         } else {
-            /* No new value, or one outside phases 1 and 2: the model alone. */
+            /* No new value, or one outside phases 1 and 2 and the gentle close: the model alone. */
         }
     }
     if (planning != 0U) {
@@ -742,12 +757,12 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
         c->obs.omega_hat = omega_bar;
         c->obs.gamma_c_hat = 0;
     }
-    if (fric_phase(tdc, c->phase) != 0) {
-        /* The TDC strategy's phases 1 and 2 read the friction observer's speed, which its samples
-         * keep on the engine (the stall guard included). The paper's observer rests, held where it
-         * would start from: the delayed engine speed and the clutch torque f_hat a_hat, so that a
-         * phase after these takes it up from there, as every launch takes it up from the
-         * measurement and zero. */
+    if (fric_phase(c, tdc) != 0) {
+        /* The TDC strategy's phases 1 and 2 and its gentle close read the friction observer's
+         * speed, which its samples keep on the engine (the stall guard included). The paper's
+         * observer rests, held where it would start from: the delayed engine speed and the clutch
+         * torque f_hat a_hat, so that a phase after these takes it up from there, as every launch
+         * takes it up from the measurement and zero. */
         c->obs.omega_hat = omega_bar;
         c->obs.gamma_c_hat = fric_torque(c);
         omega_pred = omega_fric;
@@ -812,7 +827,7 @@ void clutch_ctrl_step(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, clutch_ctrl_
                                     CLUTCH_CLUTCH_TORQUE_CMD_RAW_MAX, OUT_TORQUE_SHIFT);
     out->engine_torque_cmd = output(c->engine_cmd, CLUTCH_ENGINE_TORQUE_CMD_RAW_MIN,
                                     CLUTCH_ENGINE_TORQUE_CMD_RAW_MAX, OUT_TORQUE_SHIFT);
-    if (fric_phase(tdc, c->phase) != 0) {
+    if (fric_phase(c, tdc) != 0) {
         /* The estimate the slip of these phases is made of. */
         omega_pred = omega_fric;
     }

@@ -161,13 +161,20 @@ class FrictionController(ReferenceController):
         elif moved == 1 and engine_speed_can != self.last_value and (s.phase == Phase.OPEN_LOOP or planning):
             o.sample(engine_speed_can)
             self.last_value = engine_speed_can
+        elif moved == 1 and engine_speed_can != self.last_value and self.gentle \
+                and s.phase in (Phase.OPTIMAL, Phase.LOCKED):
+            # The gentle close: each new value sets the speed at its instant, f held (a new interval), so that
+            # the estimate stays within the samples' error of the engine speed instead of drifting with f_hat.
+            o.skip()
+            o.sample(engine_speed_can)
+            self.last_value = engine_speed_can
         if planning:
             self.follow_friction()  # in the period of the sample that moved f_hat, and every other
         self.y1_now = o.omega - gearbox_speed
         out = super().step(pedal, engine_speed_can, engine_torque_can, gearbox_speed, engine_frame_counter)
         self.y1_last = self.y1_now
         self.torque_last = s.can_torque
-        if s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
+        if self.fric_phase():
             out["engine_speed_pred"] = o.omega  # the estimate the slip of these phases is made of
         return out
 
@@ -175,10 +182,16 @@ class FrictionController(ReferenceController):
         """In phases 1 and 2 the friction observer's speed [rad/s] (the stall guard's too), the paper's observer
         resting at the held CAN speed and f_hat a [N m]; in the others the paper's observer and predictor."""
         s, o = self.state, self.friction
-        if s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL):
+        if self.fric_phase():
             s.obs.omega_hat, s.obs.gamma_c_hat = engine_speed_can, o.f * o.a
             return o.omega
         return super().engine_speed_now(engine_speed_can, gamma_e_bar)
+
+    def fric_phase(self) -> bool:
+        """The phases whose slip is the friction observer's, which takes the samples there: open loop, optimal
+        and the gentle close."""
+        p = self.state.phase
+        return p in (Phase.OPEN_LOOP, Phase.OPTIMAL) or (p == Phase.LOCKED and self.gentle)
 
     def follow_friction(self) -> None:
         """k_corr = 1 / f_hat, within the calibration's bounds."""

@@ -167,8 +167,9 @@ class TdcTwin:
         return s.strategy == self.t.c["STRATEGY_TDC"]
 
     def fric_phase(self, s: Ctrl) -> bool:
-        """Twin of fric_phase: the TDC strategy's open loop and optimal phase."""
-        return self.is_tdc(s) and s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL)
+        """Twin of fric_phase: the TDC strategy's open loop, optimal phase and gentle close."""
+        return self.is_tdc(s) and (s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL)
+                                   or (s.phase == Phase.LOCKED and s.gentle != 0))
 
     def fric_f(self, s: Ctrl) -> int:
         """Twin of fric_f."""
@@ -251,6 +252,7 @@ class TdcTwin:
         moved = self.t.frames_moved(s, inp["engine_frame_counter"])
         planning = s.phase == Phase.OPTIMAL and s.k < c["HORIZON_STEPS"]
         known = s.can_counter <= c["CAN_COUNTER_MASK"]
+        closing = not planning and s.gentle != 0 and s.phase in (Phase.OPTIMAL, Phase.LOCKED)
         value = self.t._input("engine_speed_can", inp["engine_speed_can"])
         h = s.gearbox_head if s.gearbox_head < self.t.rate_n else 0
         s.gearbox[h] = self.t._input("gearbox_speed", inp["gearbox_speed"])
@@ -263,7 +265,9 @@ class TdcTwin:
         elif known and moved > 1:
             self.t.fr.skip(s.fric)
             s.fric_value = value
-        elif known and moved == 1 and value != s.fric_value and (s.phase == Phase.OPEN_LOOP or planning):
+        elif known and moved == 1 and value != s.fric_value and (s.phase == Phase.OPEN_LOOP or planning or closing):
+            if closing:
+                self.t.fr.skip(s.fric)  # the gentle close: a new interval, the sample sets the speed alone
             self.t.fr.sample(s.fric, value * c["IN_SPEED_SCALE"])
             s.fric_value = value
         if planning:
