@@ -257,7 +257,7 @@ def test_tdc_k_corr_is_one_over_f_hat_in_a_period_without_a_sample(fw_tdc: Built
 
 def test_tdc_k_corr_meets_a_sample_in_its_period_and_not_after_the_horizon(fw_tdc: Built) -> None:
     """A period that takes a sample sets k_corr = 1 / f_hat of the estimate it has just updated. The period
-    that reaches the horizon takes no sample and leaves k_corr (the gentle close reads the model alone)."""
+    that reaches the horizon, without the gentle close to start, takes no sample and leaves k_corr."""
     b = fw_tdc
     f0 = q(0.8, 14)
     s, inp = _planning_state(b, f0, 10)
@@ -466,3 +466,45 @@ def test_tdc_gentle_ramp_locks_within_the_time_the_gentle_close_has_left(fw_tdc:
     exact = _ramp_exact(b, y_plan, slip_rate) * (a**2 - slip_rate**2) / (20.0**2 - slip_rate**2)
     assert step == pytest.approx(exact, rel=2**-7, abs=4 * 2**-ft)
     assert step > 1.5 * _ramp_exact(b, y_plan, slip_rate)  # a_lock's ramp would lock after the time left
+
+
+def _informative(b: Built, s: Ctrl) -> None:
+    """The friction observer's window says something of f: an interval under way, a_hat over A_MIN throughout."""
+    s.fric.b_valid, s.fric.a_mask, s.fric.b_acc = 1, (1 << (b.twin.fr.n + 1)) - 1, q(2.0, 20)
+
+
+@pytest.mark.parametrize("where", ["horizon", "gentle"])
+def test_tdc_gentle_close_samples_set_the_speed_alone(fw_tdc: Built, where: str) -> None:
+    """In the gentle close (from the period that reaches the horizon) each new engine speed value sets the
+    friction observer's speed and says nothing of f, even with a window that would move f in phase 2: f_hat and
+    k_corr stay, and two values 40 lsb apart move the estimate now by exactly 40 lsb (a correction of gain 1,
+    carried unchanged to now). The paper's observer rests there too, at the held CAN speed and f_hat a_hat."""
+    b = fw_tdc
+    tw = b.twin
+    scale = _c(b, "IN_SPEED_SCALE")
+    f0 = q(0.8, 14)
+    if where == "horizon":
+        s, inp = _planning_state(b, f0, _c(b, "HORIZON_STEPS"))
+        s.gentle = 1
+    else:
+        s, inp, _ = _gentle_state(b, 3.0)
+        s.fric.f_hat, s.k_corr = f0, 12345
+    _informative(b, s)
+    fresh = {**inp, "engine_frame_counter": 4}
+    ends = []
+    for drop in (40, 80):
+        s2, _ = step_both(b, s, {**fresh, "engine_speed_can": inp["engine_speed_can"] - drop})
+        assert s2.fric_value == inp["engine_speed_can"] - drop  # sampled
+        assert s2.fric.f_hat == f0 and s2.k_corr == s.k_corr  # f held
+        assert s2.obs.omega_hat == s2.can_speed * scale  # the paper's observer rests
+        t = copy.deepcopy(s)
+        tw.fr.propagate(t.fric, t.clutch_cmd, tw.tdc.can_torque(t))
+        a = sat(t.fric.a_hat, 0, _c(b, "TORQUE_STATE_MAX"))
+        assert s2.obs.gamma_c_hat == (f0 * a + 2**13) >> 14
+        ends.append(s2.fric.omega_hat)
+    assert ends[0] - ends[1] == 40 * scale
+    # in phase 2 before the horizon the same window and value move f: the test tells the two apart
+    s, inp = _planning_state(b, f0, 10)
+    _informative(b, s)
+    s2, _ = step_both(b, s, {**inp, "engine_frame_counter": 4, "engine_speed_can": inp["engine_speed_can"] - 40})
+    assert s2.fric.f_hat != f0
