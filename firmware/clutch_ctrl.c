@@ -38,12 +38,14 @@
  *          one period after the sample that moved f_hat), and the command reads the
  *          plan tau_a (4 periods) ahead. After the horizon a gentle close moves
  *          the clutch on the ramp that locks at the slip rate
- *          20.0001 rad/s^2 (lock_step()), for at most 1 s and while
- *          the slip is above 0.165 rad/s, then phase 3 closes as above.
- *          In phases 1 and 2 the friction observer's speed also feeds the stall
- *          guard, and the paper's observer and predictor rest (held at the delayed
- *          engine speed and f_hat a_hat); in the other phases they run: they feed
- *          the fallback and the clutch torque estimate output.
+ *          20.0001 rad/s^2 (lock_step()), or at the gentlest rate that locks
+ *          within the time it has left, for at most 1 s and while the slip the estimate
+ *          can hide is above 0.165 rad/s, then phase 3 closes as above; there the
+ *          friction observer's samples set its speed alone (f_hat held).
+ *          In phases 1 and 2 and the gentle close the friction observer's speed also
+ *          feeds the stall guard, and the paper's observer and predictor rest (held at
+ *          the delayed engine speed and f_hat a_hat); in the other phases they run:
+ *          they feed the fallback and the clutch torque estimate output.
  *
  * Engine frames: a new engine_speed_can / engine_torque_can is taken only in a
  * period where the 4-bit alive counter engine_frame_counter moved; otherwise the
@@ -665,11 +667,6 @@ static void tdc_period(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, int32_t ope
      * f_hat's). */
     uint8_t planning =
         ((c->phase == CLUTCH_PHASE_OPTIMAL) && ((uint32_t)c->k < HORIZON_STEPS)) ? 1U : 0U;
-    /* The gentle close after the horizon: its samples set the speed alone, f_hat held. */
-    uint8_t closing = ((planning == 0U) && (c->gentle != 0U) &&
-                       ((c->phase == CLUTCH_PHASE_OPTIMAL) || (c->phase == CLUTCH_PHASE_LOCKED)))
-                          ? 1U
-                          : 0U;
     int16_t value =
         (int16_t)cf_sat32((int64_t)in->engine_speed_can, CLUTCH_ENGINE_SPEED_CAN_RAW_MIN,
                           CLUTCH_ENGINE_SPEED_CAN_RAW_MAX);
@@ -685,11 +682,13 @@ static void tdc_period(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, int32_t ope
     c->gearbox_head = (uint8_t)next;
     c->gearbox_n = (uint8_t)held;
     if ((open_idle == 0) && (counted != 0U) && (moved == 1U) && (value != c->fric_value) &&
-        ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (planning != 0U) || (closing != 0U))) {
-        if (closing != 0U) {
-            /* A new interval: the sample takes the speed at its instant and says nothing of f, so
-             * that the estimate stays within the samples' error of the engine speed instead of
-             * drifting with f_hat. */
+        ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (planning != 0U) ||
+         ((c->gentle != 0U) &&
+          ((c->phase == CLUTCH_PHASE_OPTIMAL) || (c->phase == CLUTCH_PHASE_LOCKED))))) {
+        if ((c->phase != CLUTCH_PHASE_OPEN_LOOP) && (planning == 0U)) {
+            /* The gentle close after the horizon. A new interval: the sample takes the speed at its
+             * instant and says nothing of f, so that the estimate stays within the samples' error
+             * of the engine speed instead of drifting with f_hat. */
             clutch_friction_skip(&c->fric);
         }
         /* The period, then the sample, in one pass. */

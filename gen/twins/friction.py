@@ -3,15 +3,15 @@
 The generated C runs it as the ``tdc`` strategy (``controller.strategy``, clutch_cal.strategy;
 integer twin in :mod:`gen.twins.twin`); the simulator runs this float form as the
 ``python`` controller of a vehicle whose strategy is ``tdc``. It is the float reference controller of
-:mod:`gen.twins.reference` with three changes:
+:mod:`gen.twins.reference` with these changes:
 
-* In phases 1 and 2 the slip is the friction observer's current engine speed
+* In phases 1 and 2 and the gentle close the slip is the friction observer's current engine speed
   estimate (the schedule and its model are in :mod:`gen.offline.friction`) minus the
   gearbox speed, instead of the paper's tau_0 predictor; the engine speed output of these
   phases and the stall guard's speed are that estimate, and the paper's observer rests, held
   at the held CAN speed and f_hat a (its clutch torque estimate output). In the other phases
   the paper's observer and predictor run from there: they feed the fallback and the clutch
-  torque estimate output. The gentle close reads the friction observer (without its samples).
+  torque estimate output.
 * At the switch the cell's dGamma_c is f_hat a - Gamma_cf with a the command through the
   nominal actuator lag (one time base, now), and the slip compared with y10 is the slip at t_0:
   the trajectory's first sample acts in the period after the switch, so the slip is taken on by
@@ -36,7 +36,14 @@ integer twin in :mod:`gen.twins.twin`); the simulator runs this float form as th
   request, which would slip a clutch locked at a gentle ramp); the ramp is bounded by +-r_close.
   v is the observer's engine acceleration (Gamma_e_bar - f_hat a) / J_e minus the gearbox speed's
   change over the last tau_a (centred tau_a / 2 back: the two halves of v are not of quite
-  the same instant). At most GENTLE_MAX, then the paper's close.
+  the same instant). At most GENTLE_MAX, then the paper's close. From (y, v) that ramp takes
+  2 y / (a_lock - v); when that is longer than the gentle close has left, T_left, the ramp locks at
+  a = 2 y / T_left + v instead, the gentlest rate that reaches zero slip within it.
+* In the gentle close the friction observer goes on taking the engine speed samples, each as a new
+  interval: the sample sets the speed at its instant and f_hat stays. On the model alone the estimate
+  would drift with f_hat's error times the clutch torque (over J_e), which grows through the close; a
+  sample bounds the error by the samples' own, b. The paper's observer rests there as in phases 1
+  and 2, and takes over with the paper's close.
 """
 
 from __future__ import annotations
@@ -150,7 +157,7 @@ class FrictionController(ReferenceController):
         counter = int(engine_frame_counter) % COUNTER_MODULO
         moved = None if self.last_counter is None else (counter - self.last_counter) % COUNTER_MODULO
         self.last_counter = counter
-        # Phase 2 up to the horizon: the period that reaches it starts the gentle close, on the model alone.
+        # Phase 2 up to the horizon: the period that reaches it starts the gentle close (samples: the speed alone).
         planning = s.phase == Phase.OPTIMAL and s.k < self.d.horizon_steps
         if (s.phase == Phase.IDLE and s.clutch_cmd == 0.0) or self.last_value is None:
             o.reset(engine_speed_can)
@@ -247,9 +254,9 @@ class FrictionController(ReferenceController):
             lock_rate = max(LOCK_RATE, 2.0 * y_plan / left + slip_rate)
             rate = min(max(lock_ramp(y_plan, slip_rate, d.J_s, lock_rate), -d.close_rate), d.close_rate)
             # Opening stops at the torque a locked driveline carries, Gamma_cf = cf Gamma_e_bar through
-            # k_corr = 1 / f_hat of the last optimal period: the estimate runs on the model alone here,
-            # and should the clutch already be stuck, a capacity above that keeps it stuck. The clutch also
-            # follows that torque's change with the engine torque, which this phase raises toward the request.
+            # k_corr = 1 / f_hat of the last optimal period (f_hat is held here), and should the clutch already
+            # be stuck, a capacity above that keeps it stuck. The clutch also follows that torque's change with
+            # the engine torque, which this phase raises toward the request.
             carried = d.cf_ratio * s.can_torque * s.k_corr
             follow = carried - d.cf_ratio * self.torque_last * s.k_corr
             floor = min(s.clutch_cmd, carried)
