@@ -548,8 +548,11 @@ static void step_open_loop(clutch_ctrl_t *c, int32_t pedal, int32_t y1_paper, in
         step_locked(c, pedal, &lp, y1_fric);
     } else if ((omega_pred < clutch_cal.stall_guard) || (c->k > clutch_cal.open_loop_timeout)) {
         step_fallback(c, pedal, &lp, y1, omega_pred);
-    } else if (dg >= ACT_DG_MIN) {
-        /* Inside the tables' domain: the one-way switch of section 3.4. */
+    } else if ((dg >= ACT_DG_MIN) || ((tdc != 0) && (dg > 0))) {
+        /* Inside the tables' domain, the one-way switch of section 3.4. The TDC strategy switches
+         * on any excess over Gamma_cf, from the lowest dGamma_c's cell under the grid (the cell
+         * clamps to it): such a launch would otherwise run the open loop down to lock_slip and lock
+         * on phase 3's close. */
         clutch_interp_cell(gamma_e, dg, &cell);
         if (y1_at_t0(c, tdc, y1) <= (int64_t)clutch_interp_y10(&cell)) {
             /* The trajectory starts with the next period: this one has done the

@@ -209,6 +209,11 @@ class FrictionController(ReferenceController):
         """The cell is planned from f_hat a [N m], the clutch torque now (one time base)."""
         return self.friction.f * self.friction.a
 
+    def excess_enough(self, dg: float) -> bool:
+        """Any excess over Gamma_cf [N m]: under the grid's smallest dGamma_c the cell clamps to it, where the
+        launch would otherwise run the open loop down to lock_slip."""
+        return dg > 0.0
+
     def switch_slip(self, y1: float) -> float:
         """The slip [rad/s] at t_0: the trajectory's first sample acts in the period after the switch, by
         which the slip has moved on as it did over the last period."""

@@ -262,7 +262,7 @@ class ReferenceController:
             self._locked(pedal)
         elif self.omega_pred < d.stall_guard or s.k * d.period > d.open_loop_timeout + 1e-9:
             self._fallback(pedal, y1)
-        elif dg >= self.veh.grid.dgamma_c.min:
+        elif self.excess_enough(dg):
             cell = self.interp.cell(gamma_e, dg)
             if self.switch_slip(y1) <= self.interp.y10(cell):
                 s.cell = cell
@@ -271,6 +271,10 @@ class ReferenceController:
                 s.k_corr = d.k_corr_max if est <= 0 else float(np.clip(s.clutch_cmd / est, d.k_corr_min, d.k_corr_max))
                 s.k = 0
                 s.phase = Phase.OPTIMAL  # the trajectory starts with the next period
+
+    def excess_enough(self, dg: float) -> bool:
+        """Whether the switch may plan from the clutch torque's excess over Gamma_cf [N m]: inside the grid."""
+        return dg >= self.veh.grid.dgamma_c.min
 
     def _optimal(self, pedal: float, y1: float) -> None:
         s, d = self.state, self.d

@@ -288,7 +288,7 @@ class Twin:
             self._locked(s, pedal, y1_fric)
         elif omega_pred < c["STALL_GUARD"] or s.k > c["OPEN_LOOP_TIMEOUT"]:
             self._fallback(s, pedal, y1, omega_pred)
-        elif dg >= c["ACT_DG_MIN"]:
+        elif dg >= (1 if tdc else c["ACT_DG_MIN"]):  # the TDC strategy: any excess, its cell clamped
             cell = self.interp_cell(gamma_e, dg)
             if (2 * y1 - s.y1_last if tdc else y1) <= self.interp_y10(cell):  # y1_at_t0
                 s.cell = cell

@@ -508,3 +508,62 @@ def test_tdc_gentle_close_samples_set_the_speed_alone(fw_tdc: Built, where: str)
     _informative(b, s)
     s2, _ = step_both(b, s, {**inp, "engine_frame_counter": 4, "engine_speed_can": inp["engine_speed_can"] - 40})
     assert s2.fric.f_hat != f0
+
+
+@pytest.mark.parametrize("excess,switched", [(0.5, True), (-0.5, False)])
+def test_tdc_switch_plans_an_excess_under_the_grid_from_its_lowest_cell(fw_tdc: Built, fw_paper: Built,
+                                                                      excess: float, switched: bool) -> None:
+    """The TDC strategy switches on any excess of f_hat a_hat over Gamma_cf: with half the grid's smallest
+    dGamma_c the cell is the lowest one (its y10 that of the grid's smallest dGamma_c: the cell clamps), and the
+    slip 3 rad/s under that y10 switches; with the clutch that much under Gamma_cf it does not. The paper's
+    strategy, with the same excess in its observer's Gamma_c_hat, waits for the grid's smallest."""
+    b = fw_tdc
+    tw = b.twin
+    fs, ft = b.spec["fmt"]["speed"]["frac"], b.spec["fmt"]["torque"]["frac"]
+    scale = _c(b, "IN_SPEED_SCALE")
+    dg_min = b.fw.vehicle.grid.dgamma_c.min
+    s, inp = _launch_state(b, q(0.6, 15), clutch=80.0, gamma_c_hat=0.0, w=180.0)
+    _tdc_without_a_sample(b, s, inp)
+    gamma_e = tw.launch_lookup(inp["pedal"], "engine")
+    cf_e = cf_gain(gamma_e, tw.c["CF_RATIO"], tw.c["CF_RATIO_SHIFT"])
+    s.clutch_cmd = s.fric.a_hat = cf_e + q(excess * dg_min, ft)  # a steady command: a_hat stays
+    s.fric.f_hat = q(1.0, 14)
+    t = copy.deepcopy(s)
+    tw.fr.propagate(t.fric, t.clutch_cmd, tw.tdc.can_torque(t))
+    dg = tw.tdc.fric_torque(t) - cf_e
+    assert dg == pytest.approx(q(excess * dg_min, ft), abs=2)
+    y10 = tw.interp_y10(tw.interp_cell(gamma_e, q(dg_min, ft)))
+    assert tw.interp_y10(tw.interp_cell(gamma_e, dg)) == y10  # the lowest cell
+    omega_fric = sat(t.fric.omega_hat, _c(b, "SPEED_STATE_MIN"), _c(b, "SPEED_STATE_MAX"))
+    inp["gearbox_speed"] = (omega_fric - y10 + q(3.0, fs)) // scale
+    s.y1_last = omega_fric - inp["gearbox_speed"] * scale  # the slip at rest: y1 at t_0 is y1 now
+    assert y10 - q(3.1, fs) < s.y1_last < y10 - q(2.9, fs) and s.y1_last > _c(b, "LOCK_SLIP")
+    _, out = step_both(b, s, inp)
+    assert (out["phase"] == _phase(b, "optimal")) == switched
+    if excess > 0:
+        _paper_waits_for_the_grid(fw_paper, excess * dg_min)
+
+
+def _paper_waits_for_the_grid(b: Built, excess: float) -> None:
+    """The paper's strategy with its observer's excess over Gamma_cf at ``excess`` [N m] (under the grid's
+    smallest dGamma_c) and the slip 3 rad/s, under the lowest cell's y10, stays in the open loop; with the
+    smallest dGamma_c plus 1 N m it switches: the test is the grid's."""
+    tw = b.twin
+    fs, ft = b.spec["fmt"]["speed"]["frac"], b.spec["fmt"]["torque"]["frac"]
+    scale = _c(b, "IN_SPEED_SCALE")
+    dg_min = b.fw.vehicle.grid.dgamma_c.min
+    phases = []
+    for dg_want in (excess, dg_min + 1.0):
+        p, pin = _launch_state(b, q(0.6, 15), clutch=80.0, gamma_c_hat=0.0, w=180.0)
+        gamma_e = tw.launch_lookup(pin["pedal"], "engine")
+        cf_e = cf_gain(gamma_e, tw.c["CF_RATIO"], tw.c["CF_RATIO_SHIFT"])
+        p.obs.gamma_c_hat = cf_e + q(dg_want, ft)
+        obs, _ = _stepped_observer(tw, p, pin)
+        dg = sat(obs.gamma_c_hat, _c(b, "TORQUE_STATE_MIN"), _c(b, "TORQUE_STATE_MAX")) - cf_e
+        assert (dg < _c(b, "ACT_DG_MIN")) == (dg_want < dg_min)
+        w_pred = _omega_pred(tw, p, pin)
+        pin["gearbox_speed"] = (w_pred - q(3.0, fs)) // scale
+        assert _c(b, "LOCK_SLIP") < w_pred - pin["gearbox_speed"] * scale < tw.interp_y10(tw.interp_cell(gamma_e, dg))
+        _, out = step_both(b, p, pin)
+        phases.append(out["phase"])
+    assert phases == [_phase(b, "open_loop"), _phase(b, "optimal")]
