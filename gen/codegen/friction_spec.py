@@ -144,9 +144,9 @@ def tdc_consts(b: Builder, d: ControllerDesign, fs: int, ft: int) -> None:
           f"the slip the estimate can hide: the engine speed samples' error level b = {d.observer.b:g} rad/s, Q{fs}")
     c.add("GENTLE_K", q(d.J_s / (2.0 * T), ft), "int32_t", f"J_s / (2 T) [N m per rad/s], Q{ft}")
     c.add("GENTLE_V_MAX", q(V_MAX, fs), "int32_t", f"bound of the slip rate per period, Q{fs}")
-    # 2 y_plan over the periods left saturates past 2 GENTLE_V_MAX. It is needed to a 64th of the lock
-    # rate (1.6 %, a lock rate's error of a_lock / 64): the dividend drops the low bits under that, and more if
-    # cf_udiv_sat's divisor up to GENTLE_STEPS leaves fewer than the quotient's bits (31 - bits(GENTLE_STEPS)).
+    # 2 y_plan over the periods left saturates past 2 GENTLE_V_MAX, and is needed no finer than
+    # a_lock / NEED_PARTS: the dividend drops the low bits under that, and more if cf_udiv_sat's divisor up to
+    # GENTLE_STEPS leaves fewer than the quotient's bits (31 - bits(GENTLE_STEPS)).
     need_bits = (2 * c.items["GENTLE_V_MAX"]["value"]).bit_length()
     room = 31 - c.items["GENTLE_STEPS"]["value"].bit_length()
     fine = max(0, (c.items["LOCK_STEP"]["value"] // NEED_PARTS).bit_length() - 1)

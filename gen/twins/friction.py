@@ -186,8 +186,9 @@ class FrictionController(ReferenceController):
         return out
 
     def engine_speed_now(self, engine_speed_can: float, gamma_e_bar: float) -> float:
-        """In phases 1 and 2 the friction observer's speed [rad/s] (the stall guard's too), the paper's observer
-        resting at the held CAN speed and f_hat a [N m]; in the others the paper's observer and predictor."""
+        """In phases 1 and 2 and the gentle close the friction observer's speed [rad/s] (the stall guard's too), the
+        paper's observer resting at the held CAN speed and f_hat a [N m]; in the others the paper's observer and
+        predictor."""
         s, o = self.state, self.friction
         if self.fric_phase():
             s.obs.omega_hat, s.obs.gamma_c_hat = engine_speed_can, o.f * o.a

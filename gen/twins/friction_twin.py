@@ -210,15 +210,15 @@ class TdcTwin:
         v = sat(v_model - fixed.cf_gain(dg, c["RATE_INV"], c["RATE_INV_SHIFT"]), -c["GENTLE_V_MAX"], c["GENTLE_V_MAX"])
         hidden = (c["GENTLE_HIDDEN"] if -c["LOCK_STEP"] <= v <= c["LOCK_STEP"] else -c["GENTLE_HIDDEN"])
         y_plan = sat(y + hidden, c["GENTLE_SLIP"] + 1, fixed.INT32_MAX)
-        # the lock rate per period that locks y_plan in the periods left
+        # 2 y_plan over the periods left; plus v, the lock rate per period that locks y_plan within them
         shift = c["GENTLE_NEED_SHIFT"]
-        need = (fixed.cf_udiv_sat((2 * y_plan) >> shift, max(left, 1), c["GENTLE_NEED_BITS"]) << shift) + v
-        a_plan = sat(need, c["LOCK_STEP"], c["GENTLE_V_MAX"])
+        need = fixed.cf_udiv_sat((2 * y_plan) >> shift, max(left, 1), c["GENTLE_NEED_BITS"]) << shift
+        a_plan = sat(need + v, c["LOCK_STEP"], c["GENTLE_V_MAX"])
         num = a_plan * a_plan - v * v
         rem = shr_rnd(abs(num), c["GENTLE_SHIFT"]) * c["GENTLE_K"]
         see = self.t.fr.see
         see("gentle_v", v)
-        see("gentle_need", need)
+        see("gentle_need", need + v)
         see("gentle_num", num)
         see("gentle_dividend", rem)
         bits, top = c["GENTLE_BITS"], c["GENTLE_STEP_MAX"]
