@@ -306,6 +306,16 @@ static int32_t is_tdc(const clutch_ctrl_t *c)
     return (c->strategy == (uint8_t)STRATEGY_TDC) ? 1 : 0;
 }
 
+/* 1 while the gentle close may run: set at the switch (TDC strategy), in phase 2 or 3, until phase
+ * 3's close takes over. */
+static int32_t gentle_on(const clutch_ctrl_t *c)
+{
+    return ((c->gentle != 0U) &&
+            ((c->phase == CLUTCH_PHASE_OPTIMAL) || (c->phase == CLUTCH_PHASE_LOCKED)))
+               ? 1
+               : 0;
+}
+
 /* 1 in the phases where the TDC strategy's (tdc != 0) slip is the friction observer's: open loop,
  * optimal and the gentle close (locked with gentle set), the phases in which that observer takes
  * the samples. */
@@ -426,8 +436,7 @@ static int32_t gentle_close(clutch_ctrl_t *c, int32_t pedal, const launch_pos_t 
     int64_t carried;
     int32_t hold;
     uint32_t left;
-    if ((is_tdc(c) != 0) && (c->gentle != 0U) &&
-        ((c->phase == CLUTCH_PHASE_OPTIMAL) || (c->phase == CLUTCH_PHASE_LOCKED)) &&
+    if ((is_tdc(c) != 0) && (gentle_on(c) != 0) &&
         (((int64_t)y1_fric + GENTLE_HIDDEN) > (int64_t)GENTLE_SLIP) &&
         ((uint32_t)c->gentle_k < GENTLE_STEPS) && ((uint32_t)c->gearbox_n >= CLUTCH_RATE_N)) {
         k_corr = cf_sat32((int64_t)c->k_corr, clutch_cal.kcorr_min, clutch_cal.kcorr_max);
@@ -685,9 +694,7 @@ static void tdc_period(clutch_ctrl_t *c, const clutch_ctrl_in_t *in, int32_t ope
     c->gearbox_head = (uint8_t)next;
     c->gearbox_n = (uint8_t)held;
     if ((open_idle == 0) && (counted != 0U) && (moved == 1U) && (value != c->fric_value) &&
-        ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (planning != 0U) ||
-         ((c->gentle != 0U) &&
-          ((c->phase == CLUTCH_PHASE_OPTIMAL) || (c->phase == CLUTCH_PHASE_LOCKED))))) {
+        ((c->phase == CLUTCH_PHASE_OPEN_LOOP) || (planning != 0U) || (gentle_on(c) != 0))) {
         if ((c->phase != CLUTCH_PHASE_OPEN_LOOP) && (planning == 0U)) {
             /* The gentle close after the horizon. A new interval: the sample takes the speed at its
              * instant and says nothing of f, so that the estimate stays within the samples' error

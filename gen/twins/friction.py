@@ -168,8 +168,7 @@ class FrictionController(ReferenceController):
         elif moved == 1 and engine_speed_can != self.last_value and (s.phase == Phase.OPEN_LOOP or planning):
             o.sample(engine_speed_can)
             self.last_value = engine_speed_can
-        elif moved == 1 and engine_speed_can != self.last_value and self.gentle \
-                and s.phase in (Phase.OPTIMAL, Phase.LOCKED):
+        elif moved == 1 and engine_speed_can != self.last_value and self.gentle_on():
             # The gentle close: each new value sets the speed at its instant, f held (a new interval), so that
             # the estimate stays within the samples' error of the engine speed instead of drifting with f_hat.
             o.skip()
@@ -194,6 +193,10 @@ class FrictionController(ReferenceController):
             s.obs.omega_hat, s.obs.gamma_c_hat = engine_speed_can, o.f * o.a
             return o.omega
         return super().engine_speed_now(engine_speed_can, gamma_e_bar)
+
+    def gentle_on(self) -> bool:
+        """The gentle close may run: set at the switch, in phase 2 or 3, until the paper's close takes over."""
+        return self.gentle and self.state.phase in (Phase.OPTIMAL, Phase.LOCKED)
 
     def fric_phase(self) -> bool:
         """The phases whose slip is the friction observer's, which takes the samples there: open loop, optimal
@@ -246,7 +249,7 @@ class FrictionController(ReferenceController):
         s, d = self.state, self.d
         y_gentle = d.J_s * LOCK_RATE ** 2 / (2.0 * d.close_rate)  # [rad/s]
         hidden = d.observer.b  # the slip [rad/s] the estimate can hide: the engine speed samples' error level
-        if self.gentle and s.phase in (Phase.OPTIMAL, Phase.LOCKED) and self.y1_now + hidden > y_gentle \
+        if self.gentle_on() and self.y1_now + hidden > y_gentle \
                 and self.gentle_time < GENTLE_MAX - 1e-9 and len(self.gearbox_hist) > self.rate_steps:
             o = self.friction
             gearbox_rate = (self.gearbox_hist[-1] - self.gearbox_hist[0]) / (self.rate_steps * d.period)

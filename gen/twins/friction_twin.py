@@ -166,6 +166,10 @@ class TdcTwin:
         """Twin of is_tdc."""
         return s.strategy == self.t.c["STRATEGY_TDC"]
 
+    def gentle_on(self, s: Ctrl) -> bool:
+        """Twin of gentle_on: the gentle close may run (set at the switch, phase 2 or 3)."""
+        return s.gentle != 0 and s.phase in (Phase.OPTIMAL, Phase.LOCKED)
+
     def fric_phase(self, s: Ctrl) -> bool:
         """Twin of fric_phase: the TDC strategy's open loop, optimal phase and gentle close."""
         return self.is_tdc(s) and (s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL)
@@ -230,9 +234,8 @@ class TdcTwin:
     def gentle_close(self, s: Ctrl, pedal: int, y1_fric: int) -> bool:
         """Twin of gentle_close: True when it ran."""
         c = self.t.c
-        if not (self.is_tdc(s) and s.gentle != 0 and s.phase in (Phase.OPTIMAL, Phase.LOCKED)
-                and y1_fric + c["GENTLE_HIDDEN"] > c["GENTLE_SLIP"] and s.gentle_k < c["GENTLE_STEPS"]
-                and s.gearbox_n >= self.t.rate_n):
+        if not (self.is_tdc(s) and self.gentle_on(s) and y1_fric + c["GENTLE_HIDDEN"] > c["GENTLE_SLIP"]
+                and s.gentle_k < c["GENTLE_STEPS"] and s.gearbox_n >= self.t.rate_n):
             return False
         k_corr = sat(s.k_corr, c["KCORR_MIN"], c["KCORR_MAX"])
         carried = self.carried_torque(self.can_torque(s), k_corr)
@@ -252,7 +255,7 @@ class TdcTwin:
         moved = self.t.frames_moved(s, inp["engine_frame_counter"])
         planning = s.phase == Phase.OPTIMAL and s.k < c["HORIZON_STEPS"]
         known = s.can_counter <= c["CAN_COUNTER_MASK"]
-        closing = not planning and s.gentle != 0 and s.phase in (Phase.OPTIMAL, Phase.LOCKED)
+        closing = not planning and self.gentle_on(s)
         value = self.t._input("engine_speed_can", inp["engine_speed_can"])
         h = s.gearbox_head if s.gearbox_head < self.t.rate_n else 0
         s.gearbox[h] = self.t._input("gearbox_speed", inp["gearbox_speed"])

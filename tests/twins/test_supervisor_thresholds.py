@@ -220,6 +220,18 @@ def _tdc_without_a_sample(b: Built, s: Ctrl, inp: dict[str, int]) -> None:
     inp["engine_frame_counter"] = 3
 
 
+def _propagated(b: Built, s: Ctrl) -> Ctrl:
+    """A copy of s after the period's friction observer propagation, the first thing the TDC period does."""
+    t = copy.deepcopy(s)
+    b.twin.fr.propagate(t.fric, t.clutch_cmd, b.twin.tdc.can_torque(t))
+    return t
+
+
+def _fric_speed(b: Built, t: Ctrl) -> int:
+    """The friction observer's speed as the step reads it, clamped to the speed state's range."""
+    return sat(t.fric.omega_hat, _c(b, "SPEED_STATE_MIN"), _c(b, "SPEED_STATE_MAX"))
+
+
 def _planning_state(b: Built, f_hat: int, k: int) -> tuple[Ctrl, dict[str, int]]:
     """A TDC launch k periods into phase 2 with the friction estimate f_hat (Q14), k_corr at a marker value,
     and an input whose engine frame is the one already taken (no sample)."""
@@ -279,12 +291,10 @@ def test_tdc_stall_guard_reads_the_friction_observer_and_the_paper_observer_rest
     propagation) is under the guard, whatever the paper's observer holds; that observer rests at the held
     CAN speed and the clutch torque f_hat a_hat (Q14 times the torque format, rounded)."""
     b = fw_tdc
-    tw = b.twin
     fs = b.spec["fmt"]["speed"]["frac"]
     s, inp = _planning_state(b, q(0.9, 14), 10)
     s.obs.omega_hat = q(180.0, fs)  # the paper's estimate far above the guard
-    t = copy.deepcopy(s)
-    tw.fr.propagate(t.fric, t.clutch_cmd, tw.tdc.can_torque(t))  # the speed the period will read
+    t = _propagated(b, s)  # the speed the period will read
     s.fric.omega_hat += _c(b, "STALL_GUARD") - t.fric.omega_hat + delta
     s2, _ = step_both(b, s, inp)
     assert (s2.phase == _phase(b, "fallback")) == fallback
@@ -329,13 +339,12 @@ def test_tdc_switch_judges_the_slip_one_period_on(fw_tdc: Built, delta: int, swi
     _tdc_without_a_sample(b, s, inp)
     s.fric.a_hat = s.clutch_cmd
     s.fric.f_hat = q(1.0, 14)
-    t = copy.deepcopy(s)
-    tw.fr.propagate(t.fric, t.clutch_cmd, tw.tdc.can_torque(t))  # the period's friction observer
+    t = _propagated(b, s)  # the period's friction observer
     gamma_e = tw.launch_lookup(inp["pedal"], "engine")
     dg = tw.tdc.fric_torque(t) - cf_gain(gamma_e, tw.c["CF_RATIO"], tw.c["CF_RATIO_SHIFT"])
     assert dg >= _c(b, "ACT_DG_MIN")
     y10 = tw.interp_y10(tw.interp_cell(gamma_e, dg))
-    omega_fric = sat(t.fric.omega_hat, _c(b, "SPEED_STATE_MIN"), _c(b, "SPEED_STATE_MAX"))
+    omega_fric = _fric_speed(b, t)
     inp["gearbox_speed"] = (omega_fric - y10 - q(3.0, fs)) // scale
     y1 = omega_fric - inp["gearbox_speed"] * scale
     assert y1 > y10 + q(2.9, fs)
@@ -365,9 +374,8 @@ def _gentle_state(b: Built, y1: float, slip_rate: float = 0.0, follow: float = 0
     s.torque_last = s.can_torque - round(q(follow, ft) / t_scale)
     s.phase, s.gentle, s.gentle_k, s.k = _phase(b, "locked"), 1, 1, _c(b, "HORIZON_STEPS") + 1
     s.k_corr = _c(b, "KCORR_ONE")
-    t = copy.deepcopy(s)
-    tw.fr.propagate(t.fric, t.clutch_cmd, tw.tdc.can_torque(t))  # the period's friction observer
-    omega_fric = sat(t.fric.omega_hat, _c(b, "SPEED_STATE_MIN"), _c(b, "SPEED_STATE_MAX"))
+    t = _propagated(b, s)  # the period's friction observer
+    omega_fric = _fric_speed(b, t)
     target = q(y1, fs)
     s.fric.omega_hat -= (omega_fric - target) % s_scale  # propagation moves omega_hat by a fixed increment
     gearbox_raw = (omega_fric - (omega_fric - target) % s_scale - target) // s_scale
@@ -480,7 +488,6 @@ def test_tdc_gentle_close_samples_set_the_speed_alone(fw_tdc: Built, where: str)
     k_corr stay, and two values 40 lsb apart move the estimate now by exactly 40 lsb (a correction of gain 1,
     carried unchanged to now). The paper's observer rests there too, at the held CAN speed and f_hat a_hat."""
     b = fw_tdc
-    tw = b.twin
     scale = _c(b, "IN_SPEED_SCALE")
     f0 = q(0.8, 14)
     if where == "horizon":
@@ -491,15 +498,13 @@ def test_tdc_gentle_close_samples_set_the_speed_alone(fw_tdc: Built, where: str)
         s.fric.f_hat, s.k_corr = f0, 12345
     _informative(b, s)
     fresh = {**inp, "engine_frame_counter": 4}
+    a = sat(_propagated(b, s).fric.a_hat, 0, _c(b, "TORQUE_STATE_MAX"))
     ends = []
     for drop in (40, 80):
         s2, _ = step_both(b, s, {**fresh, "engine_speed_can": inp["engine_speed_can"] - drop})
         assert s2.fric_value == inp["engine_speed_can"] - drop  # sampled
         assert s2.fric.f_hat == f0 and s2.k_corr == s.k_corr  # f held
         assert s2.obs.omega_hat == s2.can_speed * scale  # the paper's observer rests
-        t = copy.deepcopy(s)
-        tw.fr.propagate(t.fric, t.clutch_cmd, tw.tdc.can_torque(t))
-        a = sat(t.fric.a_hat, 0, _c(b, "TORQUE_STATE_MAX"))
         assert s2.obs.gamma_c_hat == (f0 * a + 2**13) >> 14
         ends.append(s2.fric.omega_hat)
     assert ends[0] - ends[1] == 40 * scale
@@ -528,13 +533,12 @@ def test_tdc_switch_plans_an_excess_under_the_grid_from_its_lowest_cell(fw_tdc: 
     cf_e = cf_gain(gamma_e, tw.c["CF_RATIO"], tw.c["CF_RATIO_SHIFT"])
     s.clutch_cmd = s.fric.a_hat = cf_e + q(excess * dg_min, ft)  # a steady command: a_hat stays
     s.fric.f_hat = q(1.0, 14)
-    t = copy.deepcopy(s)
-    tw.fr.propagate(t.fric, t.clutch_cmd, tw.tdc.can_torque(t))
+    t = _propagated(b, s)
     dg = tw.tdc.fric_torque(t) - cf_e
     assert dg == pytest.approx(q(excess * dg_min, ft), abs=2)
     y10 = tw.interp_y10(tw.interp_cell(gamma_e, q(dg_min, ft)))
     assert tw.interp_y10(tw.interp_cell(gamma_e, dg)) == y10  # the lowest cell
-    omega_fric = sat(t.fric.omega_hat, _c(b, "SPEED_STATE_MIN"), _c(b, "SPEED_STATE_MAX"))
+    omega_fric = _fric_speed(b, t)
     inp["gearbox_speed"] = (omega_fric - y10 + q(3.0, fs)) // scale
     s.y1_last = omega_fric - inp["gearbox_speed"] * scale  # the slip at rest: y1 at t_0 is y1 now
     assert y10 - q(3.1, fs) < s.y1_last < y10 - q(2.9, fs) and s.y1_last > _c(b, "LOCK_SLIP")
