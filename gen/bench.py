@@ -390,6 +390,30 @@ def _fmu() -> list[str]:
     ]
 
 
+#: Frama-C Eva over the reference firmware, one machdep [s].
+TARGET_PROOF_S = 120.0
+
+
+@section("Frama-C Eva from any state over the reference firmware (make prove), per machdep")
+def _proof() -> list[str]:
+    from gen.checks.prove import prove
+    from gen.codegen.firmware import generate
+    from gen.config import load_vehicle
+    from gen.output import write_tree_atomic
+
+    if shutil.which("frama-c") is None:
+        return ["  skipped: frama-c not installed"]
+    lines = []
+    with tempfile.TemporaryDirectory(prefix="clutchgen-bench-") as tmp:
+        fw_dir = Path(tmp) / "firmware"
+        write_tree_atomic(fw_dir, generate(load_vehicle(None)).files)
+        for machdep in ("x86_64", "x86_32", "x86_16"):
+            r = prove(fw_dir, Path(tmp) / machdep, machdep=machdep)
+            state = "completed" if r.completed else "did not complete"
+            lines.append(verdict(f"Eva, {machdep}: {state}, {len(r.alarms)} alarms", r.seconds, TARGET_PROOF_S))
+    return lines
+
+
 @section("mutation (the last `make mutate`, from build/)")
 def _mutation() -> list[str]:
     import json

@@ -53,7 +53,6 @@ def test_eva_proves_the_committed_firmware_from_any_state(tmp_path: Path, machde
     assert not left, "alarms not justified in firmware/DEVIATIONS.md:\n" + "\n".join(map(str, left))
     if not r.alarms:
         assert r.summary_alarms == 0, r.log[-3000:]
-    assert r.seconds < 120
     # The output-range checks of the entry point: every call of prove_fail is proved dead.
     assert r.statuses.get("precondition", {}).get("Dead", 0) >= 3, r.statuses
 
