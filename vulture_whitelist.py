@@ -24,6 +24,7 @@ bench._step_instructions  # registered by @section
 bench._target_instructions  # registered by @section
 bench._simulator  # registered by @section
 bench._fmu  # registered by @section
+bench._proof  # registered by @section
 bench._campaign  # registered by @section
 bench._mutation  # registered by @section
 dist.tarfile.TarInfo.mode  # set for tarfile, which writes it into the archive header
