@@ -33,6 +33,10 @@ Formulation choices (see docs/model-and-problem.md, "The offline problem"):
   order one.
 * DPP: Gamma_e0 and Gamma_c0 are cvxpy Parameters; the problem is
   canonicalised once and re-solved for every grid point.
+* Deviation coordinates: the states are posed as x - x_eq(Gamma_e0) in one
+  variable with u, so the cost is a diagonal quadratic form that cvxpy hands
+  to Clarabel as P without an auxiliary variable per squared term, and the
+  parameters stay in the constraints' right-hand sides.
 """
 
 from __future__ import annotations
@@ -191,55 +195,56 @@ class EngagementQP:
                             "canonicalised anew")
         self._affine = self._affine_data()
 
-    def _build(self) -> tuple[cp.Problem, cp.Variable, cp.Variable]:
+    def _build(self) -> tuple[cp.Problem, cp.Expression, cp.Expression]:
+        """The problem in one scaled variable z = [vec(x - x_eq), u]: (problem, x scaled, u scaled).
+
+        The states are posed as their deviation from x_eq(Gamma_e0), so the cost is a diagonal quadratic
+        form of z alone: cvxpy hands its weights to Clarabel as P, with no auxiliary variable per
+        squared term (a square of ``x - x_eq`` would add one per state and step, 4 N of them). The
+        parameters then stay in the right-hand sides only, which :meth:`_affine_data` relies on.
+        """
         spec, sc = self.spec, self.scale
         N = spec.N
         Sx = sc.x
-        # Scaled variables: x = Sx * xs, u = su * us.
-        xs = cp.Variable((N + 1, 4), name="x_scaled")
-        us = cp.Variable(N, name="u_scaled")
-        # Dynamics in scaled units: xs+ = (Sx^-1 Ad Sx) xs + (Sx^-1 Bd su) us + (Sx^-1 Ed) Gamma_e0.
+        n_x = (N + 1) * 4
+        z = cp.Variable(n_x + N, name="z_scaled")
+        dev = cp.reshape(z[:n_x], (N + 1, 4), order="C")  # x_k - x_eq, scaled
+        us = z[n_x:]  # u = su * us
+        # Dynamics in scaled units: xs+ = (Sx^-1 Ad Sx) xs + (Sx^-1 Bd su) us + (Sx^-1 Ed) Gamma_e0, and with
+        # xs = dev + e Gamma_e0 (e = x_eq per N m, scaled) the deviation moves on by the same matrices plus
+        # (Ads e + Eds - e) Gamma_e0, which is zero when x_eq is an equilibrium of (2) (kept, not assumed).
         Ads = (self.Ad * Sx[None, :]) / Sx[:, None]
         Bds = self.Bd * sc.u / Sx
         Eds = self.Ed / Sx
-        x_eq = self._eq_scaled()
-        x0 = self._x0_scaled()
+        e = equilibrium(self.spec.driveline, 1.0)[np.array(KEPT)] / Sx
+        drift = Ads @ e + Eds - e
+        unit0 = initial_state(self.spec.driveline, 0.0, 0.0, 1.0)[np.array(KEPT)] / Sx
+        y10 = dev[0, 0] + e[0] * self.gamma_e0  # y1 at t0, free (scaled)
         cons = [
-            xs[1:, :] == xs[:-1, :] @ Ads.T + cp.reshape(us, (N, 1), order="C") @ Bds[None, :]
-            + np.ones((N, 1)) @ (Eds[None, :] * self.gamma_e0),
-            xs[0, 1:] == x0,  # y2, theta, Gamma_c at t0; y1 (= y10) is free
-            xs[N, :] == x_eq,  # all but Gamma_e, which is constant by construction
-            xs[:, 0] >= 0.0,  # y1_k >= 0, k = 0..N
+            dev[1:, :] == dev[:-1, :] @ Ads.T + cp.reshape(us, (N, 1), order="C") @ Bds[None, :]
+            + np.ones((N, 1)) @ (drift[None, :] * self.gamma_e0),
+            dev[0, 1:] == unit0[1:] * self.gamma_c0 - e[1:] * self.gamma_e0,  # y2, theta, Gamma_c at t0
+            dev[N, :] == 0.0,  # x_N = x_eq: all but Gamma_e, which is constant by construction
+            dev[:, 0] >= -e[0] * self.gamma_e0,  # y1_k >= 0, k = 0..N
             us <= 0.0,
         ]
         if spec.u_max is not None:
             cons.append(us >= -spec.u_max / sc.u)
         if spec.window_steps > 0:
-            step = xs[N - spec.window_steps + 1:, 0] - xs[N - spec.window_steps:N, 0]
-            cons.append(cp.abs(step) <= (spec.rate_ratio * spec.dt / spec.horizon) * xs[0, 0])
+            # |step| <= bound as its two sides: an abs() would add a variable per step.
+            step = dev[N - spec.window_steps + 1:, 0] - dev[N - spec.window_steps:N, 0]
+            bound = (spec.rate_ratio * spec.dt / spec.horizon) * y10
+            cons += [step <= bound, -step <= bound]
         wq = np.array([spec.q[i] for i in KEPT]) * Sx**2  # weights in scaled units
-        dev = xs[:N, :] - np.ones((N, 1)) @ cp.reshape(x_eq, (1, 4), order="C")
         norm = 1.0 / (spec.horizon * float(np.sum(wq) + spec.r * sc.u**2))
-        data = (Ads, Bds, Eds, wq, np.array([norm, sc.u, spec.r * sc.u**2 * norm]))
+        # sum_{k<N} dt norm (dev_k' diag(wq) dev_k + r su^2 us_k^2); x_N is pinned, so its weight is zero.
+        weights = spec.dt * norm * np.concatenate([np.tile(wq, N), np.zeros(4), np.full(N, spec.r * sc.u**2)])
+        data = (Ads, Bds, Eds, weights)
         if not all(np.all(np.isfinite(d)) for d in data):
             raise ValueError("the scaled QP data are not all finite numbers")
-        cost = spec.dt * norm * (
-            cp.sum(cp.multiply(np.ones((N, 1)) @ wq[None, :], cp.square(dev)))
-            + spec.r * sc.u**2 * cp.sum_squares(us)
-        )
+        cost = cp.quad_form(z, sp.diags_array(weights, format="csc"), assume_PSD=True)
+        xs = dev + np.ones((N + 1, 1)) @ cp.reshape(e * self.gamma_e0, (1, 4), order="C")
         return cp.Problem(cp.Minimize(cost), cons), xs, us
-
-    def _eq_scaled(self) -> cp.Expression:
-        """x_eq(Gamma_e0) over KEPT, scaled: linear in the parameter."""
-        e = equilibrium(self.spec.driveline, 1.0)[np.array(KEPT)] / self.scale.x
-        expr: cp.Expression = e * self.gamma_e0
-        return expr
-
-    def _x0_scaled(self) -> cp.Expression:
-        """[y2, theta, Gamma_c] of x0(., Gamma_e0, Gamma_c0), scaled: linear in Gamma_c0."""
-        unit = initial_state(self.spec.driveline, 0.0, 0.0, 1.0)[np.array(KEPT)] / self.scale.x
-        expr: cp.Expression = unit[1:] * self.gamma_c0
-        return expr
 
     def _data_at(self, gamma_e0: float, gamma_c0: float) -> tuple[dict[str, Any], Any, Any]:
         """cvxpy's Clarabel data of the problem at one parameter point, its solving chain and inverse data."""
@@ -253,7 +258,7 @@ class EngagementQP:
     def _affine_data(self) -> _AffineData | None:
         """The solver's data as b = b0 + Gamma_e0 b_e + Gamma_c0 b_c with the rest constant, when it is so.
 
-        The parameters enter the QP only through equality right-hand sides, so cvxpy's parameter
+        The parameters enter the QP only through the constraints' right-hand sides, so cvxpy's parameter
         application (a sparse tensor product per solve) reduces to this sum; it is read off three
         parameter points and checked on a fourth, else every solve goes through cvxpy's own path.
         """

@@ -103,8 +103,21 @@ def test_problem_is_dpp_and_sized_as_the_paper(grid: Grid) -> None:
     assert EngagementQP(grid.spec).problem.is_dpp()
 
 
+def test_the_solver_gets_the_problem_without_auxiliary_variables(grid: Grid) -> None:
+    """What reaches Clarabel is the QP as counted from its statement, nothing more: the four kept states at
+    k = 0..N and u_0..u_{N-1} as variables; as equalities the dynamics (4 N), x_0's y2, theta and Gamma_c (3)
+    and x_N = x_eq (4); as inequalities y1_k >= 0 (N + 1), u_k <= 0 (N) and both sides of the W window
+    steps (2 W). A cost posed as squares of affine terms would add a variable and an equality per term."""
+    spec = grid.spec
+    n, w = spec.N, spec.window_steps
+    assert w > 0  # the default problem carries the flat lock-up
+    data, _, _ = EngagementQP(spec)._data_at(float(grid.ge[0]), paper_gamma_cf(grid.veh.driveline, float(grid.ge[0])))
+    assert data["A"].shape == (4 * n + 3 + 4 + (n + 1) + n + 2 * w, 4 * (n + 1) + n)
+    assert data["dims"].zero == 4 * n + 3 + 4
+
+
 def test_the_affine_data_path_solves_what_cvxpy_solves(grid: Grid) -> None:
-    """The parameters enter the QP's equality right-hand sides only, so its solver data are affine in them and
+    """The parameters enter the QP's constraint right-hand sides only, so its solver data are affine in them and
     EngagementQP solves from that sum; at the grid's corners and its middle, cvxpy's own solve() of the same
     problem (its parameter application) gives the same trajectory and cost."""
     qp = EngagementQP(grid.spec)
