@@ -318,7 +318,8 @@ static int32_t gentle_on(const clutch_ctrl_t *c)
 
 /* 1 in the phases where the TDC strategy's (tdc != 0) slip is the friction observer's: open loop,
  * optimal and the gentle close (locked with gentle set), the phases in which that observer takes
- * the samples. */
+ * the samples. That is open loop, optimal or gentle_on(); spelt out here, as the call cost the
+ * Cortex-M0 36 bytes and up to 15 instructions a step. */
 static int32_t fric_phase(const clutch_ctrl_t *c, int32_t tdc)
 {
     uint8_t phase = c->phase;

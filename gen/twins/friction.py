@@ -159,19 +159,18 @@ class FrictionController(ReferenceController):
         self.last_counter = counter
         # Phase 2 up to the horizon: the period that reaches it starts the gentle close (samples: the speed alone).
         planning = s.phase == Phase.OPTIMAL and s.k < self.d.horizon_steps
+        closing = not planning and self.gentle_on()
         if (s.phase == Phase.IDLE and s.clutch_cmd == 0.0) or self.last_value is None:
             o.reset(engine_speed_can)
             self.last_value = engine_speed_can
         elif moved is not None and moved > 1:
             o.skip()
             self.last_value = engine_speed_can
-        elif moved == 1 and engine_speed_can != self.last_value and (s.phase == Phase.OPEN_LOOP or planning):
-            o.sample(engine_speed_can)
-            self.last_value = engine_speed_can
-        elif moved == 1 and engine_speed_can != self.last_value and self.gentle_on():
-            # The gentle close: each new value sets the speed at its instant, f held (a new interval), so that
-            # the estimate stays within the samples' error of the engine speed instead of drifting with f_hat.
-            o.skip()
+        elif moved == 1 and engine_speed_can != self.last_value and (s.phase == Phase.OPEN_LOOP or planning or closing):
+            if closing:
+                # The gentle close: each new value sets the speed at its instant, f held (a new interval), so that
+                # the estimate stays within the samples' error of the engine speed instead of drifting with f_hat.
+                o.skip()
             o.sample(engine_speed_can)
             self.last_value = engine_speed_can
         if planning:
@@ -201,8 +200,7 @@ class FrictionController(ReferenceController):
     def fric_phase(self) -> bool:
         """The phases whose slip is the friction observer's, which takes the samples there: open loop, optimal
         and the gentle close."""
-        p = self.state.phase
-        return p in (Phase.OPEN_LOOP, Phase.OPTIMAL) or (p == Phase.LOCKED and self.gentle)
+        return self.state.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL) or self.gentle_on()
 
     def follow_friction(self) -> None:
         """k_corr = 1 / f_hat, within the calibration's bounds."""

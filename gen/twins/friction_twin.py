@@ -172,8 +172,7 @@ class TdcTwin:
 
     def fric_phase(self, s: Ctrl) -> bool:
         """Twin of fric_phase: the TDC strategy's open loop, optimal phase and gentle close."""
-        return self.is_tdc(s) and (s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL)
-                                   or (s.phase == Phase.LOCKED and s.gentle != 0))
+        return self.is_tdc(s) and (s.phase in (Phase.OPEN_LOOP, Phase.OPTIMAL) or self.gentle_on(s))
 
     def fric_f(self, s: Ctrl) -> int:
         """Twin of fric_f."""
