@@ -144,10 +144,11 @@ def _firmware() -> list[str]:
     return [verdict("wall time, console script start to exit", wall, TARGET_FIRMWARE_S)]
 
 
-def _on_reference_firmware(tools: tuple[str, ...], measure: Callable[[Path, Path, Any, Any], list[str]]) -> list[str]:
+def _on_reference_firmware(tools: tuple[str, ...], measure: Callable[[Path, Path, Any, Any], list[str]],
+                           strategies: tuple[str, ...] | None = None) -> list[str]:
     """measure(firmware folder, work folder, spec, vehicle) on the reference vehicle's firmware, once for each
-    controller.strategy of its calibration, written to a temporary folder; a skip line when one of the
-    tools is not installed."""
+    controller.strategy of its calibration (or of ``strategies``), written to a temporary folder; a skip line
+    when one of the tools is not installed."""
     from gen.codegen.firmware import generate
     from gen.codegen.friction_spec import STRATEGIES
     from gen.config import load_vehicle, with_overrides
@@ -157,7 +158,7 @@ def _on_reference_firmware(tools: tuple[str, ...], measure: Callable[[Path, Path
     if missing:
         return [f"  skipped: {', '.join(missing)} not installed"]
     lines: list[str] = []
-    for strategy in STRATEGIES:
+    for strategy in STRATEGIES if strategies is None else strategies:
         veh = with_overrides(load_vehicle(None), "controller", strategy=strategy)
         fw = generate(veh)
         with tempfile.TemporaryDirectory(prefix="clutchgen-bench-") as tmp:
@@ -397,21 +398,18 @@ TARGET_PROOF_S = 120.0
 @section("Frama-C Eva from any state over the reference firmware (make prove), per machdep")
 def _proof() -> list[str]:
     from gen.checks.prove import prove
-    from gen.codegen.firmware import generate
     from gen.config import load_vehicle
-    from gen.output import write_tree_atomic
 
-    if shutil.which("frama-c") is None:
-        return ["  skipped: frama-c not installed"]
-    lines = []
-    with tempfile.TemporaryDirectory(prefix="clutchgen-bench-") as tmp:
-        fw_dir = Path(tmp) / "firmware"
-        write_tree_atomic(fw_dir, generate(load_vehicle(None)).files)
+    def measure(fw_dir: Path, work: Path, spec: Any, veh: Any) -> list[str]:
+        lines = []
         for machdep in ("x86_64", "x86_32", "x86_16"):
-            r = prove(fw_dir, Path(tmp) / machdep, machdep=machdep)
+            r = prove(fw_dir, work / machdep, machdep=machdep)
             state = "completed" if r.completed else "did not complete"
             lines.append(verdict(f"Eva, {machdep}: {state}, {len(r.alarms)} alarms", r.seconds, TARGET_PROOF_S))
-    return lines
+        return lines
+
+    # The reference vehicle's own calibration, the firmware `make prove` proves.
+    return _on_reference_firmware(("frama-c",), measure, (load_vehicle(None).controller.strategy,))
 
 
 @section("mutation (the last `make mutate`, from build/)")
