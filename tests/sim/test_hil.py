@@ -177,8 +177,14 @@ def test_phase_2_slip_follows_the_optimal_trajectory_within_the_disturbance_budg
         old (at 76 rad/s that is 93 ms) and Gamma_c_hat the delayed estimate;
       * e_pred: the TDC-sampled, 40 ms late CAN speed through the one-step predictor;
       * d = (J_s / J_e)(Gamma_e - Gamma_e0)   (engine lag, idle governor: the engine torque is not Gamma_e0)
-          + (Gamma_c - Gamma_c,cmd)            (actuator lag 20 ms, friction not matched by k_corr)
-          + (J_s / J_g)(shaft - J_v Gamma_c / (J_g + J_v))   (the shaft's oscillation around its rigid share).
+          - (Gamma_c - Gamma_c,cmd)            (actuator lag 20 ms, the friction against the command)
+          + (J_s / J_g)(shaft - J_v Gamma_c / (J_g + J_v))   (the shaft's oscillation around its rigid share)
+          + (1 - J_s / J_s,car) Gamma_c        (a car whose inertias are not the design's: ballast).
+        Equation (1) slipping gives J_s y1' = (J_s / J_e) Gamma_e - J_s (1 / J_e + 1 / J_g) Gamma_c + (J_s / J_g)
+        shaft; with the shaft at its rigid share the Gamma_c terms are (J_s / J_s,car) Gamma_c, where
+        J_s,car = J_e (J_g + J_v) / (J_e + J_g + J_v) is the car's own and J_s the design's.
+        The command's feed-forward is taken as Gamma_c* itself: its own error (k_corr Gamma_c*, ahead by the
+        TDC strategy's lead, against Gamma_c*) is not in d, as the trace does not carry Gamma_c*.
     The real loop also has the observer's and the actuator's lags, which the first-order law leaves out;
     the budget holds with room to spare for them, and a broken loop (wrong sign, reference out of time)
     grows errors of the order of y10 (50 rad/s) which it would not hold.
@@ -197,8 +203,10 @@ def test_phase_2_slip_follows_the_optimal_trajectory_within_the_disturbance_budg
         e0 = abs(float((tr["slip"] - tr["y1_ref"])[idx[0]]))
         ge0 = float(tr["engine_cmd"][idx[0]])
         j_e, j_g, j_v = float(p.J_e[i]), float(p.J_g[i]), float(p.J_v[i])
-        dist = (d.J_s / j_e * (tr["engine_torque"] - ge0) + (tr["clutch_torque"] - tr["clutch_cmd"])
-                + d.J_s / j_g * (tr["shaft_torque"] - j_v * tr["clutch_torque"] / (j_g + j_v)))[slipping]
+        j_s_car = j_e * (j_g + j_v) / (j_e + j_g + j_v)  # [kg m^2]
+        dist = (d.J_s / j_e * (tr["engine_torque"] - ge0) - (tr["clutch_torque"] - tr["clutch_cmd"])
+                + d.J_s / j_g * (tr["shaft_torque"] - j_v * tr["clutch_torque"] / (j_g + j_v))
+                + (1.0 - d.J_s / j_s_car) * tr["clutch_torque"])[slipping]
         t_cl = VEH.stabiliser.time_constant
         budget = _rms(e0 * np.exp(-t / t_cl)) + _rms(e_pred) + t_cl / d.J_s * _rms(dist)
         assert _rms(e) <= budget, (run, name, _rms(e), budget)
